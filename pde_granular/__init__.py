@@ -1,0 +1,26 @@
+"""pde-granular: pore pressure and deformation of granular packings under air injection.
+
+A py-pde plugin. See the README for a tour; the public API is listed in ``__all__``.
+"""
+
+from .geometry import HeleShawCell
+from .material import (
+    characteristic_length,
+    characteristic_time,
+    diffusivity,
+    permeability,
+    porosity_from_channel_area,
+)
+from .references.analytic import analytic_pressure_1d
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "HeleShawCell",
+    "analytic_pressure_1d",
+    "characteristic_length",
+    "characteristic_time",
+    "diffusivity",
+    "permeability",
+    "porosity_from_channel_area",
+]
