@@ -1,0 +1,130 @@
+"""Compacted zone, front and compaction time against synthetic fields of known truth."""
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from trackers.compaction import (
+    compacted_zone,
+    compaction_from_dataset,
+    compaction_time,
+    front_depth,
+    front_speed,
+    mean_front_speed,
+    zone_area,
+)
+
+PIXEL = 0.7e-3
+THRESHOLD = 70e-6
+
+
+def synthetic_displacement(seed, shape=(160, 300), front_px=150.0, noise_holes=0.15,
+                           speck_density=0.003):
+    """Displacement magnitude with a ragged front, holes inside and specks outside.
+
+    Returns the magnitude [m] and the true zone (x < front(y)).
+    """
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    r = np.arange(rows)[:, None]
+    c = np.arange(cols)[None, :]
+    # smooth finger-like front plus a ragged pixel-scale jitter
+    front = front_px + 25 * np.sin(2 * np.pi * r / rows) + rng.integers(-3, 4, (rows, 1))
+    truth = c < front
+    # inside: decays towards the front but stays above threshold, with dropouts
+    mag = np.where(truth, THRESHOLD * (1.3 + 2.0 * (1 - c / front)), 0.0)
+    holes = truth & (rng.random(shape) < noise_holes)
+    mag[holes] = THRESHOLD * rng.uniform(0, 0.9, holes.sum())
+    # outside: sub-threshold noise with scattered specks above it
+    outside = ~truth
+    mag[outside] = np.abs(rng.normal(0, 0.3 * THRESHOLD, outside.sum()))
+    specks = outside & (rng.random(shape) < speck_density)
+    mag[specks] = THRESHOLD * 2.5
+    return mag, truth
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compacted_zone_recovers_known_zone(seed):
+    mag, truth = synthetic_displacement(seed)
+    radius = 5.0
+    zone = compacted_zone(mag, THRESHOLD, radius)
+    iou = (zone & truth).sum() / (zone | truth).sum()
+    assert iou >= 0.95, iou
+    # without the closing the holes and specks spoil the zone
+    raw = compacted_zone(mag, THRESHOLD, 0)
+    assert (raw & truth).sum() / (raw | truth).sum() < iou
+    x = (np.arange(mag.shape[1]) + 0.5) * PIXEL
+    true_front = front_depth(truth, x)
+    assert abs(front_depth(zone, x) - true_front) <= radius * PIXEL + 1e-12
+
+
+def test_compacted_zone_keeps_only_largest_cluster_and_handles_nan():
+    mag = np.zeros((50, 80))
+    mag[10:30, 0:30] = 1.0  # main zone at the inlet
+    mag[40:44, 60:64] = 1.0  # isolated speck cluster far away
+    mag[20, 5] = np.nan  # no correlation inside the zone
+    zone = compacted_zone(mag, 0.5, 2.0)
+    assert zone[20, 5]  # closed over
+    assert not zone[40:44, 60:64].any()
+    # the zone touching the inlet edge keeps its edge column after the closing
+    assert zone[10:30, 0].all()
+    assert not compacted_zone(np.zeros((5, 5)), 0.5, 1.0).any()
+
+
+def test_closing_bridges_gaps_smaller_than_twice_the_radius():
+    mag = np.zeros((40, 60))
+    mag[10:30, 0:20] = 1.0
+    mag[10:30, 26:40] = 1.0  # gap of 6 px
+    assert compacted_zone(mag, 0.5, 4.0)[20, 22]  # 2r = 8 > 6: bridged
+    zone = compacted_zone(mag, 0.5, 2.0)  # 2r = 4 < 6: two clusters, larger kept
+    assert zone[20, 5] and not zone[20, 30]
+
+
+def test_zone_area_front_speed_and_compaction_time():
+    zone = np.zeros((10, 20), bool)
+    zone[2:5, 0:7] = True
+    assert zone_area(zone, 2e-3) == pytest.approx(21 * 4e-6)
+    assert zone_area(zone, (1e-3, 3e-3)) == pytest.approx(21 * 3e-6)
+    times = np.arange(10) * 1e-3
+    front = 0.05 + 2.5 * times  # 2.5 m/s
+    front[0] = np.nan  # no zone yet
+    speed = front_speed(front, times)
+    assert np.isnan(speed[0])
+    np.testing.assert_allclose(speed[1:], 2.5)
+    v, dv = mean_front_speed(front, times)
+    assert v == pytest.approx(2.5) and dv < 1e-9
+    # front reaches x = 0.06 between t = 4 ms (0.06) -> first frame with front >= 0.06
+    assert compaction_time(front, times, 0.06) == pytest.approx(4e-3)
+    assert np.isnan(compaction_time(front, times, 1.0))
+    assert np.isnan(front_depth(np.zeros((3, 4), bool), np.arange(4.0)))
+
+
+def test_bad_input_messages():
+    with pytest.raises(ValueError, match="total_displacement_magnitude"):
+        compacted_zone(np.zeros(5), 1.0, 1.0)
+    with pytest.raises(ValueError, match="threshold"):
+        compacted_zone(np.zeros((3, 3)), -1.0, 1.0)
+    with pytest.raises(ValueError, match="x_coords"):
+        front_depth(np.zeros((3, 4), bool), np.arange(3.0))
+    with pytest.raises(ValueError, match="increase"):
+        compaction_time([0.1, 0.2], [1.0, 0.5], 0.3)
+
+
+def test_compaction_from_dataset_matches_frame_by_frame():
+    rows, cols = 40, 100
+    x = (np.arange(cols) + 0.5) * 3 * PIXEL
+    y = (np.arange(rows) + 0.5) * 3 * PIXEL
+    times = np.arange(6) * 1e-3
+    u = np.zeros((times.size, rows, cols))
+    for k in range(times.size):
+        u[k, :, : 20 * k] = 1e-4  # front advances 20 points per frame
+    ds = xr.Dataset(
+        {"u_total": (("time", "y", "x"), u), "v_total": (("time", "y", "x"), 0 * u)},
+        coords={"time": times, "y": y, "x": x},
+    )
+    out = compaction_from_dataset(ds, closing_radius=0.005)
+    expected = [np.nan] + [x[20 * k - 1] for k in range(1, 6)]
+    np.testing.assert_allclose(out["front_depth"], expected)
+    np.testing.assert_allclose(out["front_speed"][2:-1], 20 * (x[1] - x[0]) / 1e-3)
+    assert out.attrs["compaction_time"] == pytest.approx(5e-3)
+    assert out["zone_area"].attrs["units"] == "m2"

@@ -1,0 +1,318 @@
+"""Compacted zone of the packing from total DIC displacements (paper appendix A2).
+
+The compacted (mobilised) zone is where the beads have moved significantly since the
+start of injection. Following appendix A2 of the paper, the total displacement
+magnitude is thresholded (default 1/10 px = 70 µm at 0.7 mm/px), the binary image
+is closed morphologically with a disk (every pixel within the radius of a white
+pixel becomes white, then every pixel within the radius of a black pixel becomes
+black; paper: 1 cm) and only the largest connected cluster is kept. Its most
+advanced point along the flow direction x is the *compaction front*; the first time
+the front reaches the outlet is the compaction time ``t_c``.
+
+Images are indexed ``[row, col] = [y, x]``; x is the flow direction (columns) with
+x = 0 at the inlet. All lengths are metres, times seconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import xarray as xr
+from skimage.measure import label
+from skimage.morphology import isotropic_dilation, isotropic_erosion
+
+from pde_granular._validation import check_positive
+
+__all__ = [
+    "compacted_zone",
+    "front_depth",
+    "zone_area",
+    "front_speed",
+    "mean_front_speed",
+    "compaction_time",
+    "compaction_from_dataset",
+]
+
+#: paper's displacement threshold: one tenth of a 0.7 mm pixel [m]
+DISPLACEMENT_THRESHOLD = 70e-6
+#: paper's closing radius [m]
+CLOSING_RADIUS = 0.01
+#: paper's camera scale [m/px]
+PIXEL_SIZE = 0.7e-3
+
+
+def _as_image(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 2:
+        raise ValueError(f"`{name}` must be a 2-D image [y, x], got shape {arr.shape}")
+    return arr
+
+
+def _as_coords(name: str, value, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1 or arr.size != size:
+        raise ValueError(
+            f"`{name}` must be a 1-D array of {size} coordinates (one per image column), "
+            f"got shape {arr.shape}"
+        )
+    return arr
+
+
+def compacted_zone(
+    total_displacement_magnitude,
+    threshold: float = DISPLACEMENT_THRESHOLD,
+    closing_radius_px: float = CLOSING_RADIUS / PIXEL_SIZE,
+) -> np.ndarray:
+    """Binary image of the compacted zone (paper appendix A2).
+
+    Parameters
+    ----------
+    total_displacement_magnitude : array_like, shape (rows, cols) = (ny, nx)
+        ``|u_total|`` since the start of injection, in the same units as
+        ``threshold`` (normally metres). NaN (no correlation, e.g. in the channel)
+        counts as not displaced before the closing.
+    threshold : float
+        Displacement above which a point counts as moved (paper: 70 µm, 1/10 px).
+    closing_radius_px : float
+        Radius of the closing disk in image points (paper: 1 cm, about 14.3 px at
+        0.7 mm/px; on a DIC grid of step 3 px, 1 cm is about 4.8 points). Zero
+        skips the closing. Non-integer radii are honoured exactly: the closing uses
+        Euclidean distances, not a digitised structuring element.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (rows, cols)
+        True inside the largest connected (8-neighbour) cluster after closing; all
+        False when nothing moved.
+
+    Notes
+    -----
+    The image is padded with not-displaced points before the closing, so the region
+    outside the field of view is treated as empty and a zone touching the inlet
+    keeps its edge.
+    """
+    mag = _as_image("total_displacement_magnitude", total_displacement_magnitude)
+    threshold = check_positive("threshold", threshold)
+    radius = check_positive("closing_radius_px", closing_radius_px, allow_zero=True)
+    moved = np.nan_to_num(mag, nan=-np.inf) > threshold
+    if radius > 0:
+        pad = int(math.ceil(radius)) + 2
+        padded = np.pad(moved, pad, constant_values=False)
+        closed = isotropic_erosion(isotropic_dilation(padded, radius), radius)
+        moved = closed[pad:-pad, pad:-pad]
+    labels = label(moved, connectivity=2)
+    if labels.max() == 0:
+        return np.zeros(moved.shape, dtype=bool)
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    return labels == int(np.argmax(sizes))
+
+
+def front_depth(zone, x_coords) -> float:
+    """Depth of the most advanced point of a zone along the flow [m].
+
+    Parameters
+    ----------
+    zone : array_like of bool, shape (rows, cols) = (ny, nx)
+        Binary image, e.g. from :func:`compacted_zone`.
+    x_coords : array_like, shape (cols,)
+        x of the column centres [m], x = 0 at the inlet.
+
+    Returns
+    -------
+    float
+        Largest ``x`` of a column containing the zone [m]; NaN for an empty zone.
+    """
+    zone = np.asarray(zone, dtype=bool)
+    if zone.ndim != 2:
+        raise ValueError(f"`zone` must be a 2-D image [y, x], got shape {zone.shape}")
+    x = _as_coords("x_coords", x_coords, zone.shape[1])
+    cols = np.flatnonzero(zone.any(axis=0))
+    if cols.size == 0:
+        return float("nan")
+    return float(np.max(x[cols]))
+
+
+def zone_area(zone, spacing) -> float:
+    """Area of a zone [m²].
+
+    Parameters
+    ----------
+    zone : array_like of bool, shape (rows, cols)
+    spacing : float or (float, float)
+        Point spacing [m]; a pair is ``(dx, dy)``.
+    """
+    zone = np.asarray(zone, dtype=bool)
+    if np.ndim(spacing) == 0:
+        dx = dy = check_positive("spacing", spacing)
+    else:
+        dx, dy = (check_positive("spacing", s) for s in spacing)
+    return float(zone.sum()) * dx * dy
+
+
+def _series(front, times) -> tuple[np.ndarray, np.ndarray]:
+    front = np.asarray(front, dtype=float)
+    times = np.asarray(times, dtype=float)
+    if front.ndim != 1 or front.shape != times.shape:
+        raise ValueError(
+            f"`front` and `times` must be 1-D arrays of equal length, got shapes "
+            f"{front.shape} and {times.shape}"
+        )
+    if times.size > 1 and np.any(np.diff(times) <= 0):
+        raise ValueError("`times` must increase strictly")
+    return front, times
+
+
+def front_speed(front, times) -> np.ndarray:
+    """Instantaneous front speed ``d front / dt`` [m/s] by central differences.
+
+    One-sided differences at the ends and next to missing (NaN) fronts; NaN where the
+    front or both neighbours are missing.
+    """
+    front, times = _series(front, times)
+    n = front.size
+    speed = np.full(n, np.nan)
+    for k in range(n):
+        if not np.isfinite(front[k]):
+            continue
+        lo = k - 1 if k > 0 and np.isfinite(front[k - 1]) else k
+        hi = k + 1 if k < n - 1 and np.isfinite(front[k + 1]) else k
+        if hi > lo:
+            speed[k] = (front[hi] - front[lo]) / (times[hi] - times[lo])
+    return speed
+
+
+def mean_front_speed(front, times, t_start=None, t_end=None) -> tuple[float, float]:
+    """Least-squares mean front speed and its standard error [m/s].
+
+    The paper quotes front speeds (1.5–10 m/s) as slopes of the front against time;
+    this fits a straight line to the finite fronts with ``t_start <= t <= t_end``.
+
+    Returns
+    -------
+    (speed, speed_error) : tuple of float
+        NaN when fewer than 3 finite points lie in the window.
+    """
+    front, times = _series(front, times)
+    ok = np.isfinite(front)
+    if t_start is not None:
+        ok &= times >= t_start
+    if t_end is not None:
+        ok &= times <= t_end
+    if ok.sum() < 3:
+        return float("nan"), float("nan")
+    t, f = times[ok], front[ok]
+    design = np.column_stack([t, np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(design, f, rcond=None)
+    resid = f - design @ coef
+    sigma2 = float(resid @ resid) / (t.size - 2)
+    cov = sigma2 * np.linalg.inv(design.T @ design)
+    return float(coef[0]), float(math.sqrt(cov[0, 0]))
+
+
+def compaction_time(front, times, outlet_x: float, tolerance: float = 0.0) -> float:
+    """Compaction time ``t_c``: first time the front reaches the outlet [s].
+
+    Parameters
+    ----------
+    front : array_like
+        Front depth per frame [m] (NaN where there is no zone).
+    times : array_like
+        Frame times [s], strictly increasing.
+    outlet_x : float
+        x position counted as the outlet [m]. With DIC data this is normally the
+        last measurable point column, since subsets cannot reach the wall.
+    tolerance : float
+        The front counts as arrived when ``front >= outlet_x - tolerance`` [m].
+
+    Returns
+    -------
+    float
+        Time of the first frame satisfying the criterion (no interpolation between
+        frames, so it is resolved to one frame interval); NaN if never reached.
+    """
+    front, times = _series(front, times)
+    outlet_x = check_positive("outlet_x", outlet_x)
+    tolerance = check_positive("tolerance", tolerance, allow_zero=True)
+    reached = np.flatnonzero(np.nan_to_num(front, nan=-np.inf) >= outlet_x - tolerance)
+    return float(times[reached[0]]) if reached.size else float("nan")
+
+
+def _spacing(coord: np.ndarray, name: str) -> float:
+    if coord.size < 2:
+        raise ValueError(f"coordinate `{name}` needs at least 2 points")
+    steps = np.diff(coord)
+    if np.any(steps <= 0) or np.ptp(steps) > 1e-6 * abs(steps.mean()):
+        raise ValueError(f"coordinate `{name}` must be uniformly increasing")
+    return float(steps.mean())
+
+
+def compaction_from_dataset(
+    dic_ds: xr.Dataset,
+    threshold: float = DISPLACEMENT_THRESHOLD,
+    closing_radius: float = CLOSING_RADIUS,
+    outlet_x: float | None = None,
+) -> xr.Dataset:
+    """Compacted zone, front, area, speed and ``t_c`` for every frame of a DIC file.
+
+    Parameters
+    ----------
+    dic_ds : xarray.Dataset
+        DIC results with ``u_total``, ``v_total`` [m] on dims ``(time, y, x)`` in
+        metres.
+    threshold : float
+        Displacement threshold [m].
+    closing_radius : float
+        Closing radius [m], converted to points with the x spacing of the DIC grid.
+    outlet_x : float, optional
+        Position counted as the outlet [m]; default the last DIC column.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``compacted_zone`` (time, y, x) int8, ``front_depth`` (time) m,
+        ``zone_area`` (time) m2, ``front_speed`` (time) m s-1 and the attribute
+        ``compaction_time`` [s] (NaN if the outlet was not reached).
+    """
+    for name in ("u_total", "v_total"):
+        if name not in dic_ds:
+            raise KeyError(
+                f"the DIC dataset has no `{name}` (total displacement, m); found "
+                f"{sorted(dic_ds.data_vars)}"
+            )
+    x = np.asarray(dic_ds["x"], dtype=float)
+    y = np.asarray(dic_ds["y"], dtype=float)
+    dx, dy = _spacing(x, "x"), _spacing(y, "y")
+    radius_px = check_positive("closing_radius", closing_radius, allow_zero=True) / dx
+    u = dic_ds["u_total"].transpose("time", "y", "x").values
+    v = dic_ds["v_total"].transpose("time", "y", "x").values
+    times = np.asarray(dic_ds["time"], dtype=float)
+    zones = np.zeros(u.shape, dtype=np.int8)
+    fronts = np.full(times.size, np.nan)
+    areas = np.zeros(times.size)
+    for k in range(times.size):
+        zone = compacted_zone(np.hypot(u[k], v[k]), threshold, radius_px)
+        zones[k] = zone
+        fronts[k] = front_depth(zone, x)
+        areas[k] = zone_area(zone, (dx, dy))
+    outlet = float(x[-1]) if outlet_x is None else outlet_x
+    t_c = compaction_time(fronts, times, outlet, tolerance=0.5 * dx)
+    speed = front_speed(fronts, times) if times.size > 1 else np.full(times.size, np.nan)
+    ds = xr.Dataset(
+        {
+            "compacted_zone": (("time", "y", "x"), zones, {
+                "units": "1", "long_name": "compacted zone (1 = inside)"}),
+            "front_depth": ("time", fronts, {
+                "units": "m", "long_name": "depth of the compaction front"}),
+            "zone_area": ("time", areas, {
+                "units": "m2", "long_name": "area of the compacted zone"}),
+            "front_speed": ("time", speed, {
+                "units": "m s-1", "long_name": "speed of the compaction front"}),
+        },
+        coords={"time": ("time", times, {"units": "s"}),
+                "y": ("y", y, {"units": "m"}), "x": ("x", x, {"units": "m"})},
+        attrs={"compaction_time": t_c, "displacement_threshold": threshold,
+               "closing_radius": closing_radius, "outlet_x": outlet},
+    )
+    return ds
