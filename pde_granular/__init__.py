@@ -11,12 +11,14 @@ from .material import (
     permeability,
     porosity_from_channel_area,
 )
+from .pdes import PorePressurePDE
 from .references.analytic import analytic_pressure_1d
 
 __version__ = "0.1.0"
 
 __all__ = [
     "HeleShawCell",
+    "PorePressurePDE",
     "analytic_pressure_1d",
     "characteristic_length",
     "characteristic_time",

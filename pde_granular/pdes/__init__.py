@@ -1,0 +1,5 @@
+"""py-pde PDE classes of the pore pressure."""
+
+from .pore_pressure import PorePressurePDE
+
+__all__ = ["PorePressurePDE"]

@@ -1,0 +1,409 @@
+"""The pore-pressure equation of the packing as a py-pde PDE (eq:airevolution).
+
+    ∂P/∂t = D ∇²P − v_g·∇P − (P/φ) ∇·v_g
+
+with P the overpressure above ``P0``, held at ``p_in`` on the inlet face and inside
+the air channel, ``0`` on the outlet face, and sealed on the long sides. Which terms
+are compiled follows from what the scene provides: without a velocity field the rate
+is a pure diffusion stencil and contains no advection or compaction work.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numba as nb
+import numpy as np
+from pde import ScalarField
+from pde.pdes.base import PDEBase
+
+from .._validation import (
+    check_bool_array,
+    check_finite_nonnegative_array,
+    check_open_unit_interval,
+    check_positive,
+)
+from ..geometry import HeleShawCell
+from ..material import ATMOSPHERIC_PRESSURE, diffusivity as carman_kozeny_diffusivity
+from . import _kernels
+
+__all__ = ["PorePressurePDE"]
+
+
+class PorePressurePDE(PDEBase):
+    r"""Diffusion–advection–compaction equation of the pore overpressure.
+
+    Parameters
+    ----------
+    cell : HeleShawCell
+        Geometry and grid.
+    p_in : float
+        Injection overpressure [Pa], held on the inlet face x = 0 and in the channel.
+    diffusivity : float, array_like or None
+        Pore-pressure diffusivity D [m²/s]: a number (uniform), an ``(nx, ny)`` field
+        (flux form ``∇·(D∇P)`` with harmonic face means) or ``None`` to derive it from
+        ``porosity`` with the Carman–Kozeny law (eq:diffconst).
+    porosity : float, optional
+        Porosity φ of the packing; needed for the compaction term and for
+        ``diffusivity=None``. Defaults to 0.56, the paper's initial packing.
+    velocity : array_like, optional
+        Granular velocity ``v_g`` [m/s], shape ``(2, nx, ny)``. Without it the
+        advection and compaction terms are not compiled at all.
+    advection, compaction : bool
+        Include ``−v·∇P`` and ``−(P/φ)∇·v`` when a velocity is given.
+    nonlinear : bool
+        Use the ideal-gas form eq:presseq, ``∂P/∂t = (D/P0) ∇·((P + P0) ∇P) …``,
+        instead of replacing the absolute pressure by ``P0``.
+    p0 : float
+        Atmospheric (reference absolute) pressure P0 [Pa].
+    channel_mask : array_like of bool, optional
+        Initial channel mask in the grid layout ``[x, y]``.
+    p_out : float
+        Outlet overpressure [Pa] (0: the outlet is open to the atmosphere).
+
+    Notes
+    -----
+    The mask, diffusivity, porosity and velocity live in buffers owned by the PDE. The
+    compiled rate reads them at every call, so :meth:`set_channel_mask`,
+    :meth:`set_diffusivity`, :meth:`set_porosity` and :meth:`set_velocity` take effect
+    immediately in a running simulation and never trigger a recompilation.
+
+    Examples
+    --------
+    >>> from pde_granular import HeleShawCell, PorePressurePDE
+    >>> cell = HeleShawCell(length=0.1, width=0.02, spacing=5e-3)
+    >>> eq = PorePressurePDE(cell, p_in=1e5, diffusivity=0.32)
+    >>> eq.terms
+    ('diffusion',)
+    """
+
+    check_implementation = False
+
+    def __init__(
+        self,
+        cell: HeleShawCell,
+        p_in: float,
+        diffusivity: float | np.ndarray | None = None,
+        *,
+        porosity: float | None = None,
+        velocity: np.ndarray | None = None,
+        advection: bool = True,
+        compaction: bool = True,
+        nonlinear: bool = False,
+        p0: float = ATMOSPHERIC_PRESSURE,
+        channel_mask: np.ndarray | None = None,
+        p_out: float = 0.0,
+    ):
+        super().__init__()
+        if not isinstance(cell, HeleShawCell):
+            raise TypeError(f"`cell` must be a HeleShawCell, got {type(cell).__name__}")
+        self.cell = cell
+        self.p_in = check_positive("p_in", p_in)
+        self.p_out = check_positive("p_out", p_out, allow_zero=True)
+        if self.p_out >= self.p_in:
+            raise ValueError(f"`p_out` ({self.p_out} Pa) must be below `p_in` ({self.p_in} Pa)")
+        self.p0 = check_positive("p0", p0)
+        self.nonlinear = bool(nonlinear)
+        shape = cell.shape
+
+        # live buffers: never reassigned, only written in place
+        self._mask = np.zeros(shape, dtype=np.bool_)
+        self._porosity = np.array([0.56 if porosity is None else float(
+            check_open_unit_interval("porosity", porosity))])
+        self._diffusivity = np.zeros(1)
+        self._diffusivity_field: np.ndarray | None = None
+        if diffusivity is None:
+            self._diffusivity[0] = carman_kozeny_diffusivity(self._porosity[0])
+        elif np.ndim(diffusivity) == 0:
+            self._diffusivity[0] = check_positive("diffusivity", diffusivity)
+        else:
+            field = check_finite_nonnegative_array(
+                "diffusivity", diffusivity, shape, positive=True
+            )
+            self._diffusivity_field = np.ascontiguousarray(field, dtype=float)
+            self._diffusivity[0] = float(field.max())
+        # the flux-form kernel reads a field; a uniform D in the nonlinear form is
+        # kept as a constant field that set_diffusivity refills
+        self._flux_field: np.ndarray | None = self._diffusivity_field
+        if self._flux_field is None and self.nonlinear:
+            self._flux_field = np.full(shape, self._diffusivity[0])
+
+        self._velocity: np.ndarray | None = None
+        self._divergence: np.ndarray | None = None
+        if velocity is not None:
+            self._velocity = np.zeros((2,) + shape)
+            self._divergence = np.zeros(shape)
+            self.set_velocity(velocity)
+        has_velocity = self._velocity is not None
+        self._advection = has_velocity and bool(advection)
+        self._compaction = has_velocity and bool(compaction)
+
+        if channel_mask is not None:
+            self.set_channel_mask(channel_mask)
+        self.mask_updates = 0
+        self.compilations = 0
+
+    # description ----------------------------------------------------------------------
+    @property
+    def terms(self) -> tuple[str, ...]:
+        """The terms of eq:airevolution compiled into the rate, in order."""
+        terms = ["nonlinear diffusion" if self.nonlinear else "diffusion"]
+        if self._advection:
+            terms.append("advection")
+        if self._compaction:
+            terms.append("compaction")
+        return tuple(terms)
+
+    @property
+    def expression(self) -> str:
+        diff = "(D/P0)∇·((P+P0)∇P)" if self.nonlinear else (
+            "∇·(D∇P)" if self._diffusivity_field is not None else "D∇²P")
+        parts = [diff]
+        if self._advection:
+            parts.append("v·∇P")
+        if self._compaction:
+            parts.append("(P/φ)∇·v")
+        return " - ".join(parts)
+
+    @property
+    def channel_mask(self) -> np.ndarray:
+        """Current channel mask ``[x, y]`` (read-only view of the live buffer)."""
+        view = self._mask.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def diffusivity_value(self) -> float:
+        """Current uniform diffusivity [m²/s] (the maximum of a field)."""
+        return float(self._diffusivity[0])
+
+    @property
+    def diffusivity_field(self) -> np.ndarray | None:
+        """Spatially varying diffusivity [m²/s], or None when it is uniform."""
+        return None if self._diffusivity_field is None else self._diffusivity_field.copy()
+
+    @property
+    def porosity(self) -> float:
+        """Current porosity φ used by the compaction term."""
+        return float(self._porosity[0])
+
+    @property
+    def velocity(self) -> np.ndarray | None:
+        """Current granular velocity [m/s], shape ``(2, nx, ny)``, or None."""
+        return None if self._velocity is None else self._velocity.copy()
+
+    @property
+    def bc(self) -> dict:
+        """py-pde boundary conditions equivalent to the compiled stencil."""
+        return self.cell.boundary_conditions(self.p_in, self.p_out)
+
+    # live updates ---------------------------------------------------------------------
+    def set_channel_mask(self, mask, state: ScalarField | None = None) -> None:
+        """Replace the channel mask in place; optionally hold ``state`` at ``p_in`` there.
+
+        Parameters
+        ----------
+        mask : array_like of bool, shape ``(nx, ny)``
+            True where the channel (bead-free, at injection pressure) is.
+        state : ScalarField, optional
+            The live simulation state; its values inside the new mask are set to p_in.
+        """
+        mask = check_bool_array("mask", mask, self.cell.shape)
+        np.copyto(self._mask, mask)
+        self.mask_updates = getattr(self, "mask_updates", 0) + 1
+        if state is not None:
+            state.data[mask] = self.p_in
+
+    def set_diffusivity(self, diffusivity) -> None:
+        """Replace the diffusivity [m²/s] (a number, or a field if built with one)."""
+        if self._diffusivity_field is None:
+            if np.ndim(diffusivity) != 0:
+                raise ValueError(
+                    "this PDE was built with a uniform diffusivity; pass a number, or "
+                    "build the PDE with a diffusivity field to vary it in space"
+                )
+            self._diffusivity[0] = check_positive("diffusivity", diffusivity)
+            if self._flux_field is not None:
+                self._flux_field.fill(self._diffusivity[0])
+        else:
+            field = check_finite_nonnegative_array(
+                "diffusivity", np.broadcast_to(diffusivity, self.cell.shape),
+                self.cell.shape, positive=True,
+            )
+            np.copyto(self._diffusivity_field, field)
+            self._diffusivity[0] = float(field.max())
+
+    def set_porosity(self, porosity: float, *, update_diffusivity: bool = True) -> None:
+        """Set the porosity (eq:porosity) and, by default, D from Carman–Kozeny."""
+        phi = float(check_open_unit_interval("porosity", porosity))
+        self._porosity[0] = phi
+        if update_diffusivity:
+            self.set_diffusivity(carman_kozeny_diffusivity(phi))
+
+    def set_velocity(self, velocity) -> None:
+        """Replace the granular velocity [m/s], shape ``(2, nx, ny)``."""
+        if self._velocity is None:
+            raise ValueError(
+                "this PDE was built without a velocity field, so its rate has no "
+                "advection or compaction terms; pass `velocity=` to the constructor"
+            )
+        v = np.asarray(getattr(velocity, "data", velocity), dtype=float)
+        if v.shape != self._velocity.shape:
+            raise ValueError(
+                f"`velocity` must have shape {self._velocity.shape} (components, nx, ny) "
+                f"in m/s, got {v.shape}"
+            )
+        if not np.all(np.isfinite(v)):
+            raise ValueError("`velocity` contains NaN or infinite values")
+        np.copyto(self._velocity, v)
+        dx, dy = self.cell.spacings
+        div = np.gradient(v[0], dx, axis=0) + np.gradient(v[1], dy, axis=1)
+        np.copyto(self._divergence, div)
+
+    # numerics -------------------------------------------------------------------------
+    def stiffness(self) -> float:
+        """Gershgorin bound of the spectral radius of the rate's Jacobian [1/s]."""
+        dx, dy = self.cell.spacings
+        d = self.diffusivity_value
+        if self.nonlinear:
+            d *= 1.0 + max(self.p_in, self.p_out) / self.p0
+        rho = 4.0 * d * (1.0 / dx**2 + 1.0 / dy**2)
+        if self._advection:
+            rho += 2.0 * (np.abs(self._velocity[0]).max() / dx + np.abs(self._velocity[1]).max() / dy)
+        if self._compaction:
+            rho += np.abs(self._divergence).max() / self.porosity
+        return float(rho)
+
+    def make_rate_kernel(self) -> Callable[[np.ndarray, np.ndarray], None]:
+        """Compiled ``rate(P, out)`` writing dP/dt [Pa/s] of the 2-D array P into out.
+
+        The kernel reads the live mask, diffusivity, porosity and velocity buffers at
+        every call. Only the terms listed in :attr:`terms` are compiled.
+        """
+        self.compilations += 1
+        shape, spacings = self.cell.shape, self.cell.spacings
+        if self._flux_field is None:
+            diffusion = _kernels.make_uniform_diffusion_kernel(
+                shape, spacings, self.p_in, self.p_out, self._mask, self._diffusivity
+            )
+        else:
+            diffusion = _kernels.make_flux_diffusion_kernel(
+                shape, spacings, self.p_in, self.p_out, self._mask, self._flux_field,
+                nonlinear=self.nonlinear, p0=self.p0,
+            )
+        if not (self._advection or self._compaction):
+            return diffusion
+
+        transport = _kernels.make_advection_compaction_kernel(
+            shape, spacings, self.p_in, self.p_out, self._mask, self._velocity,
+            self._divergence, self._porosity,
+            advection=self._advection, compaction=self._compaction,
+        )
+
+        @nb.njit
+        def rate(P: np.ndarray, out: np.ndarray) -> None:
+            diffusion(P, out)
+            transport(P, out)
+
+        return rate
+
+    def make_mask_enforcer(self) -> Callable[[np.ndarray], None]:
+        """Compiled ``enforce(P)`` that sets P = p_in inside the live mask."""
+        return _kernels.make_mask_enforcer(self._mask, self.p_in)
+
+    def enforce_mask(self, data: np.ndarray) -> None:
+        """Set ``data = p_in`` inside the current mask (numpy, in place)."""
+        data[self._mask] = self.p_in
+
+    # py-pde interface -----------------------------------------------------------------
+    def make_evolution_rate(self, state: ScalarField, backend: Any):
+        """Compiled evolution rate for py-pde's numba backend (the only compiled one)."""
+        name = getattr(backend, "name", str(backend))
+        if name != "numba":
+            raise NotImplementedError(
+                f"PorePressurePDE has a compiled rate for the numba backend only, not "
+                f"for `{name}`; use backend='numba' (or 'numpy' for the reference rate)"
+            )
+        self._check_state(state)
+        kernel = self.make_rate_kernel()
+
+        def pde_rhs(state_data: np.ndarray, t: float = 0) -> np.ndarray:
+            out = np.empty_like(state_data)
+            kernel(state_data, out)
+            return out
+
+        return pde_rhs
+
+    def evolution_rate(self, state: ScalarField, t: float = 0) -> ScalarField:
+        """Rate dP/dt [Pa/s] in plain numpy (same stencil as the compiled kernel)."""
+        self._check_state(state)
+        rate = _numpy_rate(self, state.data)
+        return ScalarField(state.grid, rate, label="dP/dt")
+
+    def _check_state(self, state) -> None:
+        if not isinstance(state, ScalarField):
+            raise TypeError(f"the state must be a py-pde ScalarField, got {type(state).__name__}")
+        if tuple(state.grid.shape) != self.cell.shape:
+            raise ValueError(
+                f"the state has grid shape {tuple(state.grid.shape)} but the cell's grid "
+                f"is {self.cell.shape}; create it with `cell.grid`"
+            )
+
+    def initial_state(self, value: float = 0.0) -> ScalarField:
+        """Uniform initial pressure [Pa] with the channel held at p_in."""
+        state = ScalarField(self.cell.grid, float(value), label="pressure")
+        self.enforce_mask(state.data)
+        return state
+
+
+def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
+    """Reference rate in numpy with ghost cells, used for the numpy backend and tests."""
+    m = eq._mask
+    dx, dy = eq.cell.spacings
+    Pm = np.where(m, eq.p_in, P)
+    g = np.empty((P.shape[0] + 2, P.shape[1] + 2))
+    g[1:-1, 1:-1] = Pm
+    g[0, 1:-1] = 2 * eq.p_in - P[0]
+    g[-1, 1:-1] = 2 * eq.p_out - P[-1]
+    g[1:-1, 0] = P[:, 0]
+    g[1:-1, -1] = P[:, -1]
+    # the ghost of a boundary cell mirrors that cell's own value, not the p_in it would
+    # get as a masked neighbour
+    c = P
+    if eq._flux_field is None:
+        d = eq.diffusivity_value
+        lap = (g[:-2, 1:-1] - 2 * c + g[2:, 1:-1]) / dx**2 + (g[1:-1, :-2] - 2 * c + g[1:-1, 2:]) / dy**2
+        rate = d * lap
+    else:
+        D = eq._flux_field
+        Dg = np.pad(D, 1, mode="edge")
+
+        def k(d1, d2, p1, p2):
+            kk = 2 * d1 * d2 / (d1 + d2)
+            if eq.nonlinear:
+                kk = kk * (1 + 0.5 * (p1 + p2) / eq.p0)
+            return kk
+
+        gl, gr = g[:-2, 1:-1].copy(), g[2:, 1:-1].copy()
+        gd, gu = g[1:-1, :-2], g[1:-1, 2:]
+        # Dirichlet faces: half-cell distance, face value on both sides of the mean
+        fl = k(Dg[:-2, 1:-1], D, gl, c) * (gl - c)
+        fl[0] = k(D[0], D[0], eq.p_in, eq.p_in) * 2 * (eq.p_in - c[0])
+        fr = k(Dg[2:, 1:-1], D, gr, c) * (gr - c)
+        fr[-1] = k(D[-1], D[-1], eq.p_out, eq.p_out) * 2 * (eq.p_out - c[-1])
+        fd = k(Dg[1:-1, :-2], D, gd, c) * (gd - c)
+        fu = k(Dg[1:-1, 2:], D, gu, c) * (gu - c)
+        rate = (fl + fr) / dx**2 + (fd + fu) / dy**2
+    if eq._advection or eq._compaction:
+        v = eq._velocity
+        if eq._advection:
+            back_x = (c - g[:-2, 1:-1]) / dx
+            fwd_x = (g[2:, 1:-1] - c) / dx
+            back_y = (c - g[1:-1, :-2]) / dy
+            fwd_y = (g[1:-1, 2:] - c) / dy
+            rate = rate - np.where(v[0] > 0, v[0] * back_x, v[0] * fwd_x)
+            rate = rate - np.where(v[1] > 0, v[1] * back_y, v[1] * fwd_y)
+        if eq._compaction:
+            rate = rate - c / eq.porosity * eq._divergence
+    rate[m] = 0.0
+    return rate

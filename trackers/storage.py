@@ -1,0 +1,164 @@
+"""Store the pressure field of a run frame by frame in a NetCDF file."""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import PackageNotFoundError, version
+
+import numpy as np
+from pde.trackers.base import InfoDict, TrackerBase
+
+from pde_granular._validation import check_positive
+from pde_granular.io.netcdf import FrameWriter, VariableSpec
+
+from ._base import frame_index
+
+__all__ = ["PressureStorageTracker", "pressure_file_schema", "software_versions"]
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of the packages that shape the numbers, for the file's attributes."""
+    out = {}
+    for pkg in ("pde-granular", "py-pde", "numba", "numpy", "scipy", "scikit-image", "xarray"):
+        try:
+            out[f"version_{pkg.replace('-', '_')}"] = version(pkg)
+        except PackageNotFoundError:
+            out[f"version_{pkg.replace('-', '_')}"] = "not installed"
+    return out
+
+
+def pressure_file_schema(include: tuple[str, ...]) -> dict[str, VariableSpec]:
+    """Variables of a pressure file; ``include`` selects among them."""
+    all_specs = {
+        "pressure": VariableSpec(("time", "x", "y"), "Pa", "pore overpressure above P0"),
+        "channel_mask": VariableSpec(
+            ("time", "x", "y"), "1", "air channel held at injection pressure", "i1",
+            {"flag_values": [0, 1], "flag_meanings": "packing channel"},
+        ),
+        "porosity": VariableSpec(("time",), "1", "porosity of the packing"),
+        "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity"),
+        "laplace_pressure": VariableSpec(
+            ("time", "x", "y"), "Pa", "steady (Laplace) pressure for the same channel"
+        ),
+    }
+    unknown = set(include) - set(all_specs)
+    if unknown:
+        raise ValueError(f"unknown pressure variables {sorted(unknown)}; choose from {sorted(all_specs)}")
+    return {name: all_specs[name] for name in include}
+
+
+class PressureStorageTracker(TrackerBase):
+    """Append the pressure (and mask, porosity, diffusivity) of each frame to NetCDF.
+
+    The file has dims ``time, x, y`` with coordinates in metres and seconds, ``units``
+    and ``long_name`` on every variable, and the run parameters as global attributes.
+    Each frame is flushed to disk as soon as it is written. The state at frame time
+    ``t_k`` is stored after the channel of frame k was injected, so ``pressure`` and
+    ``channel_mask`` of one record are consistent (P = p_in inside the mask).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file.
+    pde : PorePressurePDE
+        The equation being solved (for mask, porosity, diffusivity and parameters).
+    frame_interval : float
+        Time between stored frames [s].
+    include : tuple of str
+        Variables to store, among ``pressure``, ``channel_mask``, ``porosity``,
+        ``diffusivity`` and ``laplace_pressure``.
+    laplace : callable, optional
+        ``laplace(channel_mask) -> array`` giving the steady field of each frame;
+        required when ``laplace_pressure`` is included.
+    attrs : dict, optional
+        Extra global attributes (scene description, ...).
+    """
+
+    name = "pressure_storage"
+
+    def __init__(
+        self,
+        path: str | os.PathLike = "pressure.nc",
+        pde=None,
+        frame_interval: float = 1e-3,
+        *,
+        include: tuple[str, ...] = ("pressure", "channel_mask", "porosity", "diffusivity"),
+        laplace=None,
+        attrs: dict | None = None,
+        pressure_dtype: str = "f8",
+    ):
+        self.frame_interval = check_positive("frame_interval", frame_interval)
+        super().__init__(interrupts=self.frame_interval)
+        self.path = path
+        self.pde = pde
+        self.include = tuple(include)
+        self.laplace = laplace
+        self.attrs = dict(attrs or {})
+        self.pressure_dtype = pressure_dtype
+        self.writer: FrameWriter | None = None
+        if "laplace_pressure" in self.include and laplace is None:
+            raise ValueError("`laplace_pressure` is included but no `laplace` solver was given")
+
+    def initialize(self, field, info: InfoDict | None = None) -> float:
+        if self.pde is None:
+            raise ValueError("PressureStorageTracker needs the PorePressurePDE: pass `pde=`")
+        cell = self.pde.cell
+        specs = pressure_file_schema(self.include)
+        for name in ("pressure", "laplace_pressure"):
+            if name in specs:
+                s = specs[name]
+                specs[name] = VariableSpec(s.dims, s.units, s.long_name, self.pressure_dtype)
+        attrs = {
+            "title": "pore pressure of a granular packing under air injection",
+            "Conventions": "CF-1.8",
+            "p_in": self.pde.p_in,
+            "p_in_units": "Pa",
+            "p_out": self.pde.p_out,
+            "p0": self.pde.p0,
+            "length": cell.length,
+            "width": cell.width,
+            "spacing_x": cell.spacings[0],
+            "spacing_y": cell.spacings[1],
+            "gap": cell.gap,
+            "frame_interval": self.frame_interval,
+            "terms": ", ".join(self.pde.terms),
+            "boundary_convention": "Dirichlet values on the x faces at x=0 and x=length; zero flux on y faces",
+            **software_versions(),
+            **self.attrs,
+        }
+        self.writer = FrameWriter(
+            self.path,
+            {
+                "x": (cell.x, "m", "distance from the inlet along the flow"),
+                "y": (cell.y, "m", "distance across the cell"),
+            },
+            specs,
+            attrs,
+        )
+        return super().initialize(field, info)
+
+    def handle(self, field, t: float) -> None:
+        frame_index(t, self.frame_interval)
+        assert self.writer is not None
+        data = {}
+        if "pressure" in self.include:
+            data["pressure"] = field.data
+        if "channel_mask" in self.include:
+            data["channel_mask"] = self.pde.channel_mask.astype(np.int8)
+        if "porosity" in self.include:
+            data["porosity"] = self.pde.porosity
+        if "diffusivity" in self.include:
+            data["diffusivity"] = self.pde.diffusivity_value
+        if "laplace_pressure" in self.include:
+            data["laplace_pressure"] = np.asarray(self.laplace(self.pde.channel_mask))
+        self.writer.append(t, **data)
+
+    def finalize(self, info: InfoDict | None = None) -> None:
+        if self.writer is not None:
+            solver = (info or {}).get("solver", {})
+            extra = {f"solver_{k}": v for k, v in solver.items()
+                     if isinstance(v, (int, float, str)) and k != "class"}
+            extra["solver_class"] = str(solver.get("class", ""))
+            self.writer.set_attrs(**extra)
+            self.writer.close()
+        super().finalize(info)
