@@ -20,29 +20,40 @@ Ringing and Rannacher start-up
 Crank–Nicolson is A-stable but not L-stable: a mode with ``λ Δt/2 > 1`` is multiplied
 by a negative factor ``(1 − λΔt/2)/(1 + λΔt/2)`` each step, so a discontinuity (the
 inlet switched on at t = 0, a new channel cell set to ``p_in``) makes the field
-oscillate from step to step. The explicit half ``I + Δt/2 A`` has non-negative entries
-only where ``1 − α(2 + 2Δx²/Δy²) ≥ 0``; at the cells touching a Dirichlet face
-the face's doubled coupling makes that ``1 − 2.5 α`` on square cells. Hence
+oscillate from step to step. With ``α_x = DΔt/Δx²`` and ``α_y = DΔt/Δy²`` the
+explicit half ``I + Δt/2 A`` has the diagonal ``1 − α_x − α_y`` in the interior and
+``1 − 1.5 α_x − α_y`` in the cells touching a Dirichlet face (the face's doubled
+coupling); it is a non-negative matrix, and the step monotone, only when both are
+≥ 0, i.e. ``α ≤ 0.4`` on square cells. Hence
 
-* ``α ≤ 0.4`` (square cells): the scheme is monotone, ``0 ≤ P ≤ p_in`` exactly;
-* ``α = 1/2`` (the paper): the highest x-mode is damped to zero in one step, but the
-  first cells at the inlet face and next to freshly set channel cells over- and
-  undershoot by a small fraction of ``p_in`` during the first steps after t = 0 (the
-  size is measured in ``tests/test_references.py``);
-* ``α ≫ 1``: the oscillations are large and die out slowly.
+* ``α ≤ 0.4`` (square cells): the scheme is monotone, ``0 ≤ P ≤ p_in`` holds for
+  any initial field in that range;
+* ``α = 1/2`` (the paper): for the paper's sequence (P = 0 at t = 0, inlet switched
+  on, channel cells set to ``p_in`` as the channel grows) the field stays in
+  ``[0, p_in]`` and rises monotonically in time at every step (checked in
+  ``tests/test_references.py``); the highest x-mode is annihilated in one step and
+  the higher 2-D modes are multiplied by at least −1/3 per step. For a rough initial
+  field, however, the negative diagonal at the face cells shows: a random 0/1 field
+  over- and undershoots by a few per cent of ``p_in`` in the first step;
+* ``α ≥ 1``: the paper's sequence itself rings. Measured on a 30 × 20 grid: at α = 1
+  single cells fall by 8 % of ``p_in`` from one step to the next; at α = 2, 5 and 50
+  the field overshoots ``p_in`` by 11 %, 40 % and 78 %, and the oscillation dies out
+  only slowly when α ≫ 1.
 
 ``rannacher_steps = m > 0`` replaces the first ``m`` Crank–Nicolson steps after t = 0
 and after every mask change by ``2m`` backward-Euler half steps
 ``(I − Δt/2 A) P^{n+½} = P^n + Δt/2 b``. They use the same factorised matrix, are
 monotone for every α (the matrix is an M-matrix), damp the high modes strongly and
-keep second-order accuracy overall (Rannacher 1984). ``0`` is the paper's plain
-scheme.
+keep second-order accuracy overall (Rannacher 1984). With one such step the same
+α = 2 … 50 runs stay in ``[0, p_in]`` and the step-to-step decrease shrinks below
+0.4 % of ``p_in``. ``0`` is the paper's plain scheme. A change of D alone (same mask)
+introduces no discontinuity and does not trigger the start-up steps.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 import numpy as np
 import scipy.sparse as sp
