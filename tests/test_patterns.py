@@ -1,0 +1,94 @@
+"""Channel tip, length, finger count and box-counting dimension on shapes of known truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from trackers.patterns import (
+    box_counting_dimension,
+    channel_length,
+    channel_tip,
+    finger_count,
+    inlet_connected_channel,
+)
+
+
+def sierpinski_carpet(level):
+    m = np.ones((1, 1), bool)
+    for _ in range(level):
+        z = np.zeros_like(m)
+        m = np.block([[m, m, m], [m, z, m], [m, m, m]])
+    return m
+
+
+def sierpinski_triangle(level):
+    # Pascal's triangle mod 2: (i & j) == 0
+    i = np.arange(2**level)
+    return (i[:, None] & i[None, :]) == 0
+
+
+@pytest.mark.parametrize(
+    "pattern, expected",
+    [
+        (np.ones((500, 500), bool), 2.0),
+        (np.pad(np.ones((1, 900), bool), ((40, 40), (10, 10))), 1.0),
+        (np.eye(600, dtype=bool), 1.0),
+        (sierpinski_triangle(10), math.log(3) / math.log(2)),
+        (sierpinski_carpet(6), math.log(8) / math.log(3)),
+    ],
+    ids=["square", "line", "diagonal", "sierpinski-triangle", "sierpinski-carpet"],
+)
+def test_box_counting_dimension(pattern, expected):
+    result = box_counting_dimension(pattern)
+    assert result.dimension == pytest.approx(expected, abs=0.03)
+    assert result.dimension_error < 0.05
+    assert result.box_sizes.min() >= 2 and result.box_sizes.max() <= max(pattern.shape) / 4
+    assert np.all(np.diff(result.counts) <= 0)
+
+
+def test_box_counting_bad_input():
+    with pytest.raises(ValueError, match="empty"):
+        box_counting_dimension(np.zeros((10, 10), bool))
+    with pytest.raises(TypeError, match="boolean"):
+        box_counting_dimension(np.ones((10, 10)))
+    with pytest.raises(ValueError, match="max_size"):
+        box_counting_dimension(np.ones((6, 6), bool))
+
+
+def comb(n_fingers, rows=90, cols=120, base=20, finger_len=(60, 80, 70, 75, 65)):
+    """Channel: a base strip at the inlet with n fingers of different lengths."""
+    m = np.zeros((rows, cols), bool)
+    m[:, :base] = True
+    for k in range(n_fingers):
+        r0 = 5 + k * (rows - 10) // n_fingers
+        m[r0: r0 + 4, base: base + finger_len[k % len(finger_len)]] = True
+    return m
+
+
+def test_channel_tip_length_and_finger_count():
+    m = comb(5)
+    m[40:44, 110:115] = True  # isolated pocket not connected to the inlet: ignored
+    x = (np.arange(m.shape[1]) + 0.5) * 0.7e-3
+    y = (np.arange(m.shape[0]) + 0.5) * 0.7e-3
+    tip = channel_tip(m, x, y)
+    # longest finger (80 px) is the second one
+    assert tip.col == 20 + 80 - 1
+    assert 5 + 1 * 80 // 5 <= tip.row < 5 + 80 // 5 + 4
+    assert tip.x == pytest.approx(x[tip.col]) and tip.y == pytest.approx(y[tip.row])
+    assert channel_length(m, 0.7e-3) == pytest.approx(100 * 0.7e-3)
+    assert not inlet_connected_channel(m)[41, 112]
+    # fingers end at cols 79, 99, 89, 94, 84: 30 px behind the tip (col 69) all five
+    # cross the line, 12 px behind (col 87) three of them
+    assert finger_count(m, behind=30) == 5
+    assert finger_count(m, behind=12) == 3
+    assert finger_count(m, behind=0) == 1
+    assert finger_count(m, behind=21e-3, pixel_size=0.7e-3) == 5  # 30 px in metres
+    assert finger_count(m, behind=200) == 0  # line behind the inlet
+
+
+def test_no_channel():
+    m = np.zeros((10, 10), bool)
+    m[3:5, 4:8] = True  # not connected to the inlet
+    assert channel_tip(m).col == -1 and np.isnan(channel_tip(m).x)
+    assert channel_length(m) == 0.0 and finger_count(m) == 0
