@@ -1,0 +1,410 @@
+"""Subset-based local digital image correlation: :func:`correlate`.
+
+Pipeline for one image pair (reference → deformed):
+
+1. B-spline coefficients of the deformed image and the spline gradient of the
+   reference, once per image (:mod:`.bspline`).
+2. Subset centres on a regular grid of spacing ``step`` px whose full subsets lie in
+   the image; a centre outside the region of interest is not correlated, and ROI
+   pixels outside the mask are left out of the subsets that touch the boundary.
+3. Starting guesses: either a previous result (warm start, all points solved in
+   parallel) or integer FFT displacements at a few seed points.
+4. IC-GN on every subset (:mod:`.icgn`), grown from the solved points by
+   reliability-guided propagation (:mod:`.propagation`); disconnected regions get
+   new seeds.
+
+Points that could not be correlated carry NaN and a ``flag`` saying why.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Sequence
+
+import numpy as np
+import xarray as xr
+
+from .bspline import SplineImage, interpolation_order
+from .icgn import (
+    FLAG_MEANINGS,
+    NOT_REACHED,
+    OK,
+    OUTSIDE_ROI,
+    solve_points,
+)
+from .propagation import INVALID, PENDING, SOLVED, propagate
+from .seeds import choose_seed_points, integer_displacement
+
+__all__ = ["correlate", "subset_template", "prepare_image"]
+
+
+def subset_template(radius: int, shape: str = "circle") -> tuple[np.ndarray, np.ndarray]:
+    """Pixel offsets ``(dx, dy)`` of a subset of the given radius [px].
+
+    ``"circle"`` keeps the offsets with ``dx² + dy² ≤ radius²`` (Ncorr's subsets),
+    ``"square"`` the full ``(2 radius + 1)²`` block.
+    """
+    r = int(radius)
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    if shape == "circle":
+        keep = dx**2 + dy**2 <= r * r
+    elif shape == "square":
+        keep = np.ones_like(dx, dtype=bool)
+    else:
+        raise ValueError(f"`shape` must be 'circle' or 'square', got {shape!r}")
+    return (
+        np.ascontiguousarray(dx[keep], dtype=np.int64),
+        np.ascontiguousarray(dy[keep], dtype=np.int64),
+    )
+
+
+def prepare_image(image: Any, name: str, interpolation: str | int = "bicubic") -> SplineImage:
+    """Validate an image and wrap it as a :class:`SplineImage` (kept if already one)."""
+    if isinstance(image, SplineImage):
+        if image.order != interpolation_order(interpolation):
+            return SplineImage(image.image, interpolation)
+        return image
+    arr = np.asarray(image)
+    if arr.ndim != 2:
+        raise ValueError(f"`{name}` must be a 2-D image [row, col], got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
+        raise TypeError(f"`{name}` must be a numeric image, got dtype {arr.dtype}")
+    if np.iscomplexobj(arr):
+        raise TypeError(f"`{name}` must be real-valued, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise ValueError(
+            f"`{name}` contains {bad} NaN or infinite pixels; replace them by finite "
+            "values and exclude them with the `roi` mask"
+        )
+    return SplineImage(arr, interpolation)
+
+
+def _check_pair(reference: Any, deformed: Any) -> None:
+    """Frames of one sequence must agree in shape and (for raw arrays) dtype."""
+    ra = reference.image if isinstance(reference, SplineImage) else np.asarray(reference)
+    da = deformed.image if isinstance(deformed, SplineImage) else np.asarray(deformed)
+    if ra.shape != da.shape:
+        raise ValueError(
+            f"`reference` and `deformed` must have the same shape, got {ra.shape} "
+            f"and {da.shape}"
+        )
+    if not isinstance(reference, SplineImage) and not isinstance(deformed, SplineImage):
+        if ra.dtype != da.dtype:
+            raise TypeError(
+                f"`reference` and `deformed` must have the same dtype (frames of one "
+                f"camera), got {ra.dtype} and {da.dtype}; convert both explicitly"
+            )
+
+
+def _guess_from_dataset(
+    guess: Any, xs: np.ndarray, ys: np.ndarray
+) -> np.ndarray:
+    """Initial warp parameters (ny, nx, 6) from a previous result on the same grid."""
+    if isinstance(guess, xr.Dataset):
+        gx = np.asarray(guess["x"].values)
+        gy = np.asarray(guess["y"].values)
+        if gx.shape != xs.shape or gy.shape != ys.shape or not (
+            np.allclose(gx, xs) and np.allclose(gy, ys)
+        ):
+            raise ValueError(
+                "`initial_guess` must be a result on the same subset grid (same `x`, `y` "
+                f"coordinates in px); got x of size {gx.size}, y of size {gy.size}, "
+                f"expected {xs.size} and {ys.size}"
+            )
+        out = np.zeros((ys.size, xs.size, 6))
+        out[..., 0] = guess["u"].values
+        out[..., 3] = guess["v"].values
+        for j, name in ((1, "du_dx"), (2, "du_dy"), (4, "dv_dx"), (5, "dv_dy")):
+            if name in guess:
+                out[..., j] = guess[name].values
+        return out
+    u, v = guess
+    out = np.zeros((ys.size, xs.size, 6))
+    out[..., 0] = np.broadcast_to(np.asarray(u, dtype=float), (ys.size, xs.size))
+    out[..., 3] = np.broadcast_to(np.asarray(v, dtype=float), (ys.size, xs.size))
+    return out
+
+
+def correlate(
+    reference: Any,
+    deformed: Any,
+    subset_radius: int = 20,
+    step: int = 3,
+    *,
+    roi: np.ndarray | None = None,
+    shape: str = "circle",
+    shape_order: int = 1,
+    interpolation: str = "bicubic",
+    seeds: Sequence[tuple[float, float]] | None = None,
+    initial_guess: Any = None,
+    search_radius: int = 40,
+    n_seeds: int = 4,
+    max_seeds: int = 32,
+    max_iterations: int = 30,
+    tolerance: float = 1e-4,
+    min_correlation: float = 0.8,
+    min_subset_fraction: float = 0.5,
+    min_texture: float = 0.02,
+    batch_size: int = 128,
+    parallel: bool = True,
+) -> xr.Dataset:
+    """Local subset DIC between two images, returning displacements on a grid.
+
+    Parameters
+    ----------
+    reference, deformed : ndarray (rows, cols) or SplineImage
+        Grey-value images ``[row, col] = [y, x]``, same shape and dtype, finite.
+    subset_radius : int
+        Subset radius [px] (paper: 20).
+    step : int
+        Spacing of the subset centres [px] (paper: 3).
+    roi : ndarray of bool (rows, cols), optional
+        True where the image shows material; centres outside are NaN
+        (``flag = outside_roi``) and outside pixels are dropped from the subsets.
+    shape : {"circle", "square"}
+        Subset shape.
+    shape_order : {0, 1}
+        Shape function: 0 rigid translation, 1 affine (first order).
+    interpolation : {"bicubic", "quintic"}
+        B-spline order for the deformed image.
+    seeds : sequence of (x, y) [px], optional
+        Seed positions (snapped to the nearest grid point); default: ``n_seeds``
+        points spread over the ROI.
+    initial_guess : xarray.Dataset or (u, v), optional
+        Warm start: a previous :func:`correlate` result on the same grid (its ``u, v``
+        and gradients), or a uniform displacement ``(u, v)`` [px]. Points whose warm
+        start fails are re-solved by propagation from their neighbours.
+    search_radius : int
+        Largest displacement searched by the FFT at seed points [px].
+    n_seeds, max_seeds : int
+        Seeds placed at the start, and the most seeds placed in total (new seeds go
+        into regions the propagation could not reach).
+    max_iterations : int
+        Gauss–Newton iterations per subset.
+    tolerance : float
+        Convergence when ``|Δu|² + |Δv|² + R² Σ|Δ∇u|²`` < tolerance² [px].
+    min_correlation : float
+        Smallest accepted ZNCC; worse points are NaN (``flag = low_correlation``).
+    min_subset_fraction : float
+        Smallest fraction of the subset template that must lie inside the ROI.
+    min_texture : float
+        Smallest admissible standard deviation of a subset's grey values, relative to
+        that of the whole reference image (textureless subsets are NaN).
+    batch_size : int
+        Subsets solved in parallel per propagation step.
+    parallel : bool
+        Use all numba threads; False runs on one thread.
+
+    Returns
+    -------
+    xarray.Dataset
+        On coordinates ``y``, ``x`` (subset centres, px): ``u``, ``v`` [px],
+        ``du_dx, du_dy, dv_dx, dv_dy`` [1] (shape-function gradients),
+        ``correlation`` (ZNCC = 1 − ZNSSD/2), ``converged`` (int8), ``iterations``,
+        ``flag`` (int8, see its ``flag_meanings``). Non-correlated points are NaN.
+
+    Examples
+    --------
+    >>> from pde_granular.virtual import speckle_pattern, render_speckles
+    >>> pattern = speckle_pattern((80, 80), seed=1)
+    >>> ref = render_speckles(pattern, (80, 80))
+    >>> moved = render_speckles(pattern, (80, 80), displacement=(0.4, -0.2))
+    >>> res = correlate(ref, moved, subset_radius=15, step=10)
+    >>> round(float(res.u.mean()), 2), round(float(res.v.mean()), 2)
+    (0.4, -0.2)
+    """
+    import numba as nb
+
+    _check_pair(reference, deformed)
+    ref = prepare_image(reference, "reference", interpolation)
+    cur = prepare_image(deformed, "deformed", interpolation)
+    rows, cols = ref.shape
+    radius = int(subset_radius)
+    if radius != subset_radius or radius < 1:
+        raise ValueError(f"`subset_radius` must be a positive integer [px], got {subset_radius!r}")
+    if int(step) != step or step < 1:
+        raise ValueError(f"`step` must be a positive integer [px], got {step!r}")
+    step = int(step)
+    if 2 * radius + 1 > min(rows, cols):
+        raise ValueError(
+            f"`subset_radius` = {radius} px needs images of at least {2 * radius + 1} px "
+            f"on each side, got {rows} × {cols}"
+        )
+    if shape_order not in (0, 1):
+        raise ValueError(
+            f"`shape_order` must be 0 (translation) or 1 (affine), got {shape_order!r}"
+        )
+    if not 0 <= min_subset_fraction <= 1:
+        raise ValueError(f"`min_subset_fraction` must lie in [0, 1], got {min_subset_fraction}")
+    if roi is None:
+        roi_arr = np.ones((rows, cols), dtype=bool)
+    else:
+        roi_arr = np.asarray(roi)
+        if roi_arr.dtype != np.bool_:
+            raise TypeError(f"`roi` must be a boolean image (True = material), got dtype {roi_arr.dtype}")
+        if roi_arr.shape != (rows, cols):
+            raise ValueError(f"`roi` must have the image shape {(rows, cols)}, got {roi_arr.shape}")
+        roi_arr = np.ascontiguousarray(roi_arr)
+
+    off_x, off_y = subset_template(radius, shape)
+    min_points = max(int(np.ceil(min_subset_fraction * off_x.size)), 7)
+    xs = np.arange(radius, cols - radius, step, dtype=np.int64)
+    ys = np.arange(radius, rows - radius, step, dtype=np.int64)
+    nxg, nyg = xs.size, ys.size
+    npts = nxg * nyg
+    valid = roi_arr[np.ix_(ys, xs)]
+
+    global_std = float(np.std(ref.image[roi_arr])) if roi_arr.any() else 0.0
+    min_variance = max((min_texture * global_std) ** 2, 1e-300)
+    if global_std == 0.0:
+        warnings.warn(
+            "the reference image has no texture (constant grey value) inside the ROI; "
+            "every subset is flagged `low_texture`",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+    grad_x, grad_y = ref.gradient
+    order = cur.order
+    kernel_args = (
+        ref.image, grad_x, grad_y, roi_arr, cur.coef, order, xs, ys, off_x, off_y,
+        min_points, min_variance, int(shape_order), int(max_iterations), float(tolerance),
+        float(min_correlation),
+    )
+    params = np.zeros((npts, 6))
+    zncc = np.full(npts, np.nan)
+    status = np.full(npts, NOT_REACHED, dtype=np.int8)
+    status[~valid.ravel()] = OUTSIDE_ROI
+    iterations = np.zeros(npts, dtype=np.int32)
+    state = np.where(valid.ravel(), PENDING, INVALID).astype(np.int8)
+    attempts = np.zeros(npts, dtype=np.int32)
+    max_attempts = 3
+
+    threads_before = nb.get_num_threads()
+    if not parallel:
+        nb.set_num_threads(1)
+    n_threads = nb.get_num_threads()
+    try:
+        if global_std > 0.0:
+            if initial_guess is not None:
+                guess = _guess_from_dataset(initial_guess, xs, ys).reshape(npts, 6)
+                finite = np.all(np.isfinite(guess[:, [0, 3]]), axis=1) & (state == PENDING)
+                pts = np.flatnonzero(finite).astype(np.int64)
+                g = np.nan_to_num(guess[pts])
+                if pts.size:
+                    solve_points(*kernel_args, pts, g, params, zncc, status, iterations, n_threads)
+                    ok = status[pts] == OK
+                    state[pts[ok]] = SOLVED
+                    attempts[pts] = 1
+                propagate(*kernel_args, state, attempts, params, zncc, status, iterations,
+                          int(batch_size), max_attempts, n_threads)
+            seed_list = _seed_indices(seeds, xs, ys, valid, n_seeds)
+            n_placed = 0
+            while n_placed < max_seeds:
+                pending = (state == PENDING) & (attempts == 0)
+                if not pending.any():
+                    break
+                if not seed_list:
+                    seed_list = _seed_indices(None, xs, ys, pending.reshape(nyg, nxg), 1)
+                    if not seed_list:
+                        break
+                new = [s for s in seed_list if state[s] == PENDING]
+                seed_list = []
+                if not new:
+                    continue
+                n_placed += len(new)
+                guesses = np.zeros((len(new), 6))
+                for i, s in enumerate(new):
+                    iy, ix = divmod(s, nxg)
+                    u, v, _ = integer_displacement(
+                        ref.image, cur.image, int(xs[ix]), int(ys[iy]), radius,
+                        int(search_radius),
+                    )
+                    guesses[i, 0] = u
+                    guesses[i, 3] = v
+                pts = np.asarray(new, dtype=np.int64)
+                solve_points(*kernel_args, pts, guesses, params, zncc, status, iterations,
+                             n_threads)
+                attempts[pts] += 1
+                ok = status[pts] == OK
+                state[pts[ok]] = SOLVED
+                # a failed seed is not retried from the FFT guess; propagation may
+                # still reach it from a neighbour
+                propagate(*kernel_args, state, attempts, params, zncc, status, iterations,
+                          int(batch_size), max_attempts, n_threads)
+    finally:
+        nb.set_num_threads(threads_before)
+
+    good = status == OK
+    params[~good] = np.nan
+    zncc_out = np.where(good, zncc, np.nan)
+    shape2 = (nyg, nxg)
+    coords = {
+        "y": ("y", ys, {"units": "px", "long_name": "row of the subset centre (pixel index)"}),
+        "x": ("x", xs, {"units": "px", "long_name": "column of the subset centre (pixel index)"}),
+    }
+    dims = ("y", "x")
+    data_vars = {
+        "u": (dims, params[:, 0].reshape(shape2), {"units": "px", "long_name": "displacement along x (columns)"}),
+        "v": (dims, params[:, 3].reshape(shape2), {"units": "px", "long_name": "displacement along y (rows)"}),
+        "du_dx": (dims, params[:, 1].reshape(shape2), {"units": "1", "long_name": "du/dx from the subset shape function"}),
+        "du_dy": (dims, params[:, 2].reshape(shape2), {"units": "1", "long_name": "du/dy from the subset shape function"}),
+        "dv_dx": (dims, params[:, 4].reshape(shape2), {"units": "1", "long_name": "dv/dx from the subset shape function"}),
+        "dv_dy": (dims, params[:, 5].reshape(shape2), {"units": "1", "long_name": "dv/dy from the subset shape function"}),
+        "correlation": (dims, zncc_out.reshape(shape2), {"units": "1", "long_name": "zero-normalised cross-correlation (1 - ZNSSD/2)"}),
+        "converged": (dims, good.reshape(shape2).astype(np.int8), {"units": "1", "long_name": "1 where the subset was correlated"}),
+        "iterations": (dims, iterations.reshape(shape2), {"units": "1", "long_name": "Gauss-Newton iterations of the last attempt"}),
+        "flag": (dims, status.reshape(shape2), {
+            "units": "1", "long_name": "correlation status",
+            "flag_values": np.arange(9, dtype=np.int8), "flag_meanings": FLAG_MEANINGS,
+        }),
+    }
+    if shape_order == 0:
+        for name in ("du_dx", "du_dy", "dv_dx", "dv_dy"):
+            del data_vars[name]
+    attrs = {
+        "subset_radius_px": radius,
+        "step_px": step,
+        "subset_shape": shape,
+        "shape_order": int(shape_order),
+        "interpolation": interpolation,
+        "criterion": "ZNSSD, inverse-compositional Gauss-Newton",
+        "min_correlation": float(min_correlation),
+        "tolerance_px": float(tolerance),
+        "n_correlated": int(good.sum()),
+    }
+    return xr.Dataset(data_vars, coords=coords, attrs=attrs)
+
+
+def step_of(coords: np.ndarray) -> int:
+    """Grid spacing of a coordinate vector (1 for a single point)."""
+    return int(coords[1] - coords[0]) if coords.size > 1 else 1
+
+
+def _seed_indices(
+    seeds: Sequence[tuple[float, float]] | None,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    valid: np.ndarray,
+    n_seeds: int,
+) -> list[int]:
+    """Flat grid indices of the seeds (given in px, or spread over ``valid``)."""
+    if seeds is None:
+        return choose_seed_points(valid, n_seeds)
+    out = []
+    for k, seed in enumerate(seeds):
+        try:
+            sx, sy = (float(c) for c in seed)
+        except (TypeError, ValueError):
+            raise ValueError(f"`seeds[{k}]` must be an (x, y) pair in px, got {seed!r}") from None
+        ix = int(np.argmin(np.abs(xs - sx)))
+        iy = int(np.argmin(np.abs(ys - sy)))
+        if not (xs[0] - step_of(xs) <= sx <= xs[-1] + step_of(xs)) or not (
+            ys[0] - step_of(ys) <= sy <= ys[-1] + step_of(ys)
+        ):
+            raise ValueError(f"`seeds[{k}]` = {seed} lies outside the subset grid")
+        if valid[iy, ix]:
+            out.append(iy * xs.size + ix)
+    return out

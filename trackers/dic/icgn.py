@@ -1,0 +1,371 @@
+"""Inverse-compositional Gauss–Newton (IC-GN) solver for one subset, in numba.
+
+Criterion: zero-normalised sum of squared differences (ZNSSD) between the reference
+subset ``f`` and the deformed image ``g`` sampled at the warped subset points,
+
+    C = Σ [ (f − f̄)/Δf − (g(W(ξ; p)) − ḡ)/Δg ]²,   ZNCC = 1 − C/2,
+
+with ``Δf = sqrt(Σ (f − f̄)²)``. The warp is first order (affine), parameters
+``p = (u, u_x, u_y, v, v_x, v_y)`` for ``x' = x + u + u_x ξ + u_y η`` and
+``y' = y + v + v_x ξ + v_y η`` (``ξ, η`` offsets from the subset centre, px); order 0
+keeps only ``u, v``. In the inverse-compositional form the steepest-descent images
+``J = ∇f ∂W/∂p`` and the Hessian ``H = Σ JᵀJ`` belong to the reference subset and are
+computed once; each iteration costs one pass over the subset: interpolation of ``g``
+and the sums ``Σg, Σg², Σ J g, Σ f̃ g``, from which the right-hand side follows as
+``b = Σ J f̃ − (Δf/Δg)(Σ J g − ḡ Σ J)`` without storing ``g``. The update
+``W(p) ← W(p) ∘ W(Δp)⁻¹`` uses ``Δp = −H⁻¹ b``.
+
+Status codes are the ``flag`` values of :func:`trackers.dic.engine.correlate`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .bspline import PAD, eval_cubic, eval_quintic
+
+__all__ = ["FLAG_MEANINGS", "solve_subset", "solve_points"]
+
+OK = 0
+OUTSIDE_ROI = 1
+TOO_FEW_POINTS = 2
+LOW_TEXTURE = 3
+SINGULAR = 4
+LEFT_IMAGE = 5
+NOT_CONVERGED = 6
+LOW_CORRELATION = 7
+NOT_REACHED = 8
+
+FLAG_MEANINGS = (
+    "ok outside_roi too_few_points low_texture singular_hessian left_image "
+    "not_converged low_correlation not_reached"
+)
+
+
+@nb.njit(cache=True, fastmath=True)
+def _cholesky(H, L, n):
+    """Cholesky factor of the leading ``n × n`` block; False if not positive definite."""
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, H[i, i])
+    if not scale > 0.0:
+        return False
+    for i in range(n):
+        for j in range(i + 1):
+            s = H[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if s <= 1e-12 * scale:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    return True
+
+
+@nb.njit(cache=True, fastmath=True)
+def _cho_solve(L, b, x, n):
+    """Solve ``L Lᵀ x = b`` for the leading ``n`` unknowns."""
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+@nb.njit(cache=True, fastmath=True)
+def solve_subset(
+    ref, grad_x, grad_y, roi, coef, order, cx, cy, off_x, off_y, min_points,
+    min_variance, p, shape_order, max_iterations, tolerance,
+    ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L, sums, b, dp,
+):
+    """Correlate the subset centred on pixel ``(cx, cy)``; ``p`` (6,) is updated in place.
+
+    Parameters
+    ----------
+    ref, grad_x, grad_y : 2-D float64
+        Reference image and its spline gradient at the pixel centres.
+    roi : 2-D bool
+        Pixels that belong to the material; others are left out of the subset.
+    coef : 2-D float64
+        Padded spline coefficients of the deformed image.
+    off_x, off_y : 1-D int64
+        Pixel offsets of the subset template (circle or square).
+    min_points : int
+        Fewest ROI pixels a subset may keep.
+    min_variance : float
+        Smallest admissible grey-value variance of the subset (texture test).
+    p : 1-D float64 (6,)
+        Initial guess, overwritten by the solution.
+    ws_*, H, L, sums, b, dp : work arrays, so that nothing is allocated per subset.
+
+    Returns
+    -------
+    status : int
+    zncc : float
+    iterations : int
+    """
+    rows, cols = ref.shape
+    n = 0
+    for k in range(off_x.size):
+        x = cx + off_x[k]
+        y = cy + off_y[k]
+        if 0 <= x < cols and 0 <= y < rows and roi[y, x]:
+            ws_f[n] = ref[y, x]
+            ws_gx[n] = grad_x[y, x]
+            ws_gy[n] = grad_y[y, x]
+            ws_dx[n] = off_x[k]
+            ws_dy[n] = off_y[k]
+            n += 1
+    if n < min_points:
+        return TOO_FEW_POINTS, np.nan, 0
+    fmean = 0.0
+    for k in range(n):
+        fmean += ws_f[k]
+    fmean /= n
+    df2 = 0.0
+    for k in range(n):
+        ws_f[k] -= fmean
+        df2 += ws_f[k] * ws_f[k]
+    if df2 < min_variance * n:
+        return LOW_TEXTURE, np.nan, 0
+    df = math.sqrt(df2)
+
+    npar = 6 if shape_order == 1 else 2
+    for i in range(6):
+        for j in range(6):
+            H[i, j] = 0.0
+    for i in range(12):
+        sums[i] = 0.0
+    # Hessian Σ JᵀJ, Σ J f̃ (sums[0:6]) and Σ J (sums[6:12]) of the reference subset
+    rmax = 0.0
+    for k in range(n):
+        gx = ws_gx[k]
+        gy = ws_gy[k]
+        dx = ws_dx[k]
+        dy = ws_dy[k]
+        rmax = max(rmax, abs(dx), abs(dy))
+        f = ws_f[k]
+        if shape_order == 1:
+            j0 = gx
+            j1 = gx * dx
+            j2 = gx * dy
+            j3 = gy
+            j4 = gy * dx
+            j5 = gy * dy
+            H[0, 0] += j0 * j0
+            H[1, 0] += j1 * j0
+            H[1, 1] += j1 * j1
+            H[2, 0] += j2 * j0
+            H[2, 1] += j2 * j1
+            H[2, 2] += j2 * j2
+            H[3, 0] += j3 * j0
+            H[3, 1] += j3 * j1
+            H[3, 2] += j3 * j2
+            H[3, 3] += j3 * j3
+            H[4, 0] += j4 * j0
+            H[4, 1] += j4 * j1
+            H[4, 2] += j4 * j2
+            H[4, 3] += j4 * j3
+            H[4, 4] += j4 * j4
+            H[5, 0] += j5 * j0
+            H[5, 1] += j5 * j1
+            H[5, 2] += j5 * j2
+            H[5, 3] += j5 * j3
+            H[5, 4] += j5 * j4
+            H[5, 5] += j5 * j5
+            sums[0] += j0 * f
+            sums[1] += j1 * f
+            sums[2] += j2 * f
+            sums[3] += j3 * f
+            sums[4] += j4 * f
+            sums[5] += j5 * f
+            sums[6] += j0
+            sums[7] += j1
+            sums[8] += j2
+            sums[9] += j3
+            sums[10] += j4
+            sums[11] += j5
+        else:
+            # translation only: parameters (u, v) stored at indices 0 and 1
+            H[0, 0] += gx * gx
+            H[1, 0] += gy * gx
+            H[1, 1] += gy * gy
+            sums[0] += gx * f
+            sums[1] += gy * f
+            sums[6] += gx
+            sums[7] += gy
+    for i in range(npar):
+        for j in range(i):
+            H[j, i] = H[i, j]
+    if not _cholesky(H, L, npar):
+        return SINGULAR, np.nan, 0
+
+    tol2 = tolerance * tolerance
+    zncc = np.nan
+    for it in range(1, max_iterations + 1):
+        u = p[0]
+        a11 = 1.0 + p[1]
+        a12 = p[2]
+        v = p[3]
+        a21 = p[4]
+        a22 = 1.0 + p[5]
+        # an affine map reaches its extremes at the corners of the bounding square
+        for sx in (-rmax, rmax):
+            for sy in (-rmax, rmax):
+                xw = cx + u + a11 * sx + a12 * sy
+                yw = cy + v + a21 * sx + a22 * sy
+                # the spline is defined to half a pixel beyond the outer pixel centres
+                if not (-0.5 <= xw <= cols - 0.5 and -0.5 <= yw <= rows - 0.5):
+                    return LEFT_IMAGE, np.nan, it
+        xc = cx + u
+        yc = cy + v
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
+        s4 = 0.0
+        s5 = 0.0
+        for k in range(n):
+            dx = ws_dx[k]
+            dy = ws_dy[k]
+            xw = xc + a11 * dx + a12 * dy
+            yw = yc + a21 * dx + a22 * dy
+            if order == 3:
+                g = eval_cubic(coef, xw, yw)
+            else:
+                g = eval_quintic(coef, xw, yw)
+            sg += g
+            sgg += g * g
+            sfg += ws_f[k] * g
+            gxg = ws_gx[k] * g
+            gyg = ws_gy[k] * g
+            s0 += gxg
+            s3 += gyg
+            if shape_order == 1:
+                s1 += gxg * dx
+                s2 += gxg * dy
+                s4 += gyg * dx
+                s5 += gyg * dy
+        gmean = sg / n
+        dg2 = sgg - n * gmean * gmean
+        if not dg2 > 1e-12 * df2:
+            return LOW_TEXTURE, np.nan, it
+        dg = math.sqrt(dg2)
+        zncc = sfg / (df * dg)
+        ratio = df / dg
+        if shape_order == 1:
+            b[0] = sums[0] - ratio * (s0 - gmean * sums[6])
+            b[1] = sums[1] - ratio * (s1 - gmean * sums[7])
+            b[2] = sums[2] - ratio * (s2 - gmean * sums[8])
+            b[3] = sums[3] - ratio * (s3 - gmean * sums[9])
+            b[4] = sums[4] - ratio * (s4 - gmean * sums[10])
+            b[5] = sums[5] - ratio * (s5 - gmean * sums[11])
+            _cho_solve(L, b, dp, 6)
+            du = -dp[0]
+            dux = -dp[1]
+            duy = -dp[2]
+            dv = -dp[3]
+            dvx = -dp[4]
+            dvy = -dp[5]
+        else:
+            b[0] = sums[0] - ratio * (s0 - gmean * sums[6])
+            b[1] = sums[1] - ratio * (s3 - gmean * sums[7])
+            _cho_solve(L, b, dp, 2)
+            du = -dp[0]
+            dv = -dp[1]
+            dux = 0.0
+            duy = 0.0
+            dvx = 0.0
+            dvy = 0.0
+        # W(p) ← W(p) ∘ W(Δp)⁻¹ with W(Δp) = [[1+dux, duy, du], [dvx, 1+dvy, dv]]
+        d11 = 1.0 + dux
+        d12 = duy
+        d21 = dvx
+        d22 = 1.0 + dvy
+        det = d11 * d22 - d12 * d21
+        if not abs(det) > 1e-12:
+            return SINGULAR, np.nan, it
+        i11 = d22 / det
+        i12 = -d12 / det
+        i21 = -d21 / det
+        i22 = d11 / det
+        ti = -(i11 * du + i12 * dv)
+        tj = -(i21 * du + i22 * dv)
+        n11 = a11 * i11 + a12 * i21
+        n12 = a11 * i12 + a12 * i22
+        n21 = a21 * i11 + a22 * i21
+        n22 = a21 * i12 + a22 * i22
+        p[0] = u + a11 * ti + a12 * tj
+        p[3] = v + a21 * ti + a22 * tj
+        p[1] = n11 - 1.0
+        p[2] = n12
+        p[4] = n21
+        p[5] = n22 - 1.0
+        step2 = du * du + dv * dv + rmax * rmax * (dux * dux + duy * duy + dvx * dvx + dvy * dvy)
+        if step2 < tol2:
+            return OK, zncc, it
+        if not math.isfinite(step2):
+            return NOT_CONVERGED, np.nan, it
+    return NOT_CONVERGED, zncc, max_iterations
+
+
+@nb.njit(cache=True, parallel=True)
+def solve_points(
+    ref, grad_x, grad_y, roi, coef, order, centres_x, centres_y, off_x, off_y,
+    min_points, min_variance, shape_order, max_iterations, tolerance, min_correlation,
+    points, guesses, params, zncc, status, iterations, n_threads,
+):
+    """Solve the listed grid points in parallel.
+
+    ``points`` holds flat grid indices, ``guesses[i]`` the initial warp of
+    ``points[i]``; results go to ``params[point]``, ``zncc[point]``,
+    ``status[point]`` and ``iterations[point]``.
+    """
+    npts = points.size
+    nblocks = min(npts, 8 * n_threads)
+    m = off_x.size
+    nxg = centres_x.size
+    for blk in nb.prange(nblocks):
+        ws_f = np.empty(m)
+        ws_gx = np.empty(m)
+        ws_gy = np.empty(m)
+        ws_dx = np.empty(m)
+        ws_dy = np.empty(m)
+        H = np.zeros((6, 6))
+        L = np.zeros((6, 6))
+        sums = np.zeros(12)
+        b = np.zeros(6)
+        dp = np.zeros(6)
+        p = np.empty(6)
+        for i in range(blk, npts, nblocks):
+            idx = points[i]
+            iy = idx // nxg
+            ix = idx - iy * nxg
+            for j in range(6):
+                p[j] = guesses[i, j]
+            st, c, its = solve_subset(
+                ref, grad_x, grad_y, roi, coef, order, centres_x[ix], centres_y[iy],
+                off_x, off_y, min_points, min_variance, p, shape_order,
+                max_iterations, tolerance, ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L, sums,
+                b, dp,
+            )
+            if st == OK and not c >= min_correlation:
+                st = LOW_CORRELATION
+            status[idx] = st
+            zncc[idx] = c
+            iterations[idx] = its
+            for j in range(6):
+                params[idx, j] = p[j]
