@@ -1,0 +1,406 @@
+"""Exponential time integration of the pore pressure, registered with py-pde.
+
+Between two tracker interrupts (one camera frame, 1 ms) the channel mask, the
+diffusivity and the velocity are fixed, so eq:airevolution is the linear, autonomous
+system ``dP/dt = A P + b`` of its semi-discretisation. Its exact solution over the
+interval τ is ``exp(τA)`` applied to the augmented state ``(P, 1)``; this solver
+evaluates that propagator with a polynomial in the rate, to a tolerance the user sets.
+
+* ``chebyshev``: Chebyshev expansion of the exponential on ``[−ρ, 0]`` with ``ρ`` the
+  PDE's Gershgorin bound (see :mod:`pde_granular.solvers.chebyshev`). A degree
+  ``m ≈ √(ρτ ln(1/ε))`` suffices; at D = 0.32 m²/s on the 2 mm grid (ρτ = 640 for a
+  1 ms frame) that is 73 sweeps for ε = 1e-4 instead of the 320 explicit-Euler steps
+  stability alone requires. Exact for the step at t = 0 and at every mask change (the
+  exponential of the semi-discrete system has no ringing to damp). Its error bound
+  holds for a symmetric rate, i.e. pure diffusion.
+* ``uniformization``: ``exp(τA) = Σ_k Poisson(k; ρτ/2) X^k`` with
+  ``X = I + 2A/ρ`` entrywise non-negative. Every term is a convex combination, so the
+  discrete maximum principle holds term by term and the error bound holds in the max
+  norm for any upwinded advection; it costs about ρτ/2 sweeps (no faster than
+  explicit Euler) and is the fallback for rates whose spectrum is not real.
+
+With ``method="auto"`` the Chebyshev propagator is used and its iterates are checked
+against the a-priori bound; an interval on which they grow (a non-real or positive
+spectrum: strong advection, a compaction source) is redone by uniformisation.
+
+After each interval the pressure is projected onto the interval the exact solution
+cannot leave (``[min(p_out, P), max(p_in, P)]`` without a compaction term, ``P ≥ 0``
+with one); the exact solution lies in that set, so the projection never increases
+the error, and the size of the largest correction is reported in ``solver.info``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from pde.solvers.base import SolverBase
+from scipy.stats import poisson
+
+from .._validation import check_positive
+from . import _sweeps
+from .chebyshev import chebyshev_coefficients, truncation_tails
+
+__all__ = ["ExponentialSolver"]
+
+_METHODS = ("auto", "chebyshev", "uniformization")
+# iterates larger than this multiple of the value range mean the spectral bound failed
+_GROWTH_LIMIT = 4.0
+# share of the tolerance given to the truncation (the rest covers round-off and
+# the max-norm vs. 2-norm gap of the Chebyshev bound)
+_SAFETY = 0.5
+
+
+class ExponentialSolver(SolverBase):
+    """Polynomial exponential integrator for :class:`~pde_granular.PorePressurePDE`.
+
+    Use it by name, ``eq.solve(state, t_range, solver="exponential", tracker=[...])``,
+    or pass an instance. Each call of the stepper advances the state exactly over the
+    interval between tracker interrupts (no fixed step: ``dt`` only bounds the
+    interval if ``max_step`` is not given).
+
+    Parameters
+    ----------
+    pde : PorePressurePDE
+        The equation; its rate must be affine in P (``nonlinear=False``).
+    tolerance : float
+        Max-norm error allowed per stepper call, relative to ``p_in``. The degree of
+        every propagator is chosen from it; ``solver.info["estimated_error"]`` is the
+        largest estimate met, ``solver.info["estimated_error_sum"]`` their sum (an
+        upper bound of the accumulated error, since the propagator of this equation
+        is a max-norm contraction without a compaction source).
+    method : {"auto", "chebyshev", "uniformization"}
+        Propagator, see the module description.
+    parallel : bool
+        Spread the stencil sweeps over threads (rows of x). Off by default: on a
+        machine whose cores are busy, threads cost more than they gain.
+    max_step : float, optional
+        Longest interval [s] one propagator covers; longer stepper calls are split.
+        Default: split only where ρτ would exceed 1e6.
+    backend : str
+        Kept for py-pde's interface; the sweeps are always compiled with numba.
+    """
+
+    name = "exponential"
+
+    def __init__(
+        self,
+        pde,
+        *,
+        tolerance: float = 1e-6,
+        method: str = "auto",
+        parallel: bool = False,
+        max_step: float | None = None,
+        backend: str = "numba",
+    ):
+        super().__init__(pde, backend=backend)
+        self.tolerance = check_positive("tolerance", tolerance)
+        if self.tolerance >= 1:
+            raise ValueError(f"`tolerance` is relative to p_in and must be < 1, got {tolerance}")
+        if method not in _METHODS:
+            raise ValueError(f"`method` must be one of {_METHODS}, got {method!r}")
+        self.method = method
+        self.parallel = bool(parallel)
+        self.max_step = None if max_step is None else check_positive("max_step", max_step)
+        self.max_lambda = 1e6
+        _check_pde(pde)
+
+    # ------------------------------------------------------------------------------
+    def make_stepper(self, state, dt: float | None = None):
+        """Return ``stepper(state, t_start, t_end) -> t_end`` advancing ``state`` in place."""
+        eq = self.pde
+        _check_pde(eq)
+        _check_state(eq, state)
+        if dt is not None:
+            check_positive("dt", dt)
+        fast = eq.terms == ("diffusion",) and eq.diffusivity_field is None
+        if fast:
+            propagator = _DiffusionPropagator(eq, self.parallel)
+        else:
+            propagator = _GenericPropagator(eq)
+        self.info.update(
+            dt=dt,
+            dt_adaptive=True,
+            steps=0,
+            stochastic=False,
+            tolerance=self.tolerance,
+            method=self.method,
+            kernel="uniform-diffusion" if fast else "pde-rate-kernel",
+            parallel=self.parallel if fast else None,
+            rate_evaluations=0,
+            degree_max=0,
+            estimated_error=0.0,
+            estimated_error_sum=0.0,
+            clipped_max=0.0,
+            uniformization_intervals=0,
+            stiffness_max=0.0,
+        )
+        info = self.info
+        target = _SAFETY * self.tolerance * eq.p_in  # allowed truncation error [Pa]
+        cache: dict[tuple[str, float], Any] = {}
+        max_interval = self.max_step
+
+        def coefficients(kind: str, lam: float):
+            key = (kind, lam)
+            if key not in cache:
+                if len(cache) > 64:
+                    cache.clear()
+                if kind == "chebyshev":
+                    coeffs = chebyshev_coefficients(lam)
+                    cache[key] = (coeffs, truncation_tails(coeffs))
+                else:
+                    cache[key] = _poisson_weights(0.5 * lam)
+            return cache[key]
+
+        def advance(P: np.ndarray, tau: float, rho: float) -> None:
+            p_hi = max(eq.p_in, float(P.max()))
+            p_lo = min(eq.p_out, float(P.min()))
+            value_range = max(p_hi - p_lo, 1e-300)
+            if "compaction" in eq.terms:
+                lo, hi = (0.0 if p_lo >= 0 else -math.inf), math.inf
+            else:
+                lo, hi = p_lo, p_hi
+            use_cheb = self.method in ("auto", "chebyshev")
+            backup = P.copy() if self.method == "auto" else None
+            if use_cheb:
+                lam = rho * tau
+                coeffs, tails = coefficients("chebyshev", lam)
+                # ‖w_k − P‖ ≤ 2·range when the bound holds: pick m from that
+                ok = np.nonzero(tails * 2.0 * value_range <= target)[0]
+                m = int(ok[0]) if ok.size else len(coeffs) - 1
+                spread, clipped = propagator.chebyshev(P, rho, coeffs, m, lo, hi)
+                estimate = tails[m] * max(2.0 * value_range, spread)
+                grew = not (spread <= _GROWTH_LIMIT * value_range)
+                if grew and self.method == "chebyshev":
+                    raise FloatingPointError(
+                        f"Chebyshev iterates grew to {spread:.3g} Pa against a value range "
+                        f"of {value_range:.3g} Pa: the rate's spectrum is not in "
+                        f"[-{rho:.3g}, 0] 1/s (strong advection or a compaction source); "
+                        "use method='auto' or 'uniformization'"
+                    )
+                info["rate_evaluations"] += m
+                info["degree_max"] = max(info["degree_max"], m)
+                if not grew:
+                    _record(info, estimate / eq.p_in, clipped / eq.p_in)
+                    return
+                P[...] = backup
+            # uniformisation: needs ρ ≥ 2 max|a_ii| so that X is non-negative
+            rho_u = max(rho, 2.0 * propagator.max_diagonal())
+            lam = rho_u * tau
+            weights, k0, tails = coefficients("poisson", lam)
+            ok = np.nonzero(tails * 2.0 * value_range <= target)[0]
+            m = int(ok[0]) if ok.size else len(weights) - 1
+            spread, clipped = propagator.poisson(P, rho_u, weights, k0, m, lo, hi)
+            if not np.isfinite(spread) or not np.all(np.isfinite(P)):
+                raise FloatingPointError("uniformisation produced non-finite pressure")
+            estimate = tails[m] * max(2.0 * value_range, spread)
+            info["rate_evaluations"] += m
+            info["degree_max"] = max(info["degree_max"], m)
+            info["uniformization_intervals"] += 1
+            _record(info, estimate / eq.p_in, clipped / eq.p_in)
+
+        def stepper(state, t_start: float, t_end: float) -> float:
+            interval = float(t_end - t_start)
+            if interval <= 0:
+                return t_start
+            # py-pde's data is a view into an array with ghost cells; the sweeps want a
+            # contiguous copy (two copies cost far less than one sweep)
+            P = np.ascontiguousarray(state.data, dtype=np.float64)
+            if P is state.data:
+                P = P.copy()
+            eq.enforce_mask(P)
+            propagator.refresh()
+            rho = float(eq.stiffness())
+            info["stiffness_max"] = max(info["stiffness_max"], rho)
+            chunks = max(1, math.ceil(rho * interval / self.max_lambda))
+            if max_interval is not None:
+                chunks = max(chunks, math.ceil(interval / max_interval * (1 - 1e-12)))
+            tau = interval / chunks
+            for _ in range(chunks):
+                advance(P, tau, rho)
+                info["steps"] += 1
+            state.data[...] = P
+            return t_end
+
+        return stepper
+
+
+# ----------------------------------------------------------------------------------
+def _record(info: dict, estimate: float, clipped: float) -> None:
+    info["estimated_error"] = max(info["estimated_error"], estimate)
+    info["estimated_error_sum"] += estimate
+    info["clipped_max"] = max(info["clipped_max"], clipped)
+
+
+def _poisson_weights(mu: float):
+    """Poisson weights ``p_k`` of mean mu, first index worth keeping and tails."""
+    sd = math.sqrt(max(mu, 1.0))
+    k_max = int(math.ceil(mu + 12.0 * sd + 40))
+    k = np.arange(k_max + 1)
+    weights = poisson.pmf(k, mu)
+    weights[weights < 1e-30] = 0.0
+    nonzero = np.nonzero(weights)[0]
+    k0 = int(nonzero[0]) if nonzero.size else 0
+    tails = poisson.sf(k, mu)  # P(K > k)
+    return weights, k0, tails
+
+
+def _check_pde(eq) -> None:
+    needed = ("cell", "p_in", "p_out", "terms", "stiffness", "make_rate_kernel",
+              "enforce_mask", "channel_mask", "diffusivity_value")
+    missing = [name for name in needed if not hasattr(eq, name)]
+    if missing:
+        raise TypeError(
+            "the exponential solver needs a PorePressurePDE (or an equation with "
+            f"{', '.join(needed)}); {type(eq).__name__} lacks {', '.join(missing)}"
+        )
+    if getattr(eq, "nonlinear", False) or any("nonlinear" in t for t in eq.terms):
+        raise ValueError(
+            "the exponential solver needs a rate that is affine in P; the nonlinear "
+            "(ideal-gas) form eq:presseq is not, use nonlinear=False or another solver"
+        )
+
+
+def _check_state(eq, state) -> None:
+    data = getattr(state, "data", None)
+    if data is None or data.shape != tuple(eq.cell.shape):
+        shape = None if data is None else data.shape
+        raise ValueError(
+            f"the state must be a ScalarField on the cell's grid {tuple(eq.cell.shape)}, "
+            f"got data of shape {shape}"
+        )
+    if not np.issubdtype(data.dtype, np.floating):
+        raise TypeError(f"the state's data must be real floating point, got {data.dtype}")
+
+
+class _DiffusionPropagator:
+    """Fused sweeps for ``D∇²P`` with uniform D (the paper's model)."""
+
+    def __init__(self, eq, parallel: bool):
+        self.eq = eq
+        self.shape = eq.cell.shape
+        dx, dy = eq.cell.spacings
+        self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
+        self.sweep_fn, self.chebyshev_fn, self.poisson_fn = _SWEEPS[bool(parallel)]
+        self.free = np.empty(self.shape)
+        self.work = tuple(np.empty(self.shape) for _ in range(3))
+        self.refresh()
+        _verify_stencil(eq, self)
+
+    def refresh(self) -> None:
+        np.logical_not(self.eq.channel_mask, out=self.free, casting="unsafe")
+        self.d = self.eq.diffusivity_value
+
+    def rate(self, P: np.ndarray) -> np.ndarray:
+        """dP/dt of P through the fused sweep (P must hold p_in in the mask)."""
+        out = np.zeros(self.shape)
+        acc = np.zeros(self.shape)
+        self.sweep_fn(P, out, acc, self.free, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
+                       self.eq.p_out, self.idx2, self.idy2)
+        return out - P
+
+    def max_diagonal(self) -> float:
+        nx, ny = self.shape
+        dx_part = (3.0 if nx > 1 else 4.0) * self.idx2
+        dy_part = 2.0 * self.idy2 if ny > 2 else (self.idy2 if ny == 2 else 0.0)
+        return self.d * (dx_part + dy_part)
+
+    def chebyshev(self, P, rho, coeffs, m, lo, hi):
+        a, b, acc = self.work
+        return self.chebyshev_fn(P, a, b, acc, self.free, 2.0 * self.d / rho, coeffs, m,
+                                 self.eq.p_in, self.eq.p_out, self.idx2, self.idy2, lo, hi)
+
+    def poisson(self, P, rho, weights, k0, m, lo, hi):
+        a, b, acc = self.work
+        return self.poisson_fn(P, a, b, acc, self.free, 2.0 * self.d / rho, weights, k0, m,
+                               self.eq.p_in, self.eq.p_out, self.idx2, self.idy2, lo, hi)
+
+
+class _GenericPropagator:
+    """Sweeps around the PDE's own compiled rate (advection, compaction, D fields)."""
+
+    def __init__(self, eq):
+        self.eq = eq
+        self.shape = eq.cell.shape
+        self.kernel = eq.make_rate_kernel()
+        self.work = tuple(np.empty(self.shape) for _ in range(4))
+        self._diag: float | None = None
+
+    def refresh(self) -> None:
+        self._diag = None  # velocity, D or mask may have changed since the last call
+
+    def rate(self, P: np.ndarray) -> np.ndarray:
+        out = np.empty(self.shape)
+        self.kernel(P, out)
+        return out
+
+    def max_diagonal(self) -> float:
+        """``max |∂r_i/∂P_i|`` by probing the affine rate with five interleaved combs.
+
+        Cells with the same ``(i + 2j) mod 5`` are never neighbours in a 5-point
+        stencil, so one probe per class yields the diagonal of all its cells.
+        """
+        if self._diag is None:
+            nx, ny = self.shape
+            i, j = np.indices(self.shape)
+            colour = (i + 2 * j) % 5
+            base = self.rate(np.zeros(self.shape))
+            diag = np.zeros(self.shape)
+            for c in range(5):
+                probe = (colour == c).astype(float)
+                diag[probe > 0] = (self.rate(probe) - base)[probe > 0]
+            self._diag = float(np.abs(diag).max())
+        return self._diag
+
+    def chebyshev(self, P, rho, coeffs, m, lo, hi):
+        w0, wb, acc, rate = self.work
+        s = 2.0 / rho
+        acc[...] = coeffs[0] * P
+        if m == 0:
+            return _sweeps.finish(P, P, acc, 1.0 - coeffs[0], lo, hi)
+        self.kernel(P, rate)
+        wb[...] = 0.0
+        _sweeps.chebyshev_combine(P, rate, wb, acc, s, 1.0, 0.0, coeffs[1])
+        w0[...] = P
+        cur, old = wb, w0
+        for k in range(2, m + 1):
+            self.kernel(cur, rate)
+            _sweeps.chebyshev_combine(cur, rate, old, acc, s, 2.0, 1.0, coeffs[k])
+            cur, old = old, cur
+        return _sweeps.finish(P, cur, acc, 1.0 - float(np.sum(coeffs[: m + 1])), lo, hi)
+
+    def poisson(self, P, rho, weights, k0, m, lo, hi):
+        w, _, acc, rate = self.work
+        s = 2.0 / rho
+        w[...] = P
+        acc[...] = weights[0] * P if k0 == 0 else 0.0
+        for k in range(1, m + 1):
+            self.kernel(w, rate)
+            _sweeps.poisson_combine(w, rate, acc, s, weights[k] if k >= k0 else 0.0)
+        return _sweeps.finish(P, w, acc, 1.0 - float(np.sum(weights[k0 : m + 1])), lo, hi)
+
+
+def _verify_stencil(eq, propagator: _DiffusionPropagator) -> None:
+    """Check the fused stencil against the PDE's own reference rate on a test field.
+
+    Cheap (one numpy rate on the grid) and guards against the PDE's discretisation
+    changing under the fused kernel.
+    """
+    rng = np.random.default_rng(0)
+    P = rng.uniform(eq.p_out, eq.p_in, size=propagator.shape)
+    eq.enforce_mask(P)
+    from pde import ScalarField
+
+    expected = eq.evolution_rate(ScalarField(eq.cell.grid, P)).data
+    got = propagator.rate(P)
+    scale = np.abs(expected).max() + 1e-300
+    if not np.allclose(got, expected, rtol=1e-9, atol=1e-9 * scale):
+        err = np.abs(got - expected).max() / scale
+        raise RuntimeError(
+            "the fused diffusion stencil of the exponential solver disagrees with the "
+            f"PDE's rate (relative difference {err:.2e}); the discretisation changed"
+        )
+
+
+_SWEEPS = {flag: _sweeps.make_diffusion_sweeps(flag) for flag in (False, True)}
