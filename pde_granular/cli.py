@@ -1,0 +1,60 @@
+"""Command line: ``pde-granular run [SCENE] --output DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pde-granular",
+        description="Pore pressure, deformation and compaction of granular packings under air injection.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scene (the embedded default when SCENE is omitted)")
+    run.add_argument("scene", nargs="?", default=None, help="scene file (TOML)")
+    run.add_argument("--output", "-o", default="results", help="output directory (default: results)")
+    run.add_argument("--frames", type=int, default=None, help="override the scene's number of frames")
+    run.add_argument("--solver", default=None, help="override the scene's solver name")
+    run.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    show = sub.add_parser("scene", help="print the embedded default scene")
+    show.add_argument("--path", action="store_true", help="print its path instead")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``pde-granular`` console script."""
+    args = _build_parser().parse_args(argv)
+    from .scenes import SceneError, default_scene_path, load_scene
+
+    if args.command == "scene":
+        path = default_scene_path()
+        print(path if args.path else path.read_text())
+        return 0
+
+    overrides = {}
+    if args.frames is not None:
+        overrides["time__n_frames"] = args.frames
+    if args.solver is not None:
+        overrides["solver__name"] = args.solver
+    try:
+        scene = load_scene(args.scene, **overrides)
+    except SceneError as err:
+        print(f"pde-granular: {err}", file=sys.stderr)
+        return 2
+    from .pipeline import run_scene
+
+    result = run_scene(scene, Path(args.output), progress=not args.no_progress)
+    print(f"wrote {result.results}")
+    for fig in result.figures:
+        print(f"wrote {fig}")
+    print(f"wrote {result.summary}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""Scene files: what a run simulates and analyses, declared in TOML.
+
+A scene has the tables ``[scene]``, ``[cell]``, ``[material]``, ``[injection]``,
+``[time]``, ``[frames]``, ``[solver]`` and ``[analyses]``. Every key is checked before
+any work starts; unknown keys, missing inputs and unphysical values are reported
+together in one error.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Scene", "SceneError", "load_scene", "default_scene_path"]
+
+# allowed keys and their defaults, per table
+_SCHEMA: dict[str, dict[str, Any]] = {
+    "scene": {"name": "unnamed", "description": ""},
+    "cell": {"length": 0.70, "width": 0.32, "spacing": 0.002, "gap": 0.001, "pixel_size": 0.0007},
+    "material": {"porosity": 0.56, "update_porosity": True, "diffusivity": None,
+                 "nonlinear": False},
+    "injection": {"p_in": 100e3},
+    "time": {"frame_interval": 1e-3, "n_frames": 100},
+    "frames": {"source": "synthetic", "path": "", "seed": 0, "advance": 1.0,
+               "threshold": 0.3},
+    "solver": {"name": "auto", "tolerance": 1e-4, "dt": None},
+    "analyses": {"laplace": True, "store_every": 1},
+}
+_SOURCES = ("synthetic", "masks")
+
+
+class SceneError(ValueError):
+    """A scene file that cannot run; the message lists every problem found."""
+
+
+@dataclass
+class Scene:
+    """A validated scene: ``tables[name][key]`` with defaults filled in."""
+
+    tables: dict[str, dict[str, Any]]
+    path: Path | None = None
+
+    def __getitem__(self, table: str) -> dict[str, Any]:
+        return self.tables[table]
+
+    @property
+    def name(self) -> str:
+        return str(self.tables["scene"]["name"])
+
+    def as_attrs(self) -> dict[str, Any]:
+        """Flat ``table_key -> value`` dict for NetCDF global attributes."""
+        return {f"scene_{t}_{k}": ("" if v is None else v)
+                for t, keys in self.tables.items() for k, v in keys.items()}
+
+
+def default_scene_path() -> Path:
+    """Path of the embedded default scene."""
+    return Path(str(resources.files("pde_granular.scenes") / "default.toml"))
+
+
+def load_scene(path: str | Path | None = None, **overrides: Any) -> Scene:
+    """Read and validate a scene; ``None`` gives the embedded default.
+
+    ``overrides`` are ``table__key=value`` pairs applied after reading (e.g.
+    ``time__n_frames=20``), validated like the file itself.
+    """
+    path = default_scene_path() if path is None else Path(path)
+    if not path.is_file():
+        raise SceneError(f"scene file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"scene file {path} is not valid TOML: {err}") from err
+    for key, value in overrides.items():
+        table, _, name = key.partition("__")
+        raw.setdefault(table, {})[name] = value
+    return Scene(_validate(raw, path), path)
+
+
+def _validate(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
+    problems: list[str] = []
+    tables = copy.deepcopy(_SCHEMA)
+    for table, values in raw.items():
+        if table not in _SCHEMA:
+            problems.append(f"unknown table [{table}] (known: {', '.join(_SCHEMA)})")
+            continue
+        if not isinstance(values, dict):
+            problems.append(f"[{table}] must be a table")
+            continue
+        for key, value in values.items():
+            if key not in _SCHEMA[table]:
+                problems.append(
+                    f"unknown key `{key}` in [{table}] (known: {', '.join(_SCHEMA[table])})"
+                )
+            else:
+                tables[table][key] = value
+
+    def positive(table: str, key: str, allow_none: bool = False) -> None:
+        value = tables[table][key]
+        if value is None and allow_none:
+            return
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+            problems.append(f"[{table}] {key} must be a positive number, got {value!r}")
+
+    for key in ("length", "width", "spacing", "gap", "pixel_size"):
+        positive("cell", key)
+    positive("injection", "p_in")
+    positive("time", "frame_interval")
+    positive("material", "diffusivity", allow_none=True)
+    phi = tables["material"]["porosity"]
+    if not isinstance(phi, (int, float)) or not 0 < phi < 1:
+        problems.append(f"[material] porosity must lie strictly between 0 and 1, got {phi!r}")
+    n = tables["time"]["n_frames"]
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        problems.append(f"[time] n_frames must be a whole number >= 1, got {n!r}")
+    every = tables["analyses"]["store_every"]
+    if not isinstance(every, int) or every < 1:
+        problems.append(f"[analyses] store_every must be a whole number >= 1, got {every!r}")
+    source = tables["frames"]["source"]
+    if source not in _SOURCES:
+        problems.append(f"[frames] source must be one of {_SOURCES}, got {source!r}")
+    elif source == "masks":
+        folder = Path(str(tables["frames"]["path"]))
+        if not folder.is_absolute():
+            folder = path.parent / folder
+        tables["frames"]["path"] = str(folder)
+        if not tables["frames"]["path"] or not folder.is_dir():
+            problems.append(f"[frames] path: the masks folder {folder} does not exist")
+    if problems:
+        raise SceneError(f"scene {path} cannot run:\n  - " + "\n  - ".join(problems))
+    return tables
