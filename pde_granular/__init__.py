@@ -13,6 +13,8 @@ from .material import (
 )
 from .pdes import PorePressurePDE
 from .references.analytic import analytic_pressure_1d
+from .references.crank_nicolson import crank_nicolson_reference
+from .references.steady import jacobi_relaxation, steady_pressure
 
 __version__ = "0.1.0"
 
@@ -21,8 +23,11 @@ __all__ = [
     "PorePressurePDE",
     "analytic_pressure_1d",
     "characteristic_length",
+    "crank_nicolson_reference",
     "characteristic_time",
     "diffusivity",
+    "jacobi_relaxation",
     "permeability",
     "porosity_from_channel_area",
+    "steady_pressure",
 ]
