@@ -27,6 +27,8 @@ __all__ = [
 #: padding of the coefficient array on every side [px]; the quintic kernel reaches
 #: three coefficients beyond the integer part, and one more keeps the bounds test cheap
 PAD = 4
+#: margin beyond PAD that the prefilter sees and that is then discarded [px]
+_EXTRA = 24
 
 _ORDERS = {"bicubic": 3, "cubic": 3, "quintic": 5}
 
@@ -104,10 +106,11 @@ def spline_coefficients(image: np.ndarray, order: int = 3) -> np.ndarray:
     img = np.asarray(image, dtype=np.float64)
     # half-sample symmetric padding (numpy "symmetric" = scipy "reflect") with the
     # matching prefilter boundary: the padded spline is the one of the reflected
-    # infinite image; 8 extra pixels are cut again so the evaluation never sees them
-    padded = np.pad(img, PAD + 8, mode="symmetric")
+    # infinite image; the extra margin (cut again) keeps the truncation of the
+    # recursive filter at the padded edge (pole 0.43 for order 5) below 1e-9
+    padded = np.pad(img, PAD + _EXTRA, mode="symmetric")
     coef = ndimage.spline_filter(padded, order=order, mode="reflect", output=np.float64)
-    return np.ascontiguousarray(coef[8:-8, 8:-8])
+    return np.ascontiguousarray(coef[_EXTRA:-_EXTRA, _EXTRA:-_EXTRA])
 
 
 def spline_gradient_at_pixels(coef: np.ndarray, order: int = 3) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ import xarray as xr
 from .bspline import SplineImage, interpolation_order
 from .icgn import (
     FLAG_MEANINGS,
+    LOW_TEXTURE,
     NOT_REACHED,
     OK,
     OUTSIDE_ROI,
@@ -279,6 +280,8 @@ def correlate(
     status[~valid.ravel()] = OUTSIDE_ROI
     iterations = np.zeros(npts, dtype=np.int32)
     state = np.where(valid.ravel(), PENDING, INVALID).astype(np.int8)
+    if global_std == 0.0:
+        status[valid.ravel()] = LOW_TEXTURE
     attempts = np.zeros(npts, dtype=np.int32)
     max_attempts = 3
 
