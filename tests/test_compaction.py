@@ -128,3 +128,70 @@ def test_compaction_from_dataset_matches_frame_by_frame():
     np.testing.assert_allclose(out["front_speed"][2:-1], 20 * (x[1] - x[0]) / 1e-3)
     assert out.attrs["compaction_time"] == pytest.approx(5e-3)
     assert out["zone_area"].attrs["units"] == "m2"
+
+
+# --- CompactionTracker ---------------------------------------------------------------
+from pde.trackers.base import TrackerBase  # noqa: E402
+
+from trackers.analysis_trackers import CompactionTracker  # noqa: E402
+
+
+class StandInDIC(TrackerBase):
+    """Stand-in for the DIC tracker: publishes `last_result` with a front moving at
+    `speed` m/s from the inlet (x in metres on a 3-px grid, no time dimension)."""
+
+    def __init__(self, speed=10.0, interrupts=1e-3):
+        super().__init__(interrupts=interrupts)
+        self.speed = speed
+        self.x = (np.arange(120) + 0.5) * 3 * PIXEL
+        self.y = (np.arange(40) + 0.5) * 3 * PIXEL
+        self.last_result = None
+
+    def handle(self, field, t):
+        front = self.speed * t
+        u = np.where(self.x[None, :] < front, 1e-4, 0.0) * np.ones((self.y.size, 1))
+        self.last_result = xr.Dataset(
+            {"u_total": (("y", "x"), u), "v_total": (("y", "x"), np.zeros_like(u))},
+            coords={"y": self.y, "x": self.x},
+        )
+
+
+def test_compaction_tracker_in_a_pypde_run(tmp_path):
+    import pde
+
+    dic = StandInDIC(speed=10.0)
+    path = tmp_path / "compaction.nc"
+    tracker = CompactionTracker(dic, path, closing_radius=0.005)
+    grid = pde.CartesianGrid([[0, 1], [0, 1]], [4, 4])
+    state = pde.ScalarField(grid, 0.0)
+    eq = pde.DiffusionPDE(diffusivity=0.0)
+    eq.solve(state, t_range=30e-3, dt=1e-4, solver="euler", backend="numpy",
+             tracker=[dic, tracker])
+    ds = xr.open_dataset(path)
+    # front = 10 m/s * t, resolved to the DIC point spacing
+    x = dic.x
+    for t, f in zip(ds["time"].values, ds["front_depth"].values):
+        inside = x[x < 10.0 * t]
+        if inside.size:
+            assert f == pytest.approx(inside.max())
+        else:
+            assert np.isnan(f)
+    speed = ds["front_speed"].values
+    assert np.nanmedian(speed) == pytest.approx(10.0, rel=0.1)
+    # outlet (last column, 0.2510 m) reached at t = 26 ms (first frame with 10 t > x[-1] - dx/2)
+    assert ds.attrs["compaction_time"] == pytest.approx(26e-3)
+    assert ds.attrs["mean_front_speed"] == pytest.approx(10.0, rel=0.05)
+    for name in ("front_depth", "zone_area", "front_speed", "compacted_zone"):
+        assert "units" in ds[name].attrs
+    assert ds["compacted_zone"].dims == ("time", "y", "x")
+    assert tracker.dataset()["front_depth"].size == ds["time"].size
+    ds.close()
+
+
+def test_compaction_tracker_constructs_without_arguments_and_skips_missing_dic():
+    tracker = TrackerBase.from_data("compaction")
+    assert isinstance(tracker, CompactionTracker)
+    tracker.handle(None, 0.0)  # no DIC tracker attached: nothing recorded
+    tracker.finalize()
+    assert tracker.dataset()["front_depth"].size == 0
+    assert np.isnan(tracker.compaction_time)

@@ -1,0 +1,367 @@
+"""py-pde trackers that analyse a run frame by frame and store the results.
+
+Both trackers are thin wrappers around the pure functions of
+:mod:`trackers.compaction` and :mod:`pde_granular.analysis.profiles`; the numbers are
+the same whether computed live or afterwards from stored files.
+
+Analysis files
+--------------
+:class:`CompactionTracker` writes (dims ``time, y, x``; coordinates in m and s):
+
+==================  ============  ========  ==========================================
+variable            dims          units     meaning
+==================  ============  ========  ==========================================
+``compacted_zone``  time, y, x    1 (int8)  1 inside the compacted zone (appendix A2)
+``front_depth``     time          m         most advanced x of the zone (NaN: none)
+``zone_area``       time          m2        area of the zone
+``front_speed``     time          m s-1     d front / dt, written when the run ends
+==================  ============  ========  ==========================================
+
+global attributes ``compaction_time`` [s] (first frame with the front at the outlet,
+NaN if never), ``mean_front_speed`` and ``mean_front_speed_error`` [m/s] (straight-
+line fit over the frames with a zone up to ``t_c``), ``displacement_threshold`` [m],
+``closing_radius`` [m], ``outlet_x`` [m].
+
+:class:`PressureAnalysisTracker` writes (dims ``time, x``):
+
+=====================  ==========  =====  ===========================================
+variable               dims        units  meaning
+=====================  ==========  =====  ===========================================
+``pressure_profile``   time, x     Pa     width-averaged diffusing pressure P_x
+``depth_diffusing``    time        m      s_D, where P_x = p_in/e
+``laplace_profile``    time, x     Pa     width-averaged Laplace pressure (optional)
+``depth_laplace``      time        m      s_L (optional)
+``depth_difference``   time        m      s_L − s_D (optional)
+=====================  ==========  =====  ===========================================
+
+with the global attribute ``p_in`` [Pa]. These names are what
+:mod:`pde_granular.figures` reads from an analysis dataset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Callable
+
+import numpy as np
+import xarray as xr
+from pde.trackers.base import InfoDict, TrackerBase
+
+from pde_granular._validation import check_positive
+from pde_granular.analysis.profiles import characteristic_depth, width_averaged_profile
+from pde_granular.io.netcdf import FrameWriter, VariableSpec
+
+from .compaction import (
+    CLOSING_RADIUS,
+    DISPLACEMENT_THRESHOLD,
+    compacted_zone,
+    compaction_time,
+    front_depth,
+    front_speed,
+    mean_front_speed,
+    zone_area,
+)
+
+__all__ = ["CompactionTracker", "PressureAnalysisTracker"]
+
+
+def _uniform_step(coord: np.ndarray, name: str) -> float:
+    steps = np.diff(coord)
+    if coord.size < 2 or np.any(steps <= 0) or np.ptp(steps) > 1e-6 * steps.mean():
+        raise ValueError(f"the DIC coordinate `{name}` must be uniformly increasing (m)")
+    return float(steps.mean())
+
+
+class CompactionTracker(TrackerBase):
+    """Compacted zone, front depth and area from a DIC tracker's total displacement.
+
+    At each interrupt the tracker reads ``dic_tracker.last_result``, an
+    ``xarray.Dataset`` with ``u_total`` and ``v_total`` [m] on coordinates ``y``,
+    ``x`` [m] (no time dimension), and runs :func:`~trackers.compaction.compacted_zone`
+    on ``|u_total|``. Place it after the DIC tracker in the tracker list so that it
+    sees the result of the same frame; a result already processed (the same object)
+    or a missing one (``None``) is skipped. When the run ends the front speed and the
+    compaction time ``t_c`` are computed and stored.
+
+    Parameters
+    ----------
+    dic_tracker : object, optional
+        Anything with a ``last_result`` attribute as above; may also be assigned
+        later (``tracker.dic_tracker = ...``). Without it the tracker records nothing.
+    path : str or Path, optional
+        NetCDF output (schema in the module docstring); None keeps results in memory
+        only (see :meth:`dataset`).
+    threshold : float
+        Displacement threshold [m] (paper: 70 µm).
+    closing_radius : float
+        Closing radius [m] (paper: 1 cm), converted with the DIC point spacing.
+    outlet_x : float, optional
+        x counted as the outlet for ``t_c`` [m]; default the last DIC column (DIC
+        subsets cannot reach the wall), with a tolerance of half a point spacing.
+    interrupts : float
+        Time between analyses [s] (default one 1 ms frame).
+    store_zone : bool
+        Also store the binary zone of every frame.
+    """
+
+    name = "compaction"
+
+    def __init__(
+        self,
+        dic_tracker: Any = None,
+        path: str | os.PathLike | None = None,
+        *,
+        threshold: float = DISPLACEMENT_THRESHOLD,
+        closing_radius: float = CLOSING_RADIUS,
+        outlet_x: float | None = None,
+        interrupts: float = 1e-3,
+        store_zone: bool = True,
+    ):
+        super().__init__(interrupts=interrupts)
+        self.dic_tracker = dic_tracker
+        self.path = path
+        self.threshold = check_positive("threshold", threshold)
+        self.closing_radius = check_positive("closing_radius", closing_radius, allow_zero=True)
+        self.outlet_x = None if outlet_x is None else check_positive("outlet_x", outlet_x)
+        self.store_zone = bool(store_zone)
+        self.writer: FrameWriter | None = None
+        self.times: list[float] = []
+        self.fronts: list[float] = []
+        self.areas: list[float] = []
+        self.last_zone: np.ndarray | None = None
+        self.x: np.ndarray | None = None
+        self.y: np.ndarray | None = None
+        self._last_seen: Any = None
+        self.compaction_time = math.nan
+
+    def _open(self, x: np.ndarray, y: np.ndarray) -> None:
+        variables = {
+            "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),
+            "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
+            "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
+        }
+        if self.store_zone:
+            variables["compacted_zone"] = VariableSpec(
+                ("time", "y", "x"), "1", "compacted zone (1 = inside)", "i1",
+                {"flag_values": [0, 1], "flag_meanings": "outside inside"})
+        self.writer = FrameWriter(
+            self.path,
+            {"y": (y, "m", "distance across the cell"),
+             "x": (x, "m", "distance from the inlet along the flow")},
+            variables,
+            {"title": "compacted zone of the packing (appendix A2)",
+             "displacement_threshold": self.threshold,
+             "closing_radius": self.closing_radius},
+        )
+
+    def handle(self, field, t: float) -> None:
+        result = getattr(self.dic_tracker, "last_result", None)
+        if result is None or result is self._last_seen:
+            return
+        self._last_seen = result
+        for name in ("u_total", "v_total"):
+            if name not in result:
+                raise KeyError(
+                    f"the DIC result has no `{name}` (total displacement, m); found "
+                    f"{sorted(result.data_vars)}"
+                )
+        x = np.asarray(result["x"], dtype=float)
+        y = np.asarray(result["y"], dtype=float)
+        if self.x is None:
+            self.x, self.y = x, y
+            if self.path is not None:
+                self._open(x, y)
+        elif x.shape != self.x.shape or not np.allclose(x, self.x) or not np.allclose(y, self.y):
+            raise ValueError("the DIC points changed during the run; the zone needs a fixed grid")
+        dx, dy = _uniform_step(x, "x"), _uniform_step(y, "y")
+        mag = np.hypot(result["u_total"].transpose("y", "x").values,
+                       result["v_total"].transpose("y", "x").values)
+        zone = compacted_zone(mag, self.threshold, self.closing_radius / dx)
+        front = front_depth(zone, x)
+        area = zone_area(zone, (dx, dy))
+        self.times.append(float(t))
+        self.fronts.append(front)
+        self.areas.append(area)
+        self.last_zone = zone
+        if self.writer is not None:
+            data = {"front_depth": front, "zone_area": area}
+            if self.store_zone:
+                data["compacted_zone"] = zone.astype(np.int8)
+            self.writer.append(t, **data)
+
+    def _summary(self) -> tuple[np.ndarray, float, float, float, float]:
+        times = np.asarray(self.times)
+        fronts = np.asarray(self.fronts)
+        if times.size == 0:
+            return np.zeros(0), math.nan, math.nan, math.nan, math.nan
+        speed = front_speed(fronts, times) if times.size > 1 else np.full(1, np.nan)
+        dx = _uniform_step(self.x, "x")
+        outlet = float(self.x[-1]) if self.outlet_x is None else self.outlet_x
+        t_c = compaction_time(fronts, times, outlet, tolerance=0.5 * dx)
+        # after t_c the front is stuck at the outlet: fit only the approach
+        v, dv = mean_front_speed(fronts, times, t_end=None if math.isnan(t_c) else t_c)
+        return speed, t_c, v, dv, outlet
+
+    def finalize(self, info: InfoDict | None = None) -> None:
+        speed, t_c, v, dv, outlet = self._summary()
+        self.compaction_time = t_c
+        if self.writer is not None:
+            if speed.size:
+                self.writer.write_static(front_speed=speed)
+            self.writer.set_attrs(compaction_time=t_c, compaction_time_units="s",
+                                  mean_front_speed=v, mean_front_speed_error=dv,
+                                  outlet_x=outlet)
+            self.writer.close()
+        super().finalize(info)
+
+    def dataset(self) -> xr.Dataset:
+        """Results so far as an ``xarray.Dataset`` (same names as the file, no zones)."""
+        speed, t_c, v, dv, outlet = self._summary()
+        return xr.Dataset(
+            {
+                "front_depth": ("time", np.asarray(self.fronts, float), {
+                    "units": "m", "long_name": "depth of the compaction front"}),
+                "zone_area": ("time", np.asarray(self.areas, float), {
+                    "units": "m2", "long_name": "area of the compacted zone"}),
+                "front_speed": ("time", speed, {
+                    "units": "m s-1", "long_name": "speed of the compaction front"}),
+            },
+            coords={"time": ("time", np.asarray(self.times, float), {"units": "s"})},
+            attrs={"compaction_time": t_c, "mean_front_speed": v,
+                   "mean_front_speed_error": dv, "outlet_x": outlet},
+        )
+
+
+class PressureAnalysisTracker(TrackerBase):
+    """Width-averaged profiles and characteristic depths of the live pressure field.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        NetCDF output (schema in the module docstring); None keeps results in memory.
+    pde : PorePressurePDE, optional
+        The equation being solved; supplies ``p_in``, ``p_out`` and the current
+        ``channel_mask`` passed to ``laplace``.
+    p_in : float, optional
+        Inlet pressure [Pa] when no ``pde`` is given.
+    laplace : callable, optional
+        ``laplace(channel_mask) -> ScalarField or array [x, y]``: the steady field of
+        the current frame (``channel_mask`` is ``pde.channel_mask``, or None without
+        a pde), e.g. ``lambda m: steady_pressure(cell, p_in, m)``.
+    interrupts : float
+        Time between analyses [s] (default one 1 ms frame).
+    """
+
+    name = "pressure_analysis"
+
+    def __init__(
+        self,
+        path: str | os.PathLike | None = None,
+        pde: Any = None,
+        *,
+        p_in: float | None = None,
+        laplace: Callable[[np.ndarray | None], Any] | None = None,
+        interrupts: float = 1e-3,
+    ):
+        super().__init__(interrupts=interrupts)
+        self.path = path
+        self.pde = pde
+        self.p_in = None if p_in is None else check_positive("p_in", p_in)
+        self.laplace = laplace
+        self.writer: FrameWriter | None = None
+        self.x: np.ndarray | None = None
+        self.times: list[float] = []
+        self.profiles: list[np.ndarray] = []
+        self.laplace_profiles: list[np.ndarray] = []
+        self.depths: list[float] = []
+        self.laplace_depths: list[float] = []
+
+    def initialize(self, field, info: InfoDict | None = None) -> float:
+        if self.p_in is None:
+            if self.pde is None:
+                raise ValueError(
+                    "PressureAnalysisTracker needs the inlet pressure: pass `pde=` (the "
+                    "PorePressurePDE) or `p_in=` [Pa]"
+                )
+            self.p_in = float(self.pde.p_in)
+        data = getattr(field, "data", None)
+        if data is None or np.ndim(data) != 2:
+            raise TypeError("PressureAnalysisTracker expects a 2-D py-pde ScalarField")
+        self.x = np.asarray(field.grid.axes_coords[0], dtype=float)
+        if self.path is not None:
+            variables = {
+                "pressure_profile": VariableSpec(("time", "x"), "Pa",
+                                                 "width-averaged diffusing pressure P_x"),
+                "depth_diffusing": VariableSpec(("time",), "m",
+                                                "characteristic depth s_D (P_x = p_in/e)"),
+            }
+            if self.laplace is not None:
+                variables.update({
+                    "laplace_profile": VariableSpec(("time", "x"), "Pa",
+                                                    "width-averaged Laplace pressure P_x"),
+                    "depth_laplace": VariableSpec(("time",), "m",
+                                                  "characteristic depth s_L (P_x = p_in/e)"),
+                    "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
+                })
+            self.writer = FrameWriter(
+                self.path, {"x": (self.x, "m", "distance from the inlet along the flow")},
+                variables, {"title": "pressure profiles and characteristic depths",
+                            "p_in": self.p_in},
+            )
+        return super().initialize(field, info)
+
+    def handle(self, field, t: float) -> None:
+        profile = width_averaged_profile(field)
+        depth = characteristic_depth(profile, self.x, self.p_in)
+        self.times.append(float(t))
+        self.profiles.append(profile)
+        self.depths.append(depth)
+        data = {"pressure_profile": profile, "depth_diffusing": depth}
+        if self.laplace is not None:
+            mask = None if self.pde is None else self.pde.channel_mask
+            lap = self.laplace(mask)
+            lap_profile = width_averaged_profile(lap)
+            if lap_profile.shape != profile.shape:
+                raise ValueError(
+                    f"`laplace` returned a field of shape {np.shape(getattr(lap, 'data', lap))}, "
+                    f"expected the grid shape {np.shape(field.data)}"
+                )
+            lap_depth = characteristic_depth(lap_profile, self.x, self.p_in)
+            self.laplace_profiles.append(lap_profile)
+            self.laplace_depths.append(lap_depth)
+            data.update(laplace_profile=lap_profile, depth_laplace=lap_depth,
+                        depth_difference=lap_depth - depth)
+        if self.writer is not None:
+            self.writer.append(t, **data)
+
+    def finalize(self, info: InfoDict | None = None) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        super().finalize(info)
+
+    def dataset(self) -> xr.Dataset:
+        """Results so far as an ``xarray.Dataset`` (same names as the file)."""
+        n_x = 0 if self.x is None else self.x.size
+        ds = xr.Dataset(
+            {
+                "pressure_profile": (("time", "x"),
+                                     np.reshape(self.profiles, (len(self.times), n_x)),
+                                     {"units": "Pa",
+                                      "long_name": "width-averaged diffusing pressure P_x"}),
+                "depth_diffusing": ("time", np.asarray(self.depths, float), {
+                    "units": "m", "long_name": "characteristic depth s_D (P_x = p_in/e)"}),
+            },
+            coords={"time": ("time", np.asarray(self.times, float), {"units": "s"}),
+                    "x": ("x", np.zeros(0) if self.x is None else self.x, {"units": "m"})},
+            attrs={"p_in": self.p_in if self.p_in is not None else math.nan},
+        )
+        if self.laplace_profiles:
+            s_l = np.asarray(self.laplace_depths, float)
+            ds["laplace_profile"] = (("time", "x"), np.asarray(self.laplace_profiles), {
+                "units": "Pa", "long_name": "width-averaged Laplace pressure P_x"})
+            ds["depth_laplace"] = ("time", s_l, {
+                "units": "m", "long_name": "characteristic depth s_L (P_x = p_in/e)"})
+            ds["depth_difference"] = ("time", s_l - ds["depth_diffusing"].values, {
+                "units": "m", "long_name": "s_L - s_D"})
+        return ds
