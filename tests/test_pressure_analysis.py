@@ -119,3 +119,44 @@ def test_depth_analysis_on_dataset():
     assert out["depth_difference"].attrs["units"] == "m"
     with pytest.raises(KeyError, match="p_in"):
         depth_analysis(ds.assign_attrs(p_in=None).drop_attrs())
+
+
+def test_pressure_analysis_tracker_in_a_pypde_run(tmp_path):
+    """Live s_D of a diffusing run against the analytic root; Laplace from a callable."""
+    import pde
+    from pde.trackers.base import TrackerBase
+
+    from trackers.analysis_trackers import PressureAnalysisTracker
+
+    length, d, p_in = 0.1, 0.01, 1e5
+    cell = HeleShawCell(length=length, width=8e-3, spacing=2e-3)
+    eq = pde.DiffusionPDE(diffusivity=d, bc=cell.boundary_conditions(p_in))
+    steady = p_in * (1 - cell.x[:, None] / length) * np.ones(cell.shape)
+    seen = []
+
+    def laplace(mask):
+        seen.append(mask)
+        return steady
+
+    path = tmp_path / "profiles.nc"
+    tracker = PressureAnalysisTracker(path, p_in=p_in, laplace=laplace, interrupts=10e-3)
+    # explicit Euler at D dt / dx^2 = 0.125
+    eq.solve(pde.ScalarField(cell.grid, 0.0), t_range=0.1, dt=5e-5, solver="euler",
+             backend="numpy", tracker=[tracker])
+    ds = xr.open_dataset(path)
+    assert seen and seen[0] is None  # no pde given: the callable gets no mask
+    for t, s in zip(ds["time"].values[1:], ds["depth_diffusing"].values[1:]):
+        f = lambda x: float(analytic_pressure_1d(x, t, length, d, p_in)) - p_in / math.e
+        assert s == pytest.approx(brentq(f, 1e-12, length), abs=0.5e-3)
+    np.testing.assert_allclose(ds["depth_laplace"], length * (1 - 1 / math.e), atol=1e-12)
+    diff = ds["depth_difference"].values[1:]
+    assert np.all(np.diff(diff) < 0)  # relaxes towards steady state
+    assert ds["pressure_profile"].attrs["units"] == "Pa"
+    assert ds.attrs["p_in"] == p_in
+    live = tracker.dataset()
+    np.testing.assert_allclose(live["depth_diffusing"], ds["depth_diffusing"])
+    ds.close()
+    # a registered tracker constructs without arguments and fails clearly without p_in
+    blank = TrackerBase.from_data("pressure_analysis")
+    with pytest.raises(ValueError, match="p_in"):
+        blank.initialize(pde.ScalarField(cell.grid, 0.0))
