@@ -23,6 +23,7 @@ import numpy as np
 import pde
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
 from .._validation import check_bool_array, check_positive
 from ..geometry import HeleShawCell
@@ -107,6 +108,7 @@ def steady_pressure(
     flat_mask = mask.ravel()
     # −A is symmetric positive semi-definite on the free cells; identity rows for the
     # channel cells (their columns are already empty) keep the system SPD
+    _check_determined(a_mat, flat_mask)
     system = (-a_mat + sp.diags(flat_mask.astype(float))).tocsr()
     rhs = np.where(flat_mask, p_in, b_vec)
 
@@ -146,6 +148,30 @@ def steady_pressure(
         )
     solution[flat_mask] = p_in
     return pde.ScalarField(cell.grid, solution.reshape(shape), label="pressure")
+
+
+def _check_determined(a_mat: sp.csr_matrix, flat_mask: np.ndarray) -> None:
+    """Raise if a connected group of free cells touches no known pressure.
+
+    A row of ``A`` sums to minus the couplings to known values (Dirichlet faces,
+    channel cells), so a group of coupled cells is anchored when one of its rows has a
+    negative sum. A group without one (walled off by zero diffusivity) has an
+    undetermined steady pressure.
+    """
+    free = ~flat_mask
+    sub = a_mat[free][:, free]
+    row_sum = np.asarray(a_mat.sum(axis=1)).ravel()[free]
+    scale = np.abs(a_mat.diagonal()).max(initial=0.0)
+    anchored = row_sum < -1e-12 * scale
+    n_groups, labels = connected_components(sub, directed=False)
+    touched = np.zeros(n_groups, dtype=bool)
+    touched[labels[anchored]] = True
+    if not touched.all():
+        n_cells = int(np.count_nonzero(~touched[labels]))
+        raise ValueError(
+            f"the steady pressure is undetermined: {n_cells} cell(s) are isolated from "
+            "every boundary and channel by zero `diffusivity`"
+        )
 
 
 @numba.njit(cache=True, fastmath=True)
