@@ -23,7 +23,9 @@ from .scenes import Scene
 __all__ = ["RunResult", "run_scene", "choose_solver"]
 
 # fastest first; the first one that is registered with py-pde is used by "auto"
-_PREFERRED_SOLVERS = ("chebyshev", "rkl2", "stabilized")
+_PREFERRED_SOLVERS = ("exponential",)
+# solvers whose propagator assumes a rate affine in P
+_LINEAR_ONLY = ("exponential",)
 
 
 @dataclass
@@ -50,7 +52,11 @@ def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto"
 
     registered = SolverBase._subclasses
     if name == "auto":
-        name = next((s for s in _PREFERRED_SOLVERS if s in registered), "euler")
+        name = next((s for s in _PREFERRED_SOLVERS if s in registered
+                     and not (eq.nonlinear and s in _LINEAR_ONLY)), "euler")
+    if eq.nonlinear and name in _LINEAR_ONLY:
+        raise ValueError(f"solver {name!r} needs a rate affine in P; the nonlinear (ideal-gas) "
+                         "form needs another solver, e.g. 'euler'")
     if name not in registered:
         raise ValueError(f"unknown solver {name!r}; registered: {sorted(k for k in registered if not k.endswith('Solver'))}")
     options: dict[str, Any] = {}
