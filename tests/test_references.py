@@ -78,6 +78,16 @@ def test_cn_paper_setting_first_frame():
     assert pressure.min() >= 0 and pressure.max() <= 1e5
 
 
+def test_cn_oblong_cells_use_smaller_spacing():
+    """Δx ≠ Δy: α refers to the smaller spacing, and the 1-D answer is unchanged."""
+    cell = HeleShawCell(length=0.2, width=0.004, spacing=(2e-3, 1e-3))
+    assert crank_nicolson_steps(1e-3, D_PAPER, 1e-3, 0.5)[0] == 640
+    pressure = crank_nicolson_reference(cell, 1.0, D_PAPER, _no_mask(cell), 1e-3)[-1]
+    error = _profile_error(cell, pressure, 1e-3)
+    assert 3e-4 <= error <= 6e-4  # the x error of Δx = 2 mm, as on square cells
+    assert np.ptp(pressure, axis=1).max() <= 1e-12  # nothing varies across the flow
+
+
 def test_frames_chain_and_per_frame_diffusivity():
     """Pressure carries over between frames, and since ∂P/∂t = D(t) ∇²P the 1-D result
     after frames with D1 then D2 is the analytic one at the time (D1 t1 + D2 t2)/D1."""
@@ -97,8 +107,9 @@ def test_frames_chain_and_per_frame_diffusivity():
     assert np.abs(const[-1] - frames[-1]).max() > 10 * error
 
 
-def test_steady_initial_field_stays_put_and_long_run_reaches_laplace():
-    cell = HeleShawCell(length=0.04, width=0.02, spacing=2e-3)
+@pytest.mark.parametrize("spacing", [2e-3, (4e-3, 2e-3)], ids=["square", "dx!=dy"])
+def test_steady_initial_field_stays_put_and_long_run_reaches_laplace(spacing):
+    cell = HeleShawCell(length=0.04, width=0.02, spacing=spacing)
     mask = np.zeros(cell.shape, dtype=bool)
     mask[:6, 4:6] = True
     steady = steady_pressure(cell, 1.0, mask).data
