@@ -172,7 +172,8 @@ def laplacian_system(
     -----
     The construction is vectorised: each row has at most five entries in the fixed
     column order ``k − ny, k − 1, k, k + 1, k + ny``, so the CSR arrays are written
-    directly without a COO sort (about 10 ms for 350 × 160 cells).
+    directly, already sorted, without a COO conversion; the cost is a few array passes
+    over the grid.
     """
     cell = _check_cell(cell)
     nx, ny = cell.shape

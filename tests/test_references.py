@@ -330,8 +330,7 @@ def test_jacobi_initial_and_bad_input():
 @pytest.mark.slow
 def test_jacobi_paper_grid():
     """350 x 160, tolerance 1e-8 (SPEC: about 3.3e5 sweeps, 8e-4 p_in from exact).
-    Measured: 332 877 sweeps (predicted 332 875), 7.80e-4 p_in (predicted 7.80e-4),
-    about 15 s."""
+    Measured: 332 877 sweeps (predicted 332 875), 7.80e-4 p_in (predicted 7.80e-4)."""
     cell = HeleShawCell()
     p_in = 1e5
     field, info = jacobi_relaxation(cell, p_in)

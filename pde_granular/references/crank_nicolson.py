@@ -174,7 +174,8 @@ def iter_crank_nicolson(
     masks = _check_masks(masks, shape)
     n_frames = masks.shape[0]
     d_frames = _check_diffusivities(diffusivity, n_frames)
-    if isinstance(rannacher_steps, bool) or not isinstance(rannacher_steps, (int, np.integer)):
+    is_int = isinstance(rannacher_steps, (int, np.integer))
+    if isinstance(rannacher_steps, bool) or not is_int:
         raise TypeError(f"`rannacher_steps` must be an integer, got {rannacher_steps!r}")
     if rannacher_steps < 0:
         raise ValueError(f"`rannacher_steps` must be >= 0, got {rannacher_steps}")
@@ -190,7 +191,9 @@ def iter_crank_nicolson(
             raise ValueError("`initial` contains NaN or infinite values")
         pressure = init.ravel().copy()
 
-    return _iterate(cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps)
+    return _iterate(
+        cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps
+    )
 
 
 def _iterate(cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps):

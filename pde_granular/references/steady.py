@@ -75,8 +75,8 @@ def steady_pressure(
         ``"direct"``: sparse LU factorisation (exact to round-off).
         ``"amg"``: classical (Ruge–Stüben) algebraic multigrid from pyamg as a
         preconditioner of conjugate gradients, to a relative residual of
-        ``tolerance``; its cost grows linearly with the grid, so it wins over the
-        direct solve on grids much finer than the paper's.
+        ``tolerance``; its cost grows linearly with the number of cells, that of the
+        sparse LU faster.
     diffusivity : float or array_like, shape (nx, ny), optional
         D [m²/s] for a heterogeneous medium (harmonic mean on faces); its overall
         scale does not matter. ``None`` means uniform (eq:LP).
@@ -175,7 +175,7 @@ def _check_determined(a_mat: sp.csr_matrix, flat_mask: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, fastmath=True)
-def _jacobi_kernel(pad, free, p_in, p_out, w_x, w_y, threshold_sum, max_sweeps):  # pragma: no cover - compiled
+def _jacobi_kernel(pad, free, p_in, p_out, w_x, w_y, threshold_sum, max_sweeps):
     """Jacobi sweeps on a ghost-padded field until sum |ΔP| < threshold_sum.
 
     ``pad`` has shape (nx + 2, ny + 2) and holds the current iterate (interior) and
@@ -259,9 +259,11 @@ def jacobi_relaxation(
     tolerance : float
         Relative threshold of eq:convergence (paper: 1e-8).
     max_sweeps : int, optional
-        Upper limit of sweeps; default ``100 · max(nx, ny)² + 10⁴``, far beyond what
-        the stopping rule needs (about ``0.4 max(nx, ny)² ln(1/tolerance)`` sweeps).
-        Stopping there issues a warning and ``info["converged"]`` is False.
+        Upper limit of sweeps; default ``100 / g + 10⁴`` with ``g`` the decay rate of
+        the slowest mode (see Notes), far beyond what the stopping rule needs
+        (``ln(tolerance π² / (4 g)) / ln(1 − g)`` sweeps from a zero field, 3.3e5 on
+        the paper's grid at 1e-8). Stopping there issues a warning and
+        ``info["converged"]`` is False.
     initial : array_like, shape (nx, ny), optional
         Starting field [Pa]; zero by default (channel cells are set to ``p_in``).
 
@@ -275,19 +277,25 @@ def jacobi_relaxation(
 
     Notes
     -----
-    The slowest Jacobi mode decays by ``1 − π²/(4 nx²)`` per sweep (2.0e-5 on the
-    paper's grid), so when the update has fallen to ``ε p_in`` the remaining error is
-    still about ``ε p_in / (1 − ρ)``, i.e. ``4 nx² ε / π²`` times larger. Compare
-    with :func:`steady_pressure` to see how far from the solution the paper's rule
-    stops.
+    The slowest error mode is ``sin(πx/L)``, uniform across the flow; a sweep
+    multiplies it by ``1 − g`` with ``g = 2 w_x (1 − cos(π/nx))`` and
+    ``w_x = Δy² / (2 (Δx² + Δy²))``, i.e. ``g ≈ π²/(4 nx²) = 2.0e-5`` on the paper's
+    square grid. When its mean update has fallen to ``ε p_in`` its amplitude, the
+    remaining maximum error, is ``ε p_in π / (2 g)``: 7.8e-4 p_in on the paper's grid
+    at ε = 1e-8, nearly 10⁵ times the threshold. Compare with
+    :func:`steady_pressure` to see how far from the solution the paper's rule stops.
     """
     cell = _check_cell(cell)
     p_in = check_positive("p_in", p_in)
     tolerance = check_positive("tolerance", tolerance)
     nx, ny = cell.shape
     mask = _check_mask(channel_mask, (nx, ny))
+    dx, dy = cell.spacings
+    w_x = dy**2 / (2.0 * (dx**2 + dy**2))
+    w_y = dx**2 / (2.0 * (dx**2 + dy**2))
     if max_sweeps is None:
-        max_sweeps = 100 * max(nx, ny) ** 2 + 10_000
+        slowest_decay = 2.0 * w_x * (1.0 - math.cos(math.pi / nx))
+        max_sweeps = int(100.0 / slowest_decay) + 10_000
     if isinstance(max_sweeps, bool) or not isinstance(max_sweeps, (int, np.integer)):
         raise TypeError(f"`max_sweeps` must be an integer or None, got {max_sweeps!r}")
     if max_sweeps < 1:
@@ -302,9 +310,6 @@ def jacobi_relaxation(
             )
         if not np.all(np.isfinite(start)):
             raise ValueError("`initial` contains NaN or infinite values")
-    dx, dy = cell.spacings
-    w_x = dy**2 / (2.0 * (dx**2 + dy**2))
-    w_y = dx**2 / (2.0 * (dx**2 + dy**2))
 
     pad = np.zeros((nx + 2, ny + 2))
     pad[1:-1, 1:-1] = np.where(mask, p_in, start)
