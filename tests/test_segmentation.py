@@ -1,0 +1,61 @@
+"""Channel segmentation by the brightness ratio to the first frame."""
+
+import numpy as np
+import pytest
+
+from trackers.segmentation import channel_area, segment_channel
+
+
+@pytest.fixture
+def frames():
+    rng = np.random.default_rng(0)
+    initial = rng.uniform(100, 200, (60, 80)).astype(np.uint8)
+    frame = initial.copy()
+    frame[20:30, 0:50] = (initial[20:30, 0:50] * 0.2).astype(np.uint8)  # channel from the inlet
+    frame[45:47, 60:62] = 0  # an isolated 4-px speck
+    return frame, initial
+
+
+def test_threshold_rule_per_pixel(frames):
+    frame, initial = frames
+    mask = segment_channel(frame, initial, 0.3)
+    expected = frame.astype(float) < 0.3 * initial.astype(float)
+    np.testing.assert_array_equal(mask, expected)
+    assert mask[20:30, 0:50].all() and mask[45:47, 60:62].all()
+    assert mask.sum() == 500 + 4
+
+
+def test_cleanup(frames):
+    frame, initial = frames
+    assert segment_channel(frame, initial, min_size=5).sum() == 500
+    only_inlet = segment_channel(frame, initial, inlet_connected=True)
+    assert only_inlet.sum() == 500 and not only_inlet[45:47, 60:62].any()
+
+
+def test_channel_area(frames):
+    mask = segment_channel(*frames, min_size=5)
+    assert channel_area(mask, 0.7e-3) == pytest.approx(500 * 0.49e-6)
+    with pytest.raises(TypeError, match="boolean"):
+        channel_area(mask.astype(int), 0.7e-3)
+    with pytest.raises(ValueError, match="pixel_size"):
+        channel_area(mask, 0.0)
+
+
+def test_bad_input(frames):
+    frame, initial = frames
+    with pytest.raises(ValueError, match="same shape"):
+        segment_channel(frame[:10], initial)
+    with pytest.raises(TypeError, match="same dtype"):
+        segment_channel(frame.astype(float), initial)
+    bad = initial.astype(float)
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        segment_channel(frame.astype(float), bad)
+    dark = initial.copy()
+    dark[5, 5] = 0
+    with pytest.raises(ValueError, match="<= 0"):
+        segment_channel(frame, dark)
+    with pytest.raises(ValueError, match="threshold"):
+        segment_channel(frame, initial, 1.5)
+    with pytest.raises(ValueError, match="min_size"):
+        segment_channel(frame, initial, min_size=-1)

@@ -1,0 +1,236 @@
+"""Frame sources: frame ``k`` of a film as a float64 image, whatever the storage.
+
+A :class:`FrameSource` reads from a folder of numbered TIFF/PNG files, a multi-page
+TIFF, or an in-memory array ``(n_frames, rows, cols)`` / list of 2-D arrays. All frames
+must share one shape and one dtype (a mixed folder is almost always a mistake), and
+a folder's numbers must be consecutive: a gap means a lost frame and would silently
+double the frame interval of one DIC increment.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["FrameSource"]
+
+_SUFFIXES = (".tif", ".tiff", ".png")
+_ALLOWED = (np.uint8, np.uint16, np.float32, np.float64)
+
+
+def _check_dtype(dtype: np.dtype, where: str) -> None:
+    if not any(np.dtype(dtype) == np.dtype(t) for t in _ALLOWED):
+        raise TypeError(
+            f"{where}: unsupported pixel type {np.dtype(dtype)}; expected 8-bit or "
+            "16-bit unsigned integers (12-bit data stored in 16 bits) or float32/float64"
+        )
+
+
+def _frame_number(path: Path) -> int:
+    numbers = re.findall(r"\d+", path.stem)
+    if not numbers:
+        raise ValueError(f"frame file {path.name!r} has no frame number in its name")
+    return int(numbers[-1])
+
+
+def _probe(path: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of an image file without reading its pixels."""
+    if path.suffix.lower() in (".tif", ".tiff"):
+        import tifffile
+
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages[0]
+            return tuple(page.shape), np.dtype(page.dtype)
+    from PIL import Image
+
+    with Image.open(path) as im:
+        modes = {"L": np.uint8, "I;16": np.uint16, "I;16B": np.uint16, "F": np.float32}
+        if im.mode not in modes:
+            raise TypeError(f"{path.name}: unsupported PNG mode {im.mode!r}; expected grey-scale")
+        return (im.size[1], im.size[0]), np.dtype(modes[im.mode])
+
+
+def _read_file(path: Path) -> np.ndarray:
+    if path.suffix.lower() in (".tif", ".tiff"):
+        import tifffile
+
+        return tifffile.imread(path)
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.array(im)
+
+
+class FrameSource:
+    """Random access to the frames of a film, returned as float64 images.
+
+    Parameters
+    ----------
+    source : str, Path, ndarray or sequence of ndarray
+        A folder of numbered ``.tif``/``.tiff``/``.png`` files (sorted by the last
+        number in each name), a multi-page TIFF file, a 3-D array
+        ``(n_frames, rows, cols)``, or a list of 2-D arrays.
+    bit_depth : int, optional
+        Declared bit depth of integer data (e.g. 12 for a 12-bit camera stored in
+        16 bits); frames with larger values are rejected.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> frames = FrameSource(np.zeros((3, 4, 5), dtype=np.uint8))
+    >>> len(frames), frames[2].dtype, frames.shape
+    (3, dtype('float64'), (4, 5))
+    """
+
+    def __init__(self, source, *, bit_depth: int | None = None):
+        self.bit_depth = None if bit_depth is None else int(bit_depth)
+        if self.bit_depth is not None and not 1 <= self.bit_depth <= 16:
+            raise ValueError(f"`bit_depth` must be between 1 and 16, got {bit_depth!r}")
+        self._files: list[Path] | None = None
+        self._array: np.ndarray | Sequence[np.ndarray] | None = None
+        self._tiff_path: Path | None = None
+        if isinstance(source, (str, os.PathLike)):
+            path = Path(source)
+            if path.is_dir():
+                self._init_folder(path)
+            elif path.is_file():
+                self._init_tiff(path)
+            else:
+                raise FileNotFoundError(f"frame source {str(path)!r} does not exist")
+        elif isinstance(source, np.ndarray):
+            if source.ndim != 3:
+                raise ValueError(
+                    f"an array frame source must be 3-D (n_frames, rows, cols), got shape {source.shape}"
+                )
+            _check_dtype(source.dtype, "frame array")
+            self._array = source
+            self._n = source.shape[0]
+            self.shape = tuple(source.shape[1:])
+            self.dtype = source.dtype
+        elif isinstance(source, Sequence) and len(source) > 0:
+            arrays = [np.asarray(a) for a in source]
+            for k, a in enumerate(arrays):
+                if a.ndim != 2:
+                    raise ValueError(f"frame {k} must be a 2-D image, got shape {a.shape}")
+                _check_dtype(a.dtype, f"frame {k}")
+                if a.shape != arrays[0].shape or a.dtype != arrays[0].dtype:
+                    raise ValueError(
+                        f"frame {k} has shape {a.shape} and dtype {a.dtype}, but frame 0 "
+                        f"has {arrays[0].shape} and {arrays[0].dtype}; all frames must match"
+                    )
+            self._array = arrays
+            self._n = len(arrays)
+            self.shape = tuple(arrays[0].shape)
+            self.dtype = arrays[0].dtype
+        else:
+            raise TypeError(
+                "`source` must be a folder, a TIFF file, a 3-D array or a non-empty list "
+                f"of 2-D arrays, got {type(source).__name__}"
+            )
+        if self._n == 0:
+            raise ValueError("the frame source holds no frames")
+
+    def _init_folder(self, folder: Path) -> None:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _SUFFIXES)
+        if not files:
+            raise FileNotFoundError(f"no .tif, .tiff or .png frames in {str(folder)!r}")
+        numbered = sorted(((_frame_number(p), p) for p in files), key=lambda t: t[0])
+        numbers = np.array([n for n, _ in numbered])
+        if np.any(np.diff(numbers) == 0):
+            dup = int(numbers[np.flatnonzero(np.diff(numbers) == 0)[0]])
+            raise ValueError(f"frame number {dup} appears twice in {str(folder)!r}")
+        gaps = np.flatnonzero(np.diff(numbers) != 1)
+        if gaps.size:
+            a, b = int(numbers[gaps[0]]), int(numbers[gaps[0] + 1])
+            raise ValueError(
+                f"frames are missing in {str(folder)!r}: number {a} is followed by {b}"
+            )
+        self._files = [p for _, p in numbered]
+        self.first_number = int(numbers[0])
+        shape, dtype = _probe(self._files[0])
+        for p in self._files[1:]:
+            s, d = _probe(p)
+            if s != shape or d != dtype:
+                raise ValueError(
+                    f"{p.name} has shape {s} and dtype {d}, but {self._files[0].name} has "
+                    f"{shape} and {dtype}; all frames must match"
+                )
+        if len(shape) != 2:
+            raise ValueError(f"frames must be grey-scale 2-D images, got shape {shape}")
+        _check_dtype(dtype, self._files[0].name)
+        self._n = len(self._files)
+        self.shape = shape
+        self.dtype = dtype
+
+    def _init_tiff(self, path: Path) -> None:
+        import tifffile
+
+        if path.suffix.lower() not in (".tif", ".tiff"):
+            raise ValueError(f"a single-file frame source must be a TIFF, got {path.name!r}")
+        with tifffile.TiffFile(path) as tif:
+            pages = tif.pages
+            shape = tuple(pages[0].shape)
+            dtype = np.dtype(pages[0].dtype)
+            for k, page in enumerate(pages):
+                if tuple(page.shape) != shape or np.dtype(page.dtype) != dtype:
+                    raise ValueError(
+                        f"page {k} of {path.name} has shape {page.shape} and dtype "
+                        f"{page.dtype}, page 0 has {shape} and {dtype}"
+                    )
+            n = len(pages)
+        if len(shape) != 2:
+            raise ValueError(f"TIFF pages must be grey-scale 2-D images, got shape {shape}")
+        _check_dtype(dtype, path.name)
+        self._tiff_path = path
+        self._n = n
+        self.shape = shape
+        self.dtype = dtype
+
+    def __len__(self) -> int:
+        return self._n
+
+    def raw(self, k: int) -> np.ndarray:
+        """Frame ``k`` in its stored dtype."""
+        k = int(k)
+        if not 0 <= k < self._n:
+            raise IndexError(f"frame index {k} out of range for {self._n} frames")
+        if self._files is not None:
+            data = _read_file(self._files[k])
+        elif self._tiff_path is not None:
+            import tifffile
+
+            data = tifffile.imread(self._tiff_path, key=k)
+        else:
+            data = np.asarray(self._array[k])  # type: ignore[index]
+        if data.shape != self.shape or data.dtype != self.dtype:
+            raise ValueError(
+                f"frame {k} has shape {data.shape} and dtype {data.dtype}, expected "
+                f"{self.shape} and {self.dtype}"
+            )
+        return data
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        """Frame ``k`` as float64 grey values (no rescaling), validated."""
+        data = self.raw(k)
+        if np.issubdtype(data.dtype, np.integer):
+            if self.bit_depth is not None and data.max(initial=0) >= 2**self.bit_depth:
+                raise ValueError(
+                    f"frame {k} has values up to {int(data.max())}, more than a "
+                    f"{self.bit_depth}-bit camera records"
+                )
+            return data.astype(np.float64)
+        out = data.astype(np.float64)
+        if not np.all(np.isfinite(out)):
+            raise ValueError(
+                f"frame {k} contains {int(np.count_nonzero(~np.isfinite(out)))} NaN or "
+                "infinite pixels"
+            )
+        return out
+
+    def __iter__(self):
+        for k in range(self._n):
+            yield self[k]
