@@ -38,6 +38,12 @@ over the half-cell distance ``Δx/2``, which is again the ghost rule above. A co
 field therefore gives exactly the operator of the scalar D. The resulting ``A`` is
 symmetric (on the unknown cells) and negative semi-definite.
 
+The D given to channel cells acts only on the faces to their neighbours: the
+neighbour's own D places ``p_in`` at the channel cell centre (the paper's scheme with
+uniform D); a very large D (the Carman–Kozeny value as φ → 1) doubles the coupling
+and so places ``p_in`` on the shared face, like the x faces; zero cuts the channel
+off from the medium.
+
 Both :func:`laplacian_system` (sparse matrix) and :func:`apply_laplacian` (direct
 stencil on a padded array) implement these rules independently, so either can check
 the other.
