@@ -94,6 +94,13 @@ def _pick_times(times: np.ndarray, n: int, select=None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, times.size - 1, n)).astype(int))
 
 
+def _positive_max(values) -> float:
+    """Upper end of a colour scale: the largest finite value, 1 if there is none."""
+    values = np.asarray(values, dtype=float)
+    top = np.nanmax(values) if np.isfinite(values).any() else 0.0
+    return float(top) if top > 0 else 1.0
+
+
 def _check_pair(pressure_ds: xr.Dataset, dic_ds: xr.Dataset) -> None:
     from trackers.coupling import check_same_domain, match_frames
 
@@ -203,8 +210,10 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
     for r, k in enumerate(rows):
         speed = np.hypot(dic_ds["vx"].isel(time=k).transpose("y", "x").values,
                          dic_ds["vy"].isel(time=k).transpose("y", "x").values)
-        im = axes[r, 0].pcolormesh(x * CM, y * CM, speed, shading="auto", cmap="viridis")
-        fig.colorbar(im, ax=axes[r, 0], label="|v| (m/s)")
+        # magnitudes: colour scale from zero, so a uniform field shows as uniform
+        im = axes[r, 0].pcolormesh(x * CM, y * CM, speed, shading="auto", cmap="viridis",
+                                   vmin=0.0, vmax=_positive_max(speed))
+        fig.colorbar(im, ax=axes[r, 0], label="|v| (m/s)", shrink=0.8)
         axes[r, 0].set_ylabel(f"t = {d_times[k] * 1e3:.0f} ms\ny (cm)")
         j = int(index[k])
         mask = (pressure_ds["channel_mask"].isel(time=j).transpose("x", "y").values.astype(bool)
@@ -212,9 +221,10 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
         for c, name in enumerate(fields, start=1):
             p = pressure_ds[name].isel(time=j).transpose("x", "y").values
             mag = gradient_magnitude(p, spacing, p_in, p_out, mask)
-            im = axes[r, c].pcolormesh(gx * CM, gy * CM, mag.T * KPA_PER_CM, shading="auto",
-                                       cmap="magma")
-            fig.colorbar(im, ax=axes[r, c], label="|∇P| (kPa/cm)")
+            shown = mag.T * KPA_PER_CM
+            im = axes[r, c].pcolormesh(gx * CM, gy * CM, shown, shading="auto", cmap="magma",
+                                       vmin=0.0, vmax=_positive_max(shown))
+            fig.colorbar(im, ax=axes[r, c], label="|∇P| (kPa/cm)", shrink=0.8)
     axes[0, 0].set_title("|v| (DIC)")
     for c, name in enumerate(fields, start=1):
         axes[0, c].set_title("|∇P| " + ("diffusing" if name == "pressure" else "Laplace"))
@@ -351,11 +361,10 @@ def figure_strain_rate_maps(pressure_ds=None, dic_ds=None, analysis_ds=None, *,
         for c, (name, label) in enumerate((("volumetric_rate", r"$\dot\epsilon_v$ (1/s)"),
                                            ("shear_rate", r"$\dot\gamma_{xy}$ (1/s)"))):
             data = dic_ds[name].isel(time=k).transpose("y", "x").values
-            lim = np.nanmax(np.abs(data)) if np.isfinite(data).any() else 1.0
-            lim = lim if lim > 0 else 1.0
+            lim = _positive_max(np.abs(data))
             im = axes[r, c].pcolormesh(x * CM, y * CM, data, shading="auto", cmap="RdBu_r",
                                        vmin=-lim, vmax=lim)
-            fig.colorbar(im, ax=axes[r, c], label=label)
+            fig.colorbar(im, ax=axes[r, c], label=label, shrink=0.8)
             axes[r, c].set_aspect("equal")
         axes[r, 0].set_ylabel(f"t = {t[k] * 1e3:.0f} ms\ny (cm)")
     axes[0, 0].set_title("volumetric strain rate")
