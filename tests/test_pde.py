@@ -100,7 +100,7 @@ def test_terms_follow_the_scene(small_cell):
 
 def test_rate_without_velocity_costs_less():
     """Timing ratio in one run: the pure-diffusion rate skips the transport loop."""
-    cell = HeleShawCell()  # paper grid
+    cell = HeleShawCell(length=0.24, width=0.2, spacing=2e-3)  # serial kernels, quick to compile
     rng = np.random.default_rng(4)
     state = _random_state(cell, rng)
     plain = PorePressurePDE(cell, P_IN, diffusivity=D).make_rate_kernel()

@@ -282,7 +282,7 @@ class _DiffusionPropagator:
         self.shape = eq.cell.shape
         dx, dy = eq.cell.spacings
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
-        self.sweep_fn, self.chebyshev_fn, self.poisson_fn = _SWEEPS[bool(parallel)]
+        self.parallel = bool(parallel)
         self.free = np.empty(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
         self.refresh()
@@ -296,7 +296,7 @@ class _DiffusionPropagator:
         """dP/dt of P through the fused sweep (P must hold p_in in the mask)."""
         out = np.zeros(self.shape)
         acc = np.zeros(self.shape)
-        self.sweep_fn(P, out, acc, self.free, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
+        _sweeps.sweep_serial(P, out, acc, self.free, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
                        self.eq.p_out, self.idx2, self.idy2)
         return out - P
 
@@ -308,13 +308,15 @@ class _DiffusionPropagator:
 
     def chebyshev(self, P, rho, coeffs, m, lo, hi):
         a, b, acc = self.work
-        return self.chebyshev_fn(P, a, b, acc, self.free, 2.0 * self.d / rho, coeffs, m,
-                                 self.eq.p_in, self.eq.p_out, self.idx2, self.idy2, lo, hi)
+        return _sweeps.chebyshev_diffusion(
+            P, a, b, acc, self.free, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
+            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
-        return self.poisson_fn(P, a, b, acc, self.free, 2.0 * self.d / rho, weights, k0, m,
-                               self.eq.p_in, self.eq.p_out, self.idx2, self.idy2, lo, hi)
+        return _sweeps.poisson_diffusion(
+            P, a, b, acc, self.free, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
+            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
 
 class _GenericPropagator:
@@ -402,5 +404,3 @@ def _verify_stencil(eq, propagator: _DiffusionPropagator) -> None:
             f"PDE's rate (relative difference {err:.2e}); the discretisation changed"
         )
 
-
-_SWEEPS = {flag: _sweeps.make_diffusion_sweeps(flag) for flag in (False, True)}
