@@ -182,6 +182,16 @@ class FrameSource:
                         f"{page.dtype}, page 0 has {shape} and {dtype}"
                     )
             n = len(pages)
+        if n == 1 and len(shape) == 3:
+            # a whole stack stored as one 3-D page (some writers do this for floats):
+            # it has to be read in one piece, so keep it in memory
+            stack = tifffile.imread(path)
+            _check_dtype(stack.dtype, path.name)
+            self._array = stack
+            self._n = stack.shape[0]
+            self.shape = tuple(stack.shape[1:])
+            self.dtype = stack.dtype
+            return
         if len(shape) != 2:
             raise ValueError(f"TIFF pages must be grey-scale 2-D images, got shape {shape}")
         _check_dtype(dtype, path.name)
