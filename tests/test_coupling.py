@@ -179,3 +179,17 @@ def test_rheology_mismatch_errors():
     pds, dds, *_ = make_pair()
     with pytest.raises(KeyError, match="vx"):
         rheology_from_datasets(pds, dds.drop_vars("vx"))
+
+
+def test_velocity_window_averages_frames_before_the_fit():
+    pds, dds, alpha, grad_c, _ = make_pair()
+    # alternate +-20 % between frames: a 2-frame window (k-1, k) cancels it exactly
+    sign = xr.DataArray([1.2, 0.8, 1.2], dims="time")
+    dds = dds.assign(vx=dds["vx"] * sign)
+    raw = rheology_from_datasets(pds, dds)
+    np.testing.assert_allclose(raw["alpha"], alpha * np.array([1.2, 0.8, 1.2]), rtol=1e-6)
+    avg = rheology_from_datasets(pds, dds, window=2)
+    np.testing.assert_allclose(avg["alpha"][1:], alpha, rtol=1e-6)
+    assert avg.attrs["velocity_window_frames"] == 2
+    with pytest.raises(ValueError, match="window"):
+        rheology_from_datasets(pds, dds, window=0)

@@ -412,6 +412,7 @@ def rheology_from_datasets(
     fraction: float = 0.5,
     use_laplace: bool = False,
     compaction_time: float | None = None,
+    window: int = 1,
 ) -> xr.Dataset:
     """Bingham fits and direction correlation for every DIC frame of a run.
 
@@ -439,6 +440,11 @@ def rheology_from_datasets(
         Use ``laplace_pressure`` instead of the diffusing ``pressure``.
     compaction_time : float, optional
         ``t_c`` [s]; stored as attribute and used for ``t_over_tc``.
+    window : int
+        Number of consecutive DIC frames, centred on each frame, over which the
+        velocities are averaged before the fit (the paper averages over 10 ms, i.e.
+        ``window=10`` at 1 ms frames; an even window extends one frame further into
+        the past). The displacement for ``C_dir`` stays the frame's own increment.
 
     Returns
     -------
@@ -476,6 +482,13 @@ def rheology_from_datasets(
     if has_mask:
         masks = pressure_ds["channel_mask"].transpose("time", "x", "y")
     fields = {k: dic_ds[k].transpose("time", "y", "x") for k in ("u", "v", "vx", "vy")}
+    window = int(window)
+    if window < 1:
+        raise ValueError(f"`window` must be a whole number of frames >= 1, got {window}")
+    if window > 1:
+        # centred running mean over the frames (NaN-aware, shortened at the ends)
+        for key in ("vx", "vy"):
+            fields[key] = fields[key].rolling(time=window, center=True, min_periods=1).mean()
 
     n = d_times.size
     fits = []
@@ -528,7 +541,7 @@ def rheology_from_datasets(
     data["direction_correlation_points"] = ("time", c_count, {
         "units": "1", "long_name": "points with displacement above the threshold"})
     attrs = {"gap": gap, "displacement_threshold": threshold, "width_fraction": fraction,
-             "pressure_variable": name}
+             "pressure_variable": name, "velocity_window_frames": window}
     if compaction_time is not None:
         t_c = check_positive("compaction_time", compaction_time)
         data["t_over_tc"] = ("time", d_times / t_c, {
