@@ -92,3 +92,27 @@ def test_no_channel():
     m[3:5, 4:8] = True  # not connected to the inlet
     assert channel_tip(m).col == -1 and np.isnan(channel_tip(m).x)
     assert channel_length(m) == 0.0 and finger_count(m) == 0
+
+
+def test_patterns_from_dataset_on_grid_masks():
+    import xarray as xr
+
+    from trackers.patterns import patterns_from_dataset
+
+    h = 2e-3
+    x = (np.arange(150) + 0.5) * h
+    y = (np.arange(90) + 0.5) * h
+    image = comb(5, rows=90, cols=150)  # [y, x]
+    carpet = np.zeros((90, 150), bool)
+    carpet[:81, :81] = sierpinski_carpet(4)
+    masks = np.stack([image.T, np.zeros((150, 90), bool), carpet.T]).astype(np.int8)
+    ds = xr.Dataset({"channel_mask": (("time", "x", "y"), masks)},
+                    coords={"time": [1e-3, 2e-3, 3e-3], "x": x, "y": y})
+    out = patterns_from_dataset(ds, behind=30 * h)
+    assert out["tip_x"][0] == pytest.approx(x[99])
+    assert out["channel_length"][0] == pytest.approx(100 * h)
+    assert out["finger_count"][0] == 5
+    assert np.isnan(out["tip_x"][1]) and out["channel_length"][1] == 0
+    assert np.isnan(out["fractal_dimension"][1])
+    assert out["fractal_dimension"][2] == pytest.approx(math.log(8) / math.log(3), abs=0.05)
+    assert out["finger_count"].attrs["units"] == "1"

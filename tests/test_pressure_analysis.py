@@ -160,3 +160,32 @@ def test_pressure_analysis_tracker_in_a_pypde_run(tmp_path):
     blank = TrackerBase.from_data("pressure_analysis")
     with pytest.raises(ValueError, match="p_in"):
         blank.initialize(pde.ScalarField(cell.grid, 0.0))
+
+
+def test_pressure_analysis_tracker_takes_p_in_and_mask_from_the_pde():
+    import pde
+
+    from trackers.analysis_trackers import PressureAnalysisTracker
+
+    cell = HeleShawCell(length=0.1, width=8e-3, spacing=2e-3)
+
+    class StandInPDE:  # the attributes the tracker reads from PorePressurePDE
+        p_in = 5e4
+        channel_mask = np.zeros(cell.shape, bool)
+
+    got = []
+    steady = 5e4 * (1 - cell.x[:, None] / cell.length) * np.ones(cell.shape)
+    tracker = PressureAnalysisTracker(pde=StandInPDE(),
+                                      laplace=lambda m: got.append(m) or steady)
+    field = pde.ScalarField(cell.grid, steady)
+    tracker.initialize(field)
+    tracker.handle(field, 1e-3)
+    assert got[0] is StandInPDE.channel_mask
+    ds = tracker.dataset()
+    # steady field in both slots: s_L = s_D, both at the linear profile's root
+    assert float(ds["depth_difference"][0]) == pytest.approx(0.0, abs=1e-12)
+    assert float(ds["depth_diffusing"][0]) == pytest.approx(0.1 * (1 - 1 / math.e), abs=1e-9)
+    with pytest.raises(ValueError, match="laplace"):
+        bad = PressureAnalysisTracker(p_in=1.0, laplace=lambda m: np.zeros((3, 3)))
+        bad.initialize(field)
+        bad.handle(field, 0.0)

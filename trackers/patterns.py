@@ -50,6 +50,7 @@ __all__ = [
     "finger_count",
     "BoxCounting",
     "box_counting_dimension",
+    "patterns_from_dataset",
 ]
 
 
@@ -278,3 +279,66 @@ def box_counting_dimension(
     dof = max(xs.size - 2, 1)
     cov = float(resid @ resid) / dof * np.linalg.inv(design.T @ design)
     return BoxCounting(float(coef[0]), float(math.sqrt(cov[0, 0])), sizes, counts)
+
+
+def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float = 2,
+                          n_sizes: int = 20):
+    """Tip, length, finger count and fractal dimension of every stored channel mask.
+
+    Parameters
+    ----------
+    pressure_ds : xarray.Dataset
+        Pressure file with ``channel_mask`` on dims ``(time, x, y)`` (grid layout,
+        coordinates in m).
+    behind : float
+        Distance of the finger-counting line behind the tip [m].
+    min_size : float
+        Smallest box side for the box counting [grid cells].
+    n_sizes : int
+        Number of box sizes.
+
+    Returns
+    -------
+    xarray.Dataset
+        On ``time``: ``tip_x``, ``tip_y``, ``channel_length`` (m), ``finger_count``
+        (1), ``fractal_dimension`` and ``fractal_dimension_error`` (1; NaN while the
+        channel is too small for at least 3 box sizes below a quarter of its size).
+    """
+    import xarray as xr
+
+    if "channel_mask" not in pressure_ds:
+        raise KeyError(
+            f"the dataset has no `channel_mask`; found {sorted(pressure_ds.data_vars)}"
+        )
+    x = np.asarray(pressure_ds["x"], dtype=float)
+    y = np.asarray(pressure_ds["y"], dtype=float)
+    dx = float(x[1] - x[0]) if x.size > 1 else 1.0
+    masks = pressure_ds["channel_mask"].transpose("time", "y", "x").values.astype(bool)
+    n = masks.shape[0]
+    out = {k: np.full(n, np.nan) for k in ("tip_x", "tip_y", "channel_length",
+                                           "finger_count", "fractal_dimension",
+                                           "fractal_dimension_error")}
+    for k, mask in enumerate(masks):
+        channel = inlet_connected_channel(mask)
+        tip = channel_tip(channel, x, y)
+        out["tip_x"][k], out["tip_y"][k] = tip.x, tip.y
+        out["channel_length"][k] = channel_length(channel, dx)
+        out["finger_count"][k] = finger_count(channel, behind, dx)
+        if channel.any():
+            try:
+                box = box_counting_dimension(channel, min_size, n_sizes=n_sizes)
+            except ValueError:
+                continue  # too small to count over a range of box sizes
+            out["fractal_dimension"][k] = box.dimension
+            out["fractal_dimension_error"][k] = box.dimension_error
+    meta = {
+        "tip_x": ("m", "x of the channel tip"),
+        "tip_y": ("m", "y of the channel tip"),
+        "channel_length": ("m", "channel length from the inlet face"),
+        "finger_count": ("1", "channel branches crossing the line behind the tip"),
+        "fractal_dimension": ("1", "box-counting dimension of the channel"),
+        "fractal_dimension_error": ("1", "standard error of the box-counting dimension"),
+    }
+    data = {k: ("time", out[k], {"units": u, "long_name": ln}) for k, (u, ln) in meta.items()}
+    return xr.Dataset(data, coords={"time": pressure_ds["time"]},
+                      attrs={"finger_line_behind_tip": behind})
