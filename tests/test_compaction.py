@@ -195,3 +195,15 @@ def test_compaction_tracker_constructs_without_arguments_and_skips_missing_dic()
     tracker.finalize()
     assert tracker.dataset()["front_depth"].size == 0
     assert np.isnan(tracker.compaction_time)
+
+
+def test_pixel_units_are_refused():
+    dic = StandInDIC()
+    dic.handle(None, 5e-3)
+    dic.last_result["u_total"].attrs["units"] = "px"
+    tracker = CompactionTracker(dic)
+    with pytest.raises(ValueError, match="pixels"):
+        tracker.handle(None, 5e-3)
+    ds = dic.last_result.expand_dims(time=[5e-3])
+    with pytest.raises(ValueError, match="pixels"):
+        compaction_from_dataset(ds)

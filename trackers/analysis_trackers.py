@@ -55,6 +55,7 @@ from pde_granular.io.netcdf import FrameWriter, VariableSpec
 from .compaction import (
     CLOSING_RADIUS,
     DISPLACEMENT_THRESHOLD,
+    check_metres,
     compacted_zone,
     compaction_time,
     front_depth,
@@ -166,6 +167,7 @@ class CompactionTracker(TrackerBase):
                     f"the DIC result has no `{name}` (total displacement, m); found "
                     f"{sorted(result.data_vars)}"
                 )
+        check_metres(result)
         x = np.asarray(result["x"], dtype=float)
         y = np.asarray(result["y"], dtype=float)
         if self.x is None:

@@ -32,6 +32,7 @@ __all__ = [
     "mean_front_speed",
     "compaction_time",
     "compaction_from_dataset",
+    "check_metres",
 ]
 
 #: paper's displacement threshold: one tenth of a 0.7 mm pixel [m]
@@ -239,6 +240,20 @@ def compaction_time(front, times, outlet_x: float, tolerance: float = 0.0) -> fl
     return float(times[reached[0]]) if reached.size else float("nan")
 
 
+def check_metres(ds, names=("u_total", "v_total", "x", "y")) -> None:
+    """Raise when displacements or coordinates are labelled in pixels.
+
+    The threshold and closing radius are metres; pixel data would be compared with
+    them silently and give a meaningless zone.
+    """
+    for name in names:
+        if name in ds.variables and ds[name].attrs.get("units", "m") in ("px", "pixel", "pixels"):
+            raise ValueError(
+                f"`{name}` is in pixels (units 'px'); the compacted zone needs metres: "
+                "multiply displacements and coordinates by the pixel size (m/px) first"
+            )
+
+
 def _spacing(coord: np.ndarray, name: str) -> float:
     if coord.size < 2:
         raise ValueError(f"coordinate `{name}` needs at least 2 points")
@@ -281,6 +296,7 @@ def compaction_from_dataset(
                 f"the DIC dataset has no `{name}` (total displacement, m); found "
                 f"{sorted(dic_ds.data_vars)}"
             )
+    check_metres(dic_ds)
     x = np.asarray(dic_ds["x"], dtype=float)
     y = np.asarray(dic_ds["y"], dtype=float)
     dx, dy = _spacing(x, "x"), _spacing(y, "y")
