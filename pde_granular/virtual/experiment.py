@@ -1,0 +1,488 @@
+"""The whole virtual experiment: pressure, channel growth, bead motion and camera frames.
+
+Every frame (``frame_interval`` = 1 ms, as the paper's 1000 frames/s camera):
+
+1. the pore pressure (:class:`~pde_granular.PorePressurePDE`, Carman–Kozeny
+   diffusivity of the current porosity, eq:diffconst and eq:porosity) diffuses for one
+   frame with the channel of the previous frame held at ``p_in``;
+2. the channel grows by the thresholded dielectric breakdown rule of
+   :mod:`~pde_granular.virtual.growth`, driven by that diffusing field;
+3. the new channel is injected into the pressure (``p_in`` in its cells), the stored
+   pressure of the frame;
+4. the beads move with the Bingham field of that pressure, scaled so that the packing
+   absorbs the opened channel (:mod:`~pde_granular.virtual.granular_flow`);
+5. the frame is rendered from the displaced tracer beads and the new channel
+   (:mod:`~pde_granular.virtual.render`).
+
+So frame k shows channel k, the pressure truth of frame k is the one a reconstruction
+from the images gets when it applies channel k from ``t = k Δt`` on, and the bead
+displacement between frames k − 1 and k is the velocity of frame k times Δt.
+
+The model is sane, not calibrated: its purpose is ground truth for the analysis
+chain. Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
+segmentation rule and of the Lagrangian displacements).
+
+The pressure is advanced with explicit Euler steps of the PDE's compiled rate kernel
+at a step below the kernel's stability (and positivity) limit ``2/ρ``, with ``ρ`` the
+Gershgorin bound of :meth:`PorePressurePDE.stiffness`; on the coarse grids of a
+virtual scene this costs milliseconds per frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from .._validation import check_positive
+from ..geometry import HeleShawCell
+from ..io.netcdf import FrameWriter, VariableSpec
+from ..material import INITIAL_SOLID_FRACTION, porosity_from_channel_area
+from ..pdes.pore_pressure import PorePressurePDE
+from . import growth as _growth
+from .granular_flow import (
+    advect_points,
+    bingham_direction_field,
+    compaction_step,
+    extend_into_channel,
+    interpolate_field,
+    pressure_gradient_with_channel,
+)
+from .render import (
+    ImageGeometry,
+    channel_mask_image,
+    render_frame,
+    tracer_pattern,
+    write_tiff,
+)
+
+__all__ = ["VirtualExperiment", "run_virtual_experiment", "PressureStepper"]
+
+# safety factor on the explicit Euler limit dt < 2/ρ
+_EULER_SAFETY = 0.9
+
+
+class PressureStepper:
+    """Advance a :class:`PorePressurePDE` frame by frame with compiled Euler steps.
+
+    The kernel reads the PDE's live mask and diffusivity buffers, so channel and
+    porosity updates between frames need no recompilation.
+
+    Parameters
+    ----------
+    pde : PorePressurePDE
+    state : numpy.ndarray, shape (nx, ny), optional
+        Initial pressure [Pa] (default: zero, with the channel at ``p_in``).
+    """
+
+    def __init__(self, pde: PorePressurePDE, state: np.ndarray | None = None):
+        self.pde = pde
+        shape = pde.cell.shape
+        self.pressure = np.zeros(shape) if state is None else np.array(state, dtype=float)
+        if self.pressure.shape != shape:
+            raise ValueError(f"`state` must have the grid shape {shape}, got {self.pressure.shape}")
+        pde.enforce_mask(self.pressure)
+        self._buffer = np.empty(shape)
+        self._advance = _make_euler(pde.make_rate_kernel())
+        self.steps = 0
+
+    def substeps(self, interval: float) -> int:
+        """Number of Euler steps used for ``interval`` [s] at the current diffusivity."""
+        return max(1, int(math.ceil(interval * self.pde.stiffness() / (2.0 * _EULER_SAFETY))))
+
+    def advance(self, interval: float) -> np.ndarray:
+        """Advance the pressure by ``interval`` [s]; returns the live pressure array."""
+        n = self.substeps(interval)
+        self._advance(self.pressure, self._buffer, n, interval / n)
+        self.steps += n
+        return self.pressure
+
+    def set_channel_mask(self, mask: np.ndarray) -> None:
+        """Replace the channel and hold the pressure at ``p_in`` inside it."""
+        self.pde.set_channel_mask(mask)
+        self.pde.enforce_mask(self.pressure)
+
+
+def _make_euler(kernel):
+    @nb.njit
+    def advance(P, buf, n_steps, dt):
+        nx, ny = P.shape
+        for _ in range(n_steps):
+            kernel(P, buf)
+            for i in range(nx):
+                for j in range(ny):
+                    P[i, j] += dt * buf[i, j]
+
+    return advance
+
+
+@dataclass
+class VirtualExperiment:
+    """Paths and in-memory ground truth of a virtual experiment.
+
+    Attributes
+    ----------
+    output_dir, frames_dir, truth_path : Path
+        Output folder, folder of TIFF frames, truth NetCDF file.
+    frame_paths : list of Path
+        One TIFF per frame, frame 0 first.
+    cell : HeleShawCell
+    geometry : ImageGeometry
+        Pixel geometry of the frames.
+    times : numpy.ndarray (n_frames,)
+        Frame times [s].
+    channel_masks : numpy.ndarray of bool (n_frames, nx, ny)
+        Channel on the grid.
+    channel_masks_image : numpy.ndarray of bool (n_frames, rows, cols)
+        Channel in pixels.
+    pressure : numpy.ndarray (n_frames, nx, ny)
+        Pore overpressure at each frame time, channel at ``p_in`` [Pa].
+    velocity : numpy.ndarray (n_frames, 2, nx, ny)
+        Bead velocity during the frame ending at each time [m/s] (NaN in the channel).
+    displacement : numpy.ndarray (n_frames, 2, nx, ny)
+        Total Lagrangian displacement of the beads that started at each cell centre [m].
+    solid_fraction : numpy.ndarray (n_frames, nx, ny)
+        Solid area fraction (0 in the channel).
+    mobility : numpy.ndarray (n_frames,)
+        ``λ = h²/μ_B`` of each frame [m²/(Pa s)].
+    porosity, diffusivity, channel_area : numpy.ndarray (n_frames,)
+        Porosity of eq:porosity, D of eq:diffconst [m²/s], channel area [m²].
+    threshold : numpy.ndarray (nx, ny)
+        Displacement threshold ``∇P_c`` [Pa/m].
+    frames : numpy.ndarray or None
+        The rendered frames (n_frames, rows, cols) when kept in memory.
+    parameters : dict
+        All run parameters.
+    """
+
+    output_dir: Path
+    frames_dir: Path
+    truth_path: Path
+    frame_paths: list[Path]
+    cell: HeleShawCell
+    geometry: ImageGeometry
+    times: np.ndarray
+    channel_masks: np.ndarray
+    channel_masks_image: np.ndarray
+    pressure: np.ndarray
+    velocity: np.ndarray
+    displacement: np.ndarray
+    solid_fraction: np.ndarray
+    mobility: np.ndarray
+    porosity: np.ndarray
+    diffusivity: np.ndarray
+    channel_area: np.ndarray
+    threshold: np.ndarray
+    frames: np.ndarray | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.times.size)
+
+
+def _truth_schema(has_image: bool) -> dict[str, VariableSpec]:
+    grid = ("time", "x", "y")
+    img = ("time", "row", "col")
+    flag = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
+    spec = {
+        "channel_mask": VariableSpec(grid, "1", "channel (bead-free) cells on the grid", "i1", flag),
+        "pressure": VariableSpec(grid, "Pa", "pore overpressure above P0, channel at p_in"),
+        "velocity_x": VariableSpec(grid, "m s-1", "bead velocity along x during the frame"),
+        "velocity_y": VariableSpec(grid, "m s-1", "bead velocity along y during the frame"),
+        "total_displacement_x": VariableSpec(
+            grid, "m", "total Lagrangian x displacement of the bead that started at the cell centre"),
+        "total_displacement_y": VariableSpec(
+            grid, "m", "total Lagrangian y displacement of the bead that started at the cell centre"),
+        "solid_fraction": VariableSpec(grid, "1", "solid (bead) area fraction"),
+        "mobility": VariableSpec(("time",), "m2 Pa-1 s-1", "Bingham mobility h^2/mu_B of the frame"),
+        "bingham_viscosity": VariableSpec(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
+        "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),
+        "porosity": VariableSpec(("time",), "1", "porosity of the packing (eq:porosity)"),
+        "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
+        "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
+    }
+    if has_image:
+        spec.update({
+            "channel_mask_image": VariableSpec(img, "1", "channel pixels of the frame", "i1", flag),
+            "velocity_x_image": VariableSpec(img, "m s-1", "bead velocity along x at the pixel centres", "f4"),
+            "velocity_y_image": VariableSpec(img, "m s-1", "bead velocity along y at the pixel centres", "f4"),
+            "displacement_x_image": VariableSpec(
+                img, "px", "frame-to-frame x displacement u of the material at the pixel centre of the previous frame", "f4"),
+            "displacement_y_image": VariableSpec(
+                img, "px", "frame-to-frame y displacement v of the material at the pixel centre of the previous frame", "f4"),
+            "total_displacement_x_image": VariableSpec(
+                img, "px", "total Lagrangian x displacement of the material that started at the pixel centre", "f4"),
+            "total_displacement_y_image": VariableSpec(
+                img, "px", "total Lagrangian y displacement of the material that started at the pixel centre", "f4"),
+        })
+    return spec
+
+
+def run_virtual_experiment(
+    output_dir: str | os.PathLike,
+    *,
+    p_in: float = 200e3,
+    n_frames: int = 150,
+    length: float = 0.70,
+    width: float = 0.32,
+    spacing: float = 5e-3,
+    image_shape: tuple[int, int] | None = None,
+    pixel_size: float | None = 2.5e-3,
+    frame_interval: float = 1e-3,
+    eta: float = 2.0,
+    growth_rate: float = 4.0,
+    threshold_mean: float = _growth.DEFAULT_THRESHOLD_MEAN,
+    threshold_width: float = _growth.DEFAULT_THRESHOLD_WIDTH,
+    solid_fraction0: float = INITIAL_SOLID_FRACTION,
+    gap: float = 1e-3,
+    tracer_fraction: float = 0.1,
+    noise: float = 0.01,
+    blur: float = 0.0,
+    bit_depth: int = 8,
+    seed: int = 0,
+    write_frames: bool = True,
+    keep_frames: bool = False,
+    progress: bool = True,
+) -> VirtualExperiment:
+    """Run a virtual injection experiment and write its frames and ground truth.
+
+    Parameters
+    ----------
+    output_dir : path
+        Receives ``frames/frame_NNNN.tif`` and ``truth.nc``.
+    p_in : float
+        Injection overpressure [Pa] (paper: 5–250 kPa).
+    n_frames : int
+        Number of frames including the undisturbed frame 0.
+    length, width : float
+        Packing size [m] (paper: 0.70 × 0.32 m).
+    spacing : float
+        Pressure grid spacing [m] (coarse by default: 5 mm; the paper's grid is 2 mm).
+    image_shape : (rows, cols), optional
+        Frame size; the image spans the packing. Default: from ``pixel_size``.
+    pixel_size : float, optional
+        Camera scale [m/px] used when ``image_shape`` is not given (paper: 0.7 mm; the
+        default 2.5 mm gives 128 × 280 px frames). With both given they must agree.
+    frame_interval : float
+        Time between frames [s] (paper: 1 ms).
+    eta : float
+        Dielectric breakdown exponent η (1: DLA-like, 2: the paper's moderate regime).
+    growth_rate : float
+        Mean number of grid cells the channel gains per frame.
+    threshold_mean, threshold_width : float
+        Mean and width of the flat distribution of ``∇P_c`` [Pa/m] (eq:DBM_1).
+    solid_fraction0 : float
+        Initial solid fraction ρ_s0.
+    gap : float
+        Cell gap h [m], for ``μ_B = h²/λ``.
+    tracer_fraction : float
+        Area fraction of black tracer beads.
+    noise, blur : float
+        Sensor noise (fraction of full scale) and optical blur [px].
+    bit_depth : int
+        Bits per pixel of the TIFF frames.
+    seed : int
+        Seed of every random choice (threshold disorder, growth, tracers, noise).
+    write_frames : bool
+        Write the TIFF frames (the truth file is always written).
+    keep_frames : bool
+        Also keep the rendered frames in memory (``VirtualExperiment.frames``).
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    VirtualExperiment
+    """
+    from tqdm.auto import tqdm
+
+    p_in = check_positive("p_in", p_in)
+    if int(n_frames) != n_frames or n_frames < 2:
+        raise ValueError(f"`n_frames` must be an integer >= 2 (frame 0 plus growth), got {n_frames!r}")
+    n_frames = int(n_frames)
+    frame_interval = check_positive("frame_interval", frame_interval)
+    check_positive("eta", eta)
+    check_positive("growth_rate", growth_rate, allow_zero=True)
+    cell = HeleShawCell(length=length, width=width, spacing=spacing, gap=gap,
+                        pixel_size=pixel_size if pixel_size is not None else 0.7e-3)
+    if image_shape is None:
+        if pixel_size is None:
+            raise ValueError("give `image_shape` or `pixel_size`")
+        image_shape = cell.image_shape()
+    elif pixel_size is not None:
+        expected = cell.image_shape()
+        if any(abs(a - b) > 1 for a, b in zip(image_shape, expected)):
+            raise ValueError(
+                f"`image_shape` {tuple(image_shape)} does not match `pixel_size` = "
+                f"{pixel_size} m on a {width} × {length} m packing (expected about "
+                f"{expected}); give only one of them"
+            )
+    geometry = ImageGeometry(cell, image_shape)
+    rng = np.random.default_rng(seed)
+    # independent streams, so that e.g. switching noise off keeps the same channel
+    rng_threshold, rng_growth, rng_tracers, rng_noise = rng.spawn(4)
+
+    output_dir = Path(output_dir)
+    frames_dir = output_dir / "frames"
+    truth_path = output_dir / "truth.nc"
+    output_dir.mkdir(parents=True, exist_ok=True)
+    digits = max(4, len(str(n_frames - 1)))
+
+    shape = cell.shape
+    dx, dy = cell.spacings
+    threshold = _growth.threshold_field(shape, rng_threshold, mean=threshold_mean,
+                                        width=threshold_width)
+    porosity0 = 1.0 - solid_fraction0
+    pde = PorePressurePDE(cell, p_in, diffusivity=None, porosity=porosity0)
+    stepper = PressureStepper(pde)
+    pattern = tracer_pattern(geometry, rng_tracers, tracer_fraction=tracer_fraction)
+
+    # material points: tracers, pixel centres (image truth), cell centres (grid truth)
+    tx0, ty0 = geometry.to_metres(pattern.x, pattern.y)
+    px0, py0 = (a.ravel() for a in geometry.pixel_centres())
+    gx0, gy0 = (a.ravel() for a in np.meshgrid(cell.x, cell.y, indexing="ij"))
+    tx, ty, px, py, gx, gy = (a.copy() for a in (tx0, ty0, px0, py0, gx0, gy0))
+
+    parameters = dict(
+        p_in=p_in, n_frames=n_frames, length=length, width=width, spacing=spacing,
+        image_rows=geometry.shape[0], image_cols=geometry.shape[1],
+        pixel_size_x=geometry.pixel_size_x, pixel_size_y=geometry.pixel_size_y,
+        frame_interval=frame_interval, eta=eta, growth_rate=growth_rate,
+        threshold_mean=threshold_mean, threshold_width=threshold_width,
+        solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
+        noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
+    )
+    coords = {
+        "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet)"),
+        "y": (cell.y, "m", "cell-centre position across the flow"),
+        "row": (np.arange(geometry.shape[0]), "px", "image row (pixel centre, y = (row + 1/2) pixel_size_y)"),
+        "col": (np.arange(geometry.shape[1]), "px", "image column (pixel centre, x = (col + 1/2) pixel_size_x)"),
+    }
+    attrs = dict(parameters)
+    attrs.update(
+        title="virtual pneumatic fracturing experiment: ground truth",
+        model="thresholded dielectric breakdown growth (appendix A3), Bingham bead flow "
+              "(eq:Bingham) scaled to conserve beads; sane, not calibrated",
+        p_in_units="Pa", threshold_units="Pa m-1",
+    )
+    writer = FrameWriter(truth_path, coords, _truth_schema(True), attrs)
+    writer.write_static(threshold_gradient=threshold)
+
+    times = np.arange(n_frames) * frame_interval
+    masks = np.zeros((n_frames,) + shape, dtype=bool)
+    masks_img = np.zeros((n_frames,) + geometry.shape, dtype=bool)
+    pressure = np.zeros((n_frames,) + shape)
+    velocity = np.zeros((n_frames, 2) + shape)
+    displacement = np.zeros((n_frames, 2) + shape)
+    solid = np.zeros((n_frames,) + shape)
+    mobility = np.zeros(n_frames)
+    porosity = np.zeros(n_frames)
+    diffusivity = np.zeros(n_frames)
+    area = np.zeros(n_frames)
+    frames = np.zeros((n_frames,) + geometry.shape, dtype=np.uint8 if bit_depth == 8
+                      else np.uint16) if keep_frames else None
+    frame_paths: list[Path] = []
+
+    rho = np.full(shape, float(solid_fraction0))
+    mask = np.zeros(shape, dtype=bool)
+    render_kw = dict(blur=blur, noise=noise, bit_depth=bit_depth, rng=rng_noise)
+    rows, cols = geometry.shape
+
+    def record(k, vel, vel_img, inc_img):
+        masks[k] = mask
+        masks_img[k] = channel_mask_image(mask, geometry)
+        pressure[k] = stepper.pressure
+        velocity[k] = vel
+        velocity[k][:, mask] = np.nan
+        displacement[k, 0] = (gx - gx0).reshape(shape)
+        displacement[k, 1] = (gy - gy0).reshape(shape)
+        displacement[k][:, mask] = np.nan
+        solid[k] = rho
+        area[k] = np.count_nonzero(mask) * dx * dy
+        porosity[k] = pde.porosity
+        diffusivity[k] = pde.diffusivity_value
+        # material now inside the channel has left the packing: no displacement truth
+        pi, pj = geometry.cell_index(px, py)
+        gone_px = mask[pi, pj].reshape(geometry.shape)
+        tot_u = ((px - px0) / geometry.pixel_size_x).reshape(geometry.shape)
+        tot_v = ((py - py0) / geometry.pixel_size_y).reshape(geometry.shape)
+        tot_u[gone_px] = np.nan
+        tot_v[gone_px] = np.nan
+        lam = mobility[k]
+        writer.append(
+            times[k],
+            channel_mask=masks[k].astype(np.int8), pressure=pressure[k],
+            velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
+            total_displacement_x=displacement[k, 0], total_displacement_y=displacement[k, 1],
+            solid_fraction=rho, mobility=lam,
+            bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
+            channel_area=area[k], porosity=porosity[k], diffusivity=diffusivity[k],
+            channel_mask_image=masks_img[k].astype(np.int8),
+            velocity_x_image=vel_img[0], velocity_y_image=vel_img[1],
+            displacement_x_image=inc_img[0], displacement_y_image=inc_img[1],
+            total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
+        )
+        disp_px = np.stack([(tx - tx0) / geometry.pixel_size_x,
+                            (ty - ty0) / geometry.pixel_size_y], axis=1)
+        image = render_frame(pattern, geometry, disp_px, masks_img[k], **render_kw)
+        if frames is not None:
+            frames[k] = image
+        if write_frames:
+            frame_paths.append(write_tiff(frames_dir / f"frame_{k:0{digits}d}.tif", image))
+
+    zero_img = np.zeros((2,) + geometry.shape)
+    try:
+        record(0, np.zeros((2,) + shape), zero_img, zero_img)
+        bar = tqdm(total=n_frames - 1, desc="virtual experiment", unit="frame",
+                   disable=not progress)
+        for k in range(1, n_frames):
+            old = mask
+            p = stepper.advance(frame_interval)
+            mask = _growth.growth_step(old, p, threshold, (dx, dy), p_in, rng_growth,
+                                       rate=growth_rate, eta=eta)
+            stepper.set_channel_mask(mask)
+            if mask.any() and not mask.all():
+                pde.set_porosity(porosity_from_channel_area(
+                    np.count_nonzero(mask) * dx * dy, cell.area, solid_fraction0))
+            grad = pressure_gradient_with_channel(stepper.pressure, mask, (dx, dy), p_in)
+            direction = bingham_direction_field(grad[0], grad[1], threshold)
+            step = compaction_step(rho, old, mask, direction, (dx, dy), frame_interval)
+            rho = step.solid_fraction
+            mobility[k] = step.mobility
+            # beads pushed out of the opening cells move with the packing beside them
+            moving = extend_into_channel(step.velocity, mask, depth=2.0)
+            prev_mask_img = channel_mask_image(old, geometry)
+            vel_img = interpolate_field(moving, cell, px0.reshape(geometry.shape),
+                                        py0.reshape(geometry.shape))
+            inc_img = np.stack([vel_img[0] * frame_interval / geometry.pixel_size_x,
+                                vel_img[1] * frame_interval / geometry.pixel_size_y])
+            vel_img[:, channel_mask_image(mask, geometry)] = np.nan
+            inc_img[:, prev_mask_img] = np.nan
+            tx, ty = advect_points(tx, ty, moving, cell, frame_interval)
+            px, py = advect_points(px, py, moving, cell, frame_interval)
+            gx, gy = advect_points(gx, gy, moving, cell, frame_interval)
+            record(k, step.velocity, vel_img, inc_img)
+            bar.update(1)
+        bar.close()
+        writer.set_attrs(
+            pressure_substeps=stepper.steps,
+            final_channel_area=float(area[-1]),
+            max_solid_fraction=float(solid.max()),
+        )
+    finally:
+        writer.close()
+
+    return VirtualExperiment(
+        output_dir=output_dir, frames_dir=frames_dir, truth_path=truth_path,
+        frame_paths=frame_paths, cell=cell, geometry=geometry, times=times,
+        channel_masks=masks, channel_masks_image=masks_img, pressure=pressure,
+        velocity=velocity, displacement=displacement, solid_fraction=solid,
+        mobility=mobility, porosity=porosity, diffusivity=diffusivity,
+        channel_area=area, threshold=threshold, frames=frames, parameters=parameters,
+    )
