@@ -36,7 +36,7 @@ from .icgn import (
 from .propagation import INVALID, PENDING, SOLVED, propagate
 from .seeds import choose_seed_points, integer_displacement
 
-__all__ = ["correlate", "subset_template", "prepare_image"]
+__all__ = ["correlate", "subset_template", "subset_grid", "prepare_image"]
 
 
 def subset_template(radius: int, shape: str = "circle") -> tuple[np.ndarray, np.ndarray]:
@@ -57,6 +57,17 @@ def subset_template(radius: int, shape: str = "circle") -> tuple[np.ndarray, np.
         np.ascontiguousarray(dx[keep], dtype=np.int64),
         np.ascontiguousarray(dy[keep], dtype=np.int64),
     )
+
+
+def subset_grid(shape: tuple[int, int], radius: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Subset centres ``(xs, ys)`` [px] used by :func:`correlate` for an image ``shape``.
+
+    Centres sit every ``step`` px from ``radius`` on, so that whole subsets fit.
+    """
+    rows, cols = shape
+    xs = np.arange(radius, cols - radius, step, dtype=np.int64)
+    ys = np.arange(radius, rows - radius, step, dtype=np.int64)
+    return xs, ys
 
 
 def prepare_image(image: Any, name: str, interpolation: str | int = "bicubic") -> SplineImage:
@@ -251,8 +262,7 @@ def correlate(
 
     off_x, off_y = subset_template(radius, shape)
     min_points = max(int(np.ceil(min_subset_fraction * off_x.size)), 7)
-    xs = np.arange(radius, cols - radius, step, dtype=np.int64)
-    ys = np.arange(radius, rows - radius, step, dtype=np.int64)
+    xs, ys = subset_grid((rows, cols), radius, step)
     nxg, nyg = xs.size, ys.size
     npts = nxg * nyg
     valid = roi_arr[np.ix_(ys, xs)]

@@ -1,0 +1,443 @@
+"""py-pde trackers that run the image correlation frame by frame during a simulation.
+
+:class:`DICTracker` correlates frame ``k−1`` with frame ``k`` at ``t = k · frame_interval``
+(warm-started from the previous pair), accumulates the total Lagrangian displacement,
+converts to SI units (``x = (col + ½) · pixel_size``) and appends the fields to a NetCDF
+file. Its :attr:`~DICTracker.last_result` lets later trackers in the same list (strain,
+compaction) use the newest field during the run. :class:`StrainTracker` turns it into
+strains [eq:strain]. :func:`run_dic` does the same over a whole film without a PDE.
+
+The pure work is in :class:`DICSequence`; the trackers only connect it to py-pde.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable
+
+import numpy as np
+import xarray as xr
+from pde.trackers.base import TrackerBase
+
+from pde_granular._validation import check_positive
+from pde_granular.geometry import HeleShawCell
+from pde_granular.io.netcdf import FrameWriter, VariableSpec
+
+from ._base import check_frame_interval_fits, frame_index
+from .dic import SplineImage, correlate, subset_grid
+from .displacement import LagrangianAccumulator
+from .frames import FrameSource
+from .segmentation import segment_channel
+from .strain import green_lagrange_strain
+
+__all__ = ["DICSequence", "DICTracker", "StrainTracker", "run_dic"]
+
+_DIC_VARIABLES = {
+    "u": ("m", "incremental displacement along x since the previous frame"),
+    "v": ("m", "incremental displacement along y since the previous frame"),
+    "u_total": ("m", "total Lagrangian displacement along x since the first frame"),
+    "v_total": ("m", "total Lagrangian displacement along y since the first frame"),
+    "vx": ("m s-1", "granular velocity along x (increment / frame interval)"),
+    "vy": ("m s-1", "granular velocity along y (increment / frame interval)"),
+    "correlation": ("1", "zero-normalised cross-correlation of the subset"),
+    "converged": ("1", "1 where the subset was correlated"),
+}
+
+_STRAIN_VARIABLES = {
+    "exx": "Green-Lagrange strain E_xx of the total displacement",
+    "eyy": "Green-Lagrange strain E_yy of the total displacement",
+    "exy": "Green-Lagrange strain E_xy of the total displacement",
+    "epsilon_xx": "small strain epsilon_xx of the total displacement",
+    "epsilon_yy": "small strain epsilon_yy of the total displacement",
+    "gamma_xy": "small shear strain (du/dy + dv/dx)/2 of the total displacement",
+    "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
+}
+
+
+def _as_frame_source(frames: Any) -> FrameSource:
+    return frames if isinstance(frames, FrameSource) else FrameSource(frames)
+
+
+class DICSequence:
+    """Frame-to-frame correlation of a film with total-displacement bookkeeping.
+
+    Parameters
+    ----------
+    frames : FrameSource or anything it accepts
+    frame_interval : float
+        Time between frames [s] (paper: 1e-3).
+    cell : HeleShawCell, optional
+        Supplies ``pixel_size`` [m/px] (default cell: 0.7 mm/px).
+    subset_radius, step : int
+        Subset radius and grid spacing [px] (paper: 20 and 3).
+    roi : ndarray of bool or callable, optional
+        Material region of frame ``k`` (the reference of pair ``k → k+1``): a fixed
+        image, or ``roi(k) -> bool image``.
+    channel_threshold : float, optional
+        If given, pixels segmented as channel (:func:`segment_channel` against the
+        first frame) are removed from the ROI of each reference frame.
+    **correlate_kwargs
+        Passed to :func:`~trackers.dic.correlate`.
+    """
+
+    def __init__(
+        self,
+        frames: Any,
+        frame_interval: float = 1e-3,
+        cell: HeleShawCell | None = None,
+        *,
+        subset_radius: int = 20,
+        step: int = 3,
+        roi: np.ndarray | Callable[[int], np.ndarray] | None = None,
+        channel_threshold: float | None = None,
+        **correlate_kwargs: Any,
+    ):
+        self.frames = _as_frame_source(frames)
+        self.frame_interval = check_positive("frame_interval", frame_interval)
+        self.cell = cell if cell is not None else HeleShawCell()
+        self.pixel_size = self.cell.pixel_size
+        self.subset_radius = int(subset_radius)
+        self.step = int(step)
+        self.roi = roi
+        self.channel_threshold = channel_threshold
+        self.correlate_kwargs = correlate_kwargs
+        self.xs_px, self.ys_px = subset_grid(self.frames.shape, self.subset_radius, self.step)
+        self.x = (self.xs_px + 0.5) * self.pixel_size
+        self.y = (self.ys_px + 0.5) * self.pixel_size
+        self._first: np.ndarray | None = None
+        self._ref: SplineImage | None = None
+        self._ref_index: int | None = None
+        self._previous: xr.Dataset | None = None
+        self.accumulator = LagrangianAccumulator(self.xs_px, self.ys_px)
+        self.last_result: xr.Dataset | None = None
+
+    def _roi_for(self, k: int, image: np.ndarray) -> np.ndarray | None:
+        roi = self.roi(k) if callable(self.roi) else self.roi
+        if self.channel_threshold is not None:
+            channel = segment_channel(image, self._first, self.channel_threshold)
+            roi = ~channel if roi is None else (np.asarray(roi, dtype=bool) & ~channel)
+        return roi
+
+    def start(self, k: int) -> None:
+        """Use frame ``k`` as the reference of the film (the first frame)."""
+        image = self.frames[k]
+        self._first = image
+        self._ref = SplineImage(image, self.correlate_kwargs.get("interpolation", "bicubic"))
+        self._ref_index = int(k)
+
+    def advance(self, k: int, time: float | None = None) -> xr.Dataset:
+        """Correlate the current reference with frame ``k`` and update the totals.
+
+        Returns the SI result (also kept as :attr:`last_result`).
+        """
+        if self._ref is None:
+            self.start(0)
+        assert self._ref is not None and self._ref_index is not None
+        if k <= self._ref_index:
+            raise ValueError(f"frame {k} is not after the current reference frame {self._ref_index}")
+        image = self.frames[k]
+        current = SplineImage(image, self._ref.order)
+        roi = self._roi_for(self._ref_index, self._ref.image)
+        res = correlate(
+            self._ref, current, self.subset_radius, self.step, roi=roi,
+            initial_guess=self._previous, **self.correlate_kwargs,
+        )
+        self.accumulator.add_result(res)
+        dt = (k - self._ref_index) * self.frame_interval
+        ps = self.pixel_size
+        dims = ("y", "x")
+        data = {
+            "u": res.u.values * ps,
+            "v": res.v.values * ps,
+            "u_total": self.accumulator.u * ps,
+            "v_total": self.accumulator.v * ps,
+            "vx": res.u.values * ps / dt,
+            "vy": res.v.values * ps / dt,
+            "correlation": res.correlation.values,
+            "converged": res.converged.values.astype(np.int8),
+        }
+        variables = {
+            name: (dims, data[name], {"units": units, "long_name": long_name})
+            for name, (units, long_name) in _DIC_VARIABLES.items()
+        }
+        for name in ("du_dx", "du_dy", "dv_dx", "dv_dy"):
+            if name in res:
+                variables[name] = (dims, res[name].values, dict(res[name].attrs))
+        t = k * self.frame_interval if time is None else float(time)
+        self.last_result = xr.Dataset(
+            variables,
+            coords={
+                "y": ("y", self.y, {"units": "m", "long_name": "subset centre across the flow"}),
+                "x": ("x", self.x, {"units": "m", "long_name": "subset centre along the flow"}),
+            },
+            attrs={"time": t, "frame": int(k), "reference_frame": int(self._ref_index),
+                   "frame_interval": dt, "pixel_size": ps},
+        )
+        self._previous = res
+        self._ref = current
+        self._ref_index = int(k)
+        return self.last_result
+
+    def writer(self, path: str | os.PathLike, **attrs: Any) -> FrameWriter:
+        """A :class:`FrameWriter` with this sequence's grid and DIC variables."""
+        coords = {
+            "y": (self.y, "m", "subset centre across the flow"),
+            "x": (self.x, "m", "subset centre along the flow"),
+        }
+        variables = {
+            name: VariableSpec(("time", "y", "x"), units, long_name,
+                               dtype="i1" if name == "converged" else "f8")
+            for name, (units, long_name) in _DIC_VARIABLES.items()
+        }
+        base = {
+            "subset_radius_px": self.subset_radius,
+            "step_px": self.step,
+            "pixel_size_m": self.pixel_size,
+            "frame_interval_s": self.frame_interval,
+            "method": "subset DIC (ZNSSD, IC-GN, first-order shape functions), "
+                      "total Lagrangian displacement from frame-to-frame increments",
+        }
+        base.update(attrs)
+        return FrameWriter(path, coords, variables, base)
+
+
+def _record(ds: xr.Dataset, names) -> dict[str, np.ndarray]:
+    return {name: ds[name].values for name in names}
+
+
+class DICTracker(TrackerBase):
+    """Correlate the film frame by frame during a py-pde run and store the fields.
+
+    Parameters
+    ----------
+    frames : FrameSource or anything it accepts, optional
+        The film; required before the run starts.
+    frame_interval : float
+        Time between frames [s]; also the tracker's interrupt interval by default.
+    cell : HeleShawCell, optional
+        Source of ``pixel_size`` [m/px].
+    output : str or Path, optional
+        NetCDF file receiving ``u, v, u_total, v_total, vx, vy, correlation,
+        converged`` on ``(time, y, x)``; nothing is stored when omitted.
+    interrupts : optional
+        py-pde interrupt specification; default ``frame_interval``.
+    **kwargs
+        Passed to :class:`DICSequence` (``subset_radius``, ``step``, ``roi``,
+        ``channel_threshold`` and :func:`~trackers.dic.correlate` options).
+
+    Attributes
+    ----------
+    last_result : xarray.Dataset or None
+        The newest field in SI units (no time dimension).
+    """
+
+    name = "dic"
+
+    def __init__(
+        self,
+        frames: Any = None,
+        frame_interval: float = 1e-3,
+        cell: HeleShawCell | None = None,
+        output: str | os.PathLike | None = None,
+        *,
+        interrupts: Any = None,
+        **kwargs: Any,
+    ):
+        self.frame_interval = check_positive("frame_interval", frame_interval)
+        super().__init__(interrupts=self.frame_interval if interrupts is None else interrupts)
+        self.sequence: DICSequence | None = None
+        self._frames = frames
+        self._cell = cell
+        self._kwargs = kwargs
+        self.output = output
+        self._writer: FrameWriter | None = None
+        self._started = False
+        self._warned_end = False
+        if frames is not None:
+            self.sequence = DICSequence(frames, self.frame_interval, cell, **kwargs)
+
+    @property
+    def last_result(self) -> xr.Dataset | None:
+        return None if self.sequence is None else self.sequence.last_result
+
+    def initialize(self, field, info=None) -> float:
+        if self.sequence is None:
+            raise ValueError(
+                "DICTracker needs `frames` (a folder, TIFF stack or array of images) "
+                "before the simulation starts"
+            )
+        check_frame_interval_fits(self.frame_interval, info)
+        if self.output is not None and self._writer is None:
+            self._writer = self.sequence.writer(self.output)
+        return super().initialize(field, info)
+
+    def handle(self, field, t: float) -> None:
+        assert self.sequence is not None
+        k = frame_index(t, self.frame_interval)
+        if not self._started:
+            self.sequence.start(k)
+            self._started = True
+            return
+        if k >= len(self.sequence.frames):
+            if not self._warned_end:
+                self._logger.warning("the film ends at frame %d; t = %g s has no frame",
+                                     len(self.sequence.frames) - 1, t)
+                self._warned_end = True
+            return
+        result = self.sequence.advance(k, t)
+        if self._writer is not None:
+            self._writer.append(t, **_record(result, _DIC_VARIABLES))
+
+    def finalize(self, info=None) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        super().finalize(info)
+
+
+class StrainTracker(TrackerBase):
+    """Strains of the newest :class:`DICTracker` result [eq:strain].
+
+    Stores the Green–Lagrange and small strains of the *total* displacement and the
+    volumetric and shear strain *rates* of the latest increment. Put it after the
+    DIC tracker in the tracker list so that both run at the same frame.
+
+    Parameters
+    ----------
+    dic_tracker : DICTracker, optional
+        Source of ``last_result``; required before the run.
+    output : str or Path, optional
+        NetCDF file for the strains.
+    window_radius : int
+        Plane-fit window half width in grid points.
+    interrupts : optional
+        Default: the DIC tracker's frame interval.
+    """
+
+    name = "dic_strain"
+
+    def __init__(
+        self,
+        dic_tracker: DICTracker | None = None,
+        output: str | os.PathLike | None = None,
+        *,
+        window_radius: int = 2,
+        interrupts: Any = None,
+    ):
+        dt = dic_tracker.frame_interval if dic_tracker is not None else 1e-3
+        super().__init__(interrupts=dt if interrupts is None else interrupts)
+        self.dic_tracker = dic_tracker
+        self.output = output
+        self.window_radius = int(window_radius)
+        self.last_result: xr.Dataset | None = None
+        self._writer: FrameWriter | None = None
+        self._last_time: float | None = None
+
+    def initialize(self, field, info=None) -> float:
+        if self.dic_tracker is None or self.dic_tracker.sequence is None:
+            raise ValueError("StrainTracker needs a DICTracker with frames (`dic_tracker`)")
+        if self.output is not None and self._writer is None:
+            seq = self.dic_tracker.sequence
+            coords = {
+                "y": (seq.y, "m", "subset centre across the flow"),
+                "x": (seq.x, "m", "subset centre along the flow"),
+            }
+            variables = {
+                name: VariableSpec(("time", "y", "x"), "1", long_name)
+                for name, long_name in _STRAIN_VARIABLES.items()
+            }
+            variables["volumetric_rate"] = VariableSpec(
+                ("time", "y", "x"), "s-1", "volumetric strain rate of the latest increment")
+            variables["shear_rate"] = VariableSpec(
+                ("time", "y", "x"), "s-1", "shear strain rate of the latest increment")
+            self._writer = FrameWriter(
+                self.output, coords, variables,
+                {"window_radius": self.window_radius, "equation": "eq:strain"},
+            )
+        return super().initialize(field, info)
+
+    def compute(self, result: xr.Dataset) -> xr.Dataset:
+        """Strain dataset of one SI DIC result."""
+        total = green_lagrange_strain(result, u="u_total", v="v_total",
+                                      window_radius=self.window_radius)
+        inc = green_lagrange_strain(result, u="u", v="v", window_radius=self.window_radius,
+                                    frame_interval=result.attrs["frame_interval"])
+        out = total[list(_STRAIN_VARIABLES)]
+        for name in _STRAIN_VARIABLES:
+            out[name].attrs["long_name"] = _STRAIN_VARIABLES[name]
+        out["volumetric_rate"] = inc["volumetric_rate"]
+        out["shear_rate"] = inc["shear_rate"]
+        out.attrs.update(result.attrs)
+        return out
+
+    def handle(self, field, t: float) -> None:
+        assert self.dic_tracker is not None
+        result = self.dic_tracker.last_result
+        if result is None or result.attrs.get("time") == self._last_time:
+            return  # no new correlation at this frame (first frame, or end of film)
+        self._last_time = result.attrs.get("time")
+        self.last_result = self.compute(result)
+        if self._writer is not None:
+            names = list(_STRAIN_VARIABLES) + ["volumetric_rate", "shear_rate"]
+            self._writer.append(t, **_record(self.last_result, names))
+
+    def finalize(self, info=None) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        super().finalize(info)
+
+
+def run_dic(
+    frames: Any,
+    frame_interval: float,
+    cell: HeleShawCell | None = None,
+    output: str | os.PathLike | None = None,
+    progress: bool = True,
+    **kwargs: Any,
+) -> xr.Dataset:
+    """Correlate a whole film frame to frame, without a PDE.
+
+    Parameters
+    ----------
+    frames : FrameSource or anything it accepts
+    frame_interval : float
+        [s].
+    cell : HeleShawCell, optional
+        Source of ``pixel_size``.
+    output : str or Path, optional
+        NetCDF file; the returned dataset is then read back from it.
+    progress : bool
+        Show a tqdm progress bar.
+    **kwargs
+        Passed to :class:`DICSequence`.
+
+    Returns
+    -------
+    xarray.Dataset
+        The DIC variables on ``(time, y, x)`` in SI units, one record per frame
+        ``k ≥ 1`` at ``t = k · frame_interval``.
+    """
+    from tqdm.auto import tqdm
+
+    seq = DICSequence(frames, frame_interval, cell, **kwargs)
+    n = len(seq.frames)
+    if n < 2:
+        raise ValueError(f"`frames` must hold at least two frames, got {n}")
+    seq.start(0)
+    writer = seq.writer(output) if output is not None else None
+    records = []
+    try:
+        for k in tqdm(range(1, n), disable=not progress, desc="DIC", unit="frame"):
+            res = seq.advance(k)
+            if writer is not None:
+                writer.append(k * frame_interval, **_record(res, _DIC_VARIABLES))
+            else:
+                records.append(res[list(_DIC_VARIABLES)].expand_dims(time=[k * frame_interval]))
+    finally:
+        if writer is not None:
+            writer.close()
+    if output is not None:
+        with xr.open_dataset(output) as ds:
+            return ds.load()
+    ds = xr.concat(records, dim="time")
+    ds["time"].attrs.update(units="s", long_name="time since the start of injection")
+    return ds
