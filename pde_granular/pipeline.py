@@ -41,7 +41,7 @@ class RunResult:
 
 
 def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto",
-                  tolerance: float = 1e-4, dt: float | None = None) -> tuple[str, float, dict]:
+                  tolerance: float = 1e-4, dt: float | None = None) -> tuple[str, float | None, dict]:
     """Pick a py-pde solver, its step and options for one frame interval.
 
     ``auto`` takes the first registered solver of this package built for stiff
@@ -61,8 +61,11 @@ def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto"
         raise ValueError(f"unknown solver {name!r}; registered: {sorted(k for k in registered if not k.endswith('Solver'))}")
     options: dict[str, Any] = {}
     if name in _PREFERRED_SOLVERS:
+        # these integrate each interval between interrupts exactly; with no step
+        # py-pde also fires the trackers at their own times only (its tolerance is
+        # half a step otherwise, which would move mask changes by up to half a frame)
         options["tolerance"] = float(tolerance)
-        step = frame_interval if dt is None else float(dt)
+        step = None if dt is None else float(dt)
     else:
         limit = 1.8 / eq.stiffness()
         step = float(dt) if dt is not None else frame_interval / int(np.ceil(frame_interval / limit))
@@ -188,11 +191,11 @@ def _draw_figures(results: Path, output: Path) -> list[Path]:
     from .figures import save_all_figures
 
     with xr.open_dataset(results) as ds:
-        return [Path(p) for p in save_all_figures(ds, outdir=output)]
+        return list(save_all_figures(ds, outdir=output).values())
 
 
 def _write_summary(output: Path, scene: Scene, results: Path, components: dict[str, bool],
-                   timings: dict[str, float], solver: str, dt: float) -> Path:
+                   timings: dict[str, float], solver: str, dt: float | None) -> Path:
     import xarray as xr
 
     with xr.open_dataset(results) as ds:
@@ -205,7 +208,7 @@ def _write_summary(output: Path, scene: Scene, results: Path, components: dict[s
             "",
             f"- frames simulated: {scene['time']['n_frames']} at {scene['time']['frame_interval']} s",
             f"- records stored: {p.sizes['time']} in `{results.name}`",
-            f"- solver: `{solver}` (step {dt:.3g} s)",
+            f"- solver: `{solver}`" + ("" if dt is None else f" (step {dt:.3g} s)"),
             f"- pressure range: [{float(p.min()):.6g}, {float(p.max()):.6g}] Pa (p_in = {p_in:.6g} Pa)",
             f"- final channel area: {float(ds['channel_mask'].isel(time=-1).sum()) * float(ds.attrs['spacing_x']) * float(ds.attrs['spacing_y']):.4g} m²",
             f"- final porosity: {float(ds['porosity'].isel(time=-1)):.4f}, diffusivity {float(ds['diffusivity'].isel(time=-1)):.4g} m²/s",

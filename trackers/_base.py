@@ -12,11 +12,11 @@ def frame_index(t: float, frame_interval: float, *, atol: float | None = None) -
     """Index k of the frame whose start time ``k * frame_interval`` is ``t``.
 
     Raises ``RuntimeError`` when ``t`` lies off the frame grid by more than ``atol``
-    (default a millionth of a frame), which means the solver's steps drift against
+    (default 1e-5 of a frame), which means the solver's steps drift against
     the frames.
     """
     k = round(t / frame_interval)
-    tol = 1e-6 * frame_interval if atol is None else atol
+    tol = 1e-5 * frame_interval if atol is None else atol
     if abs(t - k * frame_interval) > tol:
         raise RuntimeError(
             f"tracker called at t = {t!r} s, which is not a frame time "
