@@ -1,0 +1,173 @@
+"""Frames and ground truth of the whole virtual experiment."""
+
+import numpy as np
+import pytest
+import tifffile
+import xarray as xr
+
+from pde_granular.geometry import HeleShawCell
+from pde_granular.references.crank_nicolson import crank_nicolson_reference
+from pde_granular.virtual.experiment import run_virtual_experiment
+from pde_granular.virtual.render import (
+    ImageGeometry,
+    channel_mask_image,
+    render_frame,
+    tracer_pattern,
+)
+from pde_granular.virtual.speckle import render_speckles
+
+CELL = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)  # 40 x 20 cells
+GEOM = ImageGeometry(CELL, (64, 128))
+
+
+def segment(frame, first, threshold=0.3):
+    """The paper's rule, written out: channel where below 30 % of the first frame."""
+    return np.asarray(frame, float) < threshold * np.asarray(first, float)
+
+
+def iou(a, b):
+    return np.count_nonzero(a & b) / np.count_nonzero(a | b)
+
+
+def test_frame_shape_dtype_and_pixel_mask():
+    rng = np.random.default_rng(0)
+    pattern = tracer_pattern(GEOM, rng)
+    frame = render_frame(pattern, GEOM, noise=0.01, rng=rng)
+    assert frame.shape == (64, 128) and frame.dtype == np.uint8
+    assert render_frame(pattern, GEOM, bit_depth=16).dtype == np.uint16
+    assert render_frame(pattern, GEOM, bit_depth=None).dtype == np.float64
+    # about 10 % of the area is darkened noticeably by tracers
+    f = render_frame(pattern, GEOM, bit_depth=None)
+    dark = np.mean(f < 0.85 * 0.75)
+    assert 0.04 < dark < 0.25
+    mask = np.zeros(CELL.shape, dtype=bool)
+    mask[:10, 5:8] = True  # x < 50 mm, 25 mm <= y < 40 mm
+    img = channel_mask_image(mask, GEOM)
+    x, y = np.meshgrid(GEOM.x, GEOM.y)
+    np.testing.assert_array_equal(img, (x < 0.05) & (y >= 0.025) & (y < 0.04))
+    # the grid mask is recovered from the pixels by the geometry's area rule
+    np.testing.assert_array_equal(CELL.mask_from_image(img), mask)
+
+
+@pytest.mark.parametrize("blur, noise", [(0.0, 0.0), (0.5, 0.02)])
+def test_thirty_percent_rule_recovers_the_channel(blur, noise):
+    rng = np.random.default_rng(1)
+    pattern = tracer_pattern(GEOM, rng)
+    mask = np.zeros(CELL.shape, dtype=bool)
+    mask[:14, 9:11] = True
+    mask[6:9, 4:9] = True
+    mask[0, 15:17] = True
+    kw = dict(blur=blur, noise=noise, rng=rng)
+    first = render_frame(pattern, GEOM, **kw)
+    shift = rng.normal(0, 0.8, (len(pattern), 2))  # beads moved a little
+    truth = channel_mask_image(mask, GEOM)
+    frame = render_frame(pattern, GEOM, shift, truth, **kw)
+    found = segment(frame, first)
+    assert iou(found, truth) >= 0.98
+    if blur == 0 and noise == 0:
+        np.testing.assert_array_equal(found, truth)
+
+
+def test_uniform_subpixel_shift_puts_speckles_where_they_belong():
+    rng = np.random.default_rng(2)
+    pattern = tracer_pattern(GEOM, rng)
+    shift = (0.37, -0.61)  # px
+    moved = render_frame(pattern, GEOM, np.tile(shift, (len(pattern), 1)), bit_depth=None)
+    direct = 0.85 * (1 - np.minimum(
+        render_speckles(pattern, GEOM.shape, shift, background=0.0), 0.6))
+    np.testing.assert_allclose(moved, direct, rtol=0, atol=1e-14)
+    still = render_frame(pattern, GEOM, bit_depth=None)
+    assert np.abs(moved - still).max() > 0.1  # the shift is visible
+
+
+def test_renderer_rejects_bad_levels():
+    pattern = tracer_pattern(GEOM, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="max_darkening"):
+        render_frame(pattern, GEOM, max_darkening=0.8)
+    with pytest.raises(ValueError, match="channel_level"):
+        render_frame(pattern, GEOM, channel_level=0.2)
+    with pytest.raises(ValueError, match="image_shape"):
+        ImageGeometry(CELL, (64,))
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    out = tmp_path_factory.mktemp("virtual")
+    return run_virtual_experiment(
+        out, p_in=150e3, n_frames=25, length=0.2, width=0.1, spacing=5e-3,
+        image_shape=(64, 128), pixel_size=None, growth_rate=3.0,
+        threshold_mean=5e5, threshold_width=5e5, noise=0.01, seed=3, progress=False,
+        keep_frames=True,
+    )
+
+
+def test_experiment_writes_frames_and_truth_with_units(experiment):
+    ex = experiment
+    assert len(ex.frame_paths) == 25
+    assert [p.name for p in ex.frame_paths[:2]] == ["frame_0000.tif", "frame_0001.tif"]
+    first = tifffile.imread(ex.frame_paths[0])
+    assert first.shape == (64, 128) and first.dtype == np.uint8
+    np.testing.assert_array_equal(tifffile.imread(ex.frame_paths[-1]), ex.frames[-1])
+    with xr.open_dataset(ex.truth_path) as ds:
+        for name, var in ds.variables.items():
+            assert "units" in var.attrs, name
+            assert "long_name" in var.attrs, name
+        assert ds.sizes["time"] == 25
+        assert ds["pressure"].dims == ("time", "x", "y")
+        assert ds["channel_mask_image"].dims == ("time", "row", "col")
+        np.testing.assert_allclose(ds["pressure"].values, ex.pressure)
+        np.testing.assert_array_equal(ds["channel_mask"].values.astype(bool), ex.channel_masks)
+        assert ds.attrs["p_in"] == 150e3
+
+
+def test_experiment_truth_is_consistent(experiment):
+    ex = experiment
+    masks = ex.channel_masks
+    assert not masks[0].any() and masks[-1].sum() > 20
+    assert all(not (a & ~b).any() for a, b in zip(masks, masks[1:]))
+    # the segmented frames give the true channel
+    for k in (5, 15, 24):
+        assert iou(segment(ex.frames[k], ex.frames[0]), ex.channel_masks_image[k]) >= 0.98
+    # bead mass conserved to round-off, packing compacted as the channel opened
+    area = 5e-3**2
+    mass = ex.solid_fraction.reshape(25, -1).sum(axis=1) * area
+    np.testing.assert_allclose(mass, mass[0], rtol=1e-12)
+    free = ~masks[-1]
+    assert ex.solid_fraction[-1][free].mean() > ex.solid_fraction[0].mean()
+    # beads only move where the gradient exceeds the threshold
+    p = ex.pressure[-1]
+    from pde_granular.analysis.profiles import gradient_magnitude
+
+    grad = gradient_magnitude(np.where(masks[-1], 150e3, p), 5e-3, 150e3)
+    speed = np.hypot(*ex.velocity[-1])
+    assert np.all(speed[free & (grad <= ex.threshold)] == 0)
+    assert np.any(speed[free] > 0)
+
+
+def test_experiment_pressure_matches_crank_nicolson_reference(experiment):
+    """Pressure truth of frame k: frame k − 1's channel diffused for 1 ms, channel k set."""
+    ex = experiment
+    ref = crank_nicolson_reference(
+        ex.cell, 150e3, ex.diffusivity[:-1], ex.channel_masks[:-1], 1e-3,
+        alpha=0.25, rannacher_steps=2,
+    )
+    ref = np.where(ex.channel_masks[1:], 150e3, ref)
+    err = np.abs(ex.pressure[1:] - ref).max()
+    assert err < 5e-3 * 150e3
+
+
+def test_experiment_is_reproducible(tmp_path, experiment):
+    again = run_virtual_experiment(
+        tmp_path, p_in=150e3, n_frames=8, length=0.2, width=0.1, spacing=5e-3,
+        image_shape=(64, 128), pixel_size=None, growth_rate=3.0,
+        threshold_mean=5e5, threshold_width=5e5, noise=0.01, seed=3, progress=False,
+        write_frames=False,
+    )
+    np.testing.assert_array_equal(again.channel_masks, experiment.channel_masks[:8])
+    np.testing.assert_allclose(again.displacement, experiment.displacement[:8])
+    assert again.frame_paths == []
+    with pytest.raises(ValueError, match="image_shape"):
+        run_virtual_experiment(tmp_path, length=0.2, width=0.1, image_shape=(10, 10),
+                               pixel_size=2.5e-3, progress=False)
+    with pytest.raises(ValueError, match="n_frames"):
+        run_virtual_experiment(tmp_path, n_frames=1, progress=False)
