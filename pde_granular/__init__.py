@@ -3,6 +3,14 @@
 A py-pde plugin. See the README for a tour; the public API is listed in ``__all__``.
 """
 
+from .analysis import (
+    characteristic_depth,
+    depth_analysis,
+    gradient_magnitude,
+    pressure_gradient,
+    rigid_reference_depths,
+    width_averaged_profile,
+)
 from .geometry import HeleShawCell
 from .material import (
     characteristic_length,
@@ -23,12 +31,18 @@ __all__ = [
     "HeleShawCell",
     "PorePressurePDE",
     "analytic_pressure_1d",
+    "characteristic_depth",
     "characteristic_length",
     "crank_nicolson_reference",
     "characteristic_time",
+    "depth_analysis",
     "diffusivity",
+    "gradient_magnitude",
     "jacobi_relaxation",
     "permeability",
     "porosity_from_channel_area",
+    "pressure_gradient",
+    "rigid_reference_depths",
     "steady_pressure",
+    "width_averaged_profile",
 ]

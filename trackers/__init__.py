@@ -1,10 +1,66 @@
-"""py-pde tracker plugins and the image analyses they run frame by frame."""
+"""py-pde tracker plugins and the image analyses they run frame by frame.
 
+Every tracker is a thin shell around pure functions that can be called on their own
+from a notebook: segmentation, DIC, strains, compaction zone, coupling and pattern
+analyses.
+"""
+
+from .analysis_trackers import CompactionTracker, PressureAnalysisTracker
 from .channel_mask import ChannelMaskTracker, masks_on_grid
+from .compaction import (
+    compacted_zone,
+    compaction_from_dataset,
+    compaction_time,
+    front_depth,
+    front_speed,
+    mean_front_speed,
+    zone_area,
+)
+from .coupling import (
+    BinghamFit,
+    bingham_fit,
+    direction_correlation,
+    front_region,
+    interpolate_to_points,
+    mean_direction_correlation,
+    rheology_from_datasets,
+    transverse_velocity_profile,
+    velocity_profile_ahead,
+)
+from .patterns import (
+    box_counting_dimension,
+    channel_length,
+    channel_tip,
+    finger_count,
+    patterns_from_dataset,
+)
 from .storage import PressureStorageTracker
 
 __all__ = [
+    "BinghamFit",
     "ChannelMaskTracker",
+    "CompactionTracker",
+    "PressureAnalysisTracker",
     "PressureStorageTracker",
+    "bingham_fit",
+    "box_counting_dimension",
+    "channel_length",
+    "channel_tip",
+    "compacted_zone",
+    "compaction_from_dataset",
+    "compaction_time",
+    "direction_correlation",
+    "finger_count",
+    "front_depth",
+    "front_region",
+    "front_speed",
+    "interpolate_to_points",
     "masks_on_grid",
+    "mean_direction_correlation",
+    "mean_front_speed",
+    "patterns_from_dataset",
+    "rheology_from_datasets",
+    "transverse_velocity_profile",
+    "velocity_profile_ahead",
+    "zone_area",
 ]
