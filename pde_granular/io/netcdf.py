@@ -2,12 +2,25 @@
 
 A long run cannot hold thousands of 350 × 160 fields (or 1024 × 1024 DIC maps) in
 memory, so each tracker appends one record along an unlimited ``time`` dimension and
-flushes the file to disk after every frame: a run that dies keeps every frame it had
+flushes the file after every frame: a run that dies keeps every frame it had
 finished, and the file opens with :func:`xarray.open_dataset` at any moment.
+
+Crash safety, as measured (``tests/test_netcdf_writer.py``, slow test
+``test_sigkill_survival_statistics``): a process appending 350 × 160 records with a
+flush after each was killed with SIGKILL at random moments; every one of the killed
+NETCDF4 (HDF5) files opened and held every record flushed before the kill, and the
+same held for the classic 64-bit-data format. HDF5 is therefore kept as the default
+for its compression. What a kill *can* leave is one half-written record after the
+last flushed one; its index is recorded nowhere but in the run checkpoint
+(:mod:`pde_granular.io.checkpoint`), which is why a resumed writer is reopened with
+``start=`` and overwrites such records instead of trusting the file's length. A
+power cut needs ``durable=True`` as well (an ``fsync`` after each frame), since a
+flush only hands the data to the operating system.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,7 +29,10 @@ from typing import Any, Mapping
 import netCDF4
 import numpy as np
 
-__all__ = ["VariableSpec", "FrameWriter"]
+__all__ = ["VariableSpec", "FrameWriter", "FORMATS"]
+
+#: NetCDF formats the writer can create; the classic ones store no compression.
+FORMATS = ("NETCDF4", "NETCDF3_64BIT_DATA", "NETCDF3_64BIT_OFFSET")
 
 
 @dataclass(frozen=True)
@@ -57,6 +73,20 @@ def _clean_attr(value: Any) -> Any:
     return str(value)
 
 
+_RESERVED = {"_FillValue", "units", "long_name", "_Netcdf4Dimid", "_Netcdf4Coordinates"}
+
+
+def _spec_from_file(var: netCDF4.Variable) -> VariableSpec:
+    attrs = {k: var.getncattr(k) for k in var.ncattrs() if k not in _RESERVED}
+    return VariableSpec(
+        tuple(var.dimensions),
+        str(getattr(var, "units", "")),
+        str(getattr(var, "long_name", "")),
+        var.dtype.str[1:],
+        attrs,
+    )
+
+
 class FrameWriter:
     """Write coordinates once, then append frame records with a flush after each.
 
@@ -66,14 +96,28 @@ class FrameWriter:
         Output file; an existing file is replaced unless ``mode="a"``.
     coords : mapping
         ``name -> (values, units, long_name)`` of the static coordinates (not time).
+        Ignored when an existing file is reopened.
     variables : mapping
-        ``name -> VariableSpec`` of all variables.
+        ``name -> VariableSpec`` of all variables. When an existing file is reopened
+        the schema is read from it; names given here must then exist in the file
+        with the same dimensions.
     attrs : mapping
         Global attributes (run parameters); non-scalar values are stored as text.
+        When reopening, they are added to (or update) the file's attributes.
     mode : {"w", "a"}
-        ``"a"`` reopens an existing file and appends after its last frame.
+        ``"a"`` reopens an existing file and appends after its last frame, or after
+        record ``start`` if given (a missing file is created as with ``"w"``).
     compress : bool
-        zlib level-1 compression of record variables (NetCDF-4/HDF5 format).
+        zlib level-1 compression of record variables (NETCDF4 format only).
+    format : str
+        One of :data:`FORMATS`; ``"NETCDF4"`` (HDF5) by default.
+    start : int, optional
+        With ``mode="a"``: the number of records to keep. Appending continues at
+        this index, overwriting any later records (those of a frame that was written
+        but never committed by the run checkpoint).
+    durable : bool
+        ``fsync`` the file after each frame, so that committed frames survive a
+        power cut too, not only a killed process (costs a disk round trip).
 
     Examples
     --------
@@ -86,33 +130,55 @@ class FrameWriter:
     >>> w.close()
     >>> float(xr.open_dataset(path)["pressure"].sum())
     3.0
+    >>> w = FrameWriter(path, mode="a")     # resume: the schema comes from the file
+    >>> w.append(1e-3, pressure=np.full(3, 2.0))
+    1
+    >>> w.close()
     """
 
     def __init__(
         self,
         path: str | os.PathLike,
-        coords: Mapping[str, tuple[np.ndarray, str, str]],
-        variables: Mapping[str, VariableSpec],
+        coords: Mapping[str, tuple[np.ndarray, str, str]] | None = None,
+        variables: Mapping[str, VariableSpec] | None = None,
         attrs: Mapping[str, Any] | None = None,
         *,
         mode: str = "w",
         compress: bool = True,
+        format: str = "NETCDF4",
+        start: int | None = None,
+        durable: bool = False,
     ):
         self.path = Path(path)
-        self.variables = dict(variables)
+        self.durable = bool(durable)
         if mode not in ("w", "a"):
             raise ValueError(f"`mode` must be 'w' or 'a', got {mode!r}")
+        if format not in FORMATS:
+            raise ValueError(f"`format` must be one of {FORMATS}, got {format!r}")
+        if start is not None and mode != "a":
+            raise ValueError(f"`start` only applies to mode='a', got mode={mode!r}")
         if mode == "a" and self.path.exists():
-            self._ds = netCDF4.Dataset(self.path, "a")
-            self.n_frames = len(self._ds.dimensions["time"])
+            self._reopen(variables or {}, attrs or {}, start)
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if variables is None or coords is None:
+            raise ValueError(
+                f"creating {self.path} needs `coords` and `variables`; only an existing "
+                "file can be reopened without them (mode='a')"
+            )
+        self.variables = dict(variables)
+        self._create(coords, attrs or {}, compress, format)
+
+    # -- opening -------------------------------------------------------------------
+
+    def _create(self, coords, attrs, compress: bool, format: str) -> None:
         try:
-            self._ds = netCDF4.Dataset(self.path, "w", format="NETCDF4")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._ds = netCDF4.Dataset(self.path, "w", format=format)
         except (PermissionError, OSError) as err:
             raise OSError(
+                getattr(err, "errno", None) or errno.EIO,
                 f"cannot create the output file {self.path}: {err}; choose a writable "
-                "output directory"
+                "output directory",
             ) from err
         ds = self._ds
         ds.createDimension("time", None)
@@ -126,6 +192,7 @@ class FrameWriter:
             var[:] = values
             var.units = units
             var.long_name = long_name
+        compress = compress and format == "NETCDF4"
         for name, spec in self.variables.items():
             for dim in spec.dims:
                 if dim not in ds.dimensions:
@@ -134,7 +201,8 @@ class FrameWriter:
                         f"`time` nor one of the coordinates {list(coords)}"
                     )
             chunks = None
-            if spec.dims and spec.dims[0] == "time":
+            if format == "NETCDF4" and spec.dims and spec.dims[0] == "time":
+                # one record per chunk: appending a frame never rewrites an older chunk
                 chunks = [1] + [len(ds.dimensions[d]) for d in spec.dims[1:]]
             var = ds.createVariable(
                 name,
@@ -149,22 +217,90 @@ class FrameWriter:
             var.long_name = spec.long_name
             for key, value in spec.attrs.items():
                 var.setncattr(key, _clean_attr(value))
-        for key, value in (attrs or {}).items():
+        for key, value in attrs.items():
             ds.setncattr(key, _clean_attr(value))
-        ds.sync()
+        self._sync()
         self.n_frames = 0
+
+    def _reopen(self, variables: Mapping[str, VariableSpec], attrs, start: int | None) -> None:
+        try:
+            self._ds = netCDF4.Dataset(self.path, "a")
+        except OSError as err:
+            raise OSError(
+                getattr(err, "errno", None) or errno.EIO,
+                f"cannot reopen {self.path} for appending: {err}",
+            ) from err
+        ds = self._ds
+        if "time" not in ds.dimensions or not ds.dimensions["time"].isunlimited():
+            ds.close()
+            raise ValueError(f"{self.path} has no unlimited `time` dimension; it was not written by FrameWriter")
+        coords = set(ds.dimensions)
+        self.variables = {
+            name: _spec_from_file(var) for name, var in ds.variables.items() if name not in coords
+        }
+        for name, spec in variables.items():
+            if name not in self.variables or self.variables[name].dims != tuple(spec.dims):
+                found = self.variables[name].dims if name in self.variables else "nothing"
+                ds.close()
+                raise ValueError(
+                    f"cannot append to {self.path}: variable `{name}` should have dims "
+                    f"{tuple(spec.dims)}, the file has {found}"
+                )
+        n_file = len(ds.dimensions["time"])
+        if start is None:
+            start = n_file
+        if not isinstance(start, (int, np.integer)) or not 0 <= start <= n_file:
+            ds.close()
+            raise ValueError(
+                f"`start` must be a record count between 0 and the {n_file} records of "
+                f"{self.path}, got {start!r}"
+            )
+        self.n_frames = int(start)
+        for key, value in attrs.items():
+            ds.setncattr(key, _clean_attr(value))
+        self._sync()
+
+    # -- writing -------------------------------------------------------------------
+
+    def _sync(self) -> None:
+        self._ds.sync()
+        if self.durable:
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+    def _record_shape(self, name: str) -> tuple[int, ...]:
+        return tuple(len(self._ds.dimensions[d]) for d in self.variables[name].dims[1:])
 
     def write_static(self, **data: np.ndarray) -> None:
         """Write variables that have no time dimension."""
+        for name in data:
+            if name not in self.variables or (self.variables[name].dims[:1] == ("time",)):
+                raise KeyError(
+                    f"`{name}` is not a static (time-independent) variable of {self.path}"
+                )
         for name, values in data.items():
             self._ds.variables[name][...] = np.asarray(values)
-        self._ds.sync()
+        self._sync()
+
+    def _write_record(self, k: int, time: float, data: Mapping[str, np.ndarray]) -> None:
+        # data first and time last: a reader of a half-written record sees either no
+        # time for it or NaN data, never a valid time over fill values of a lost frame
+        for name, values in data.items():
+            self._ds.variables[name][k, ...] = values
+        self._ds.variables["time"][k] = time
+        self._sync()
 
     def append(self, time: float, **data: Any) -> int:
         """Append one frame at ``time`` [s] and flush it to disk; returns its index.
 
         Variables of the schema that are missing from ``data`` stay at their fill
-        value (NaN) for this frame.
+        value (NaN) for this frame. Raises :class:`OSError` (with the errno of the
+        cause, e.g. ``ENOSPC`` for a full disk) when the record cannot be written;
+        the records written before stay intact and the writer's frame count does not
+        advance, so the same frame may be appended again.
         """
         unknown = set(data) - set(self.variables)
         if unknown:
@@ -172,11 +308,34 @@ class FrameWriter:
                 f"unknown variables {sorted(unknown)}; the file schema has "
                 f"{sorted(self.variables)}"
             )
-        k = self.n_frames
-        self._ds.variables["time"][k] = float(time)
+        arrays = {}
         for name, values in data.items():
-            self._ds.variables[name][k, ...] = np.asarray(values)
-        self._ds.sync()
+            if self.variables[name].dims[:1] != ("time",):
+                raise KeyError(f"`{name}` has no time dimension; write it with write_static()")
+            arr = np.asarray(values)
+            expected = self._record_shape(name)
+            if arr.shape != expected:
+                raise ValueError(
+                    f"`{name}` must have shape {expected} (dims "
+                    f"{self.variables[name].dims[1:]}) for one frame, got {arr.shape}"
+                )
+            arrays[name] = arr
+        try:
+            t = float(time)
+        except (TypeError, ValueError):
+            raise TypeError(f"`time` must be a number [s], got {time!r}") from None
+        if not np.isfinite(t):
+            raise ValueError(f"`time` must be finite, got {t}")
+        k = self.n_frames
+        try:
+            self._write_record(k, t, arrays)
+        except (OSError, RuntimeError) as err:
+            code = getattr(err, "errno", None) or errno.EIO
+            raise OSError(
+                code,
+                f"could not append frame {k} (t = {t:g} s) to {self.path}: {err}; the "
+                f"{k} frame(s) written before are intact",
+            ) from err
         self.n_frames = k + 1
         return k
 
@@ -184,7 +343,7 @@ class FrameWriter:
         """Add or update global attributes (e.g. results known only at the end)."""
         for key, value in attrs.items():
             self._ds.setncattr(key, _clean_attr(value))
-        self._ds.sync()
+        self._sync()
 
     def close(self) -> None:
         """Flush and close the file (safe to call twice)."""
