@@ -81,6 +81,7 @@ def test_folder_gaps_and_mixed(tmp_path):
         FrameSource(tmp_path / "absent")
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_multipage_tiff(tmp_path):
     stack = np.random.default_rng(1).random((4, 5, 6)).astype(np.float32)
     path = tmp_path / "film.tif"
