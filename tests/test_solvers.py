@@ -1,0 +1,239 @@
+"""The exponential solver against independent references.
+
+References: the Chebyshev identity evaluated with numpy's Chebyshev module,
+``scipy.sparse.linalg.expm_multiply`` on the operator of
+:func:`pde_granular.operators.laplacian_system` (a separate implementation of the
+stencil), the semi-discrete 1-D eigen-solution, and eq:analytic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from numpy.polynomial import chebyshev as npcheb
+from pde.solvers.base import SolverBase
+from pde.trackers.base import TrackerBase
+from scipy.sparse.linalg import expm_multiply
+
+from pde_granular import HeleShawCell, analytic_pressure_1d
+from pde_granular.operators import laplacian_system
+from pde_granular.pdes import PorePressurePDE
+from pde_granular.solvers import (
+    ExponentialSolver,
+    chebyshev_coefficients,
+    degree_for_tolerance,
+    truncation_tails,
+)
+from trackers import ChannelMaskTracker
+
+P_IN = 1e5
+FRAME = 1e-3
+
+
+class FrameRecorder(TrackerBase):
+    """Copies the state at the end of every frame (before the next mask is set)."""
+
+    def __init__(self, interval=FRAME):
+        super().__init__(interrupts=interval)
+        self.frames, self.times = [], []
+
+    def handle(self, field, t):
+        if t > 0:
+            self.frames.append(field.data.copy())
+            self.times.append(t)
+
+
+def small_cell():
+    return HeleShawCell(length=0.06, width=0.03, spacing=2e-3)  # 30 x 15
+
+
+def finger_masks(shape, n):
+    """A finger that grows, a side branch that appears and a frame where it vanishes."""
+    nx, ny = shape
+    masks = np.zeros((n,) + shape, dtype=bool)
+    for k in range(n):
+        masks[k, : 2 + 2 * k, ny // 2 - 1 : ny // 2 + 1] = True
+        if k % 3 == 1:
+            masks[k, 3:6, 2:4] = True
+    masks[n - 2] = False  # the channel closes for one frame
+    return masks
+
+
+def expm_frames(cell, masks, diffusivity):
+    """Semi-discrete exact pressure at each frame end, by expm_multiply."""
+    P = np.zeros(cell.shape)
+    out = []
+    for mask in masks:
+        P[mask] = P_IN
+        A, b = laplacian_system(cell, mask, diffusivity, P_IN, 0.0)
+        n = A.shape[0]
+        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, n)), None]])
+        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
+        P[mask] = P_IN
+        out.append(P.copy())
+    return np.array(out)
+
+
+def run(eq, masks, **solver_args):
+    rec = FrameRecorder()
+    masker = ChannelMaskTracker(masks, FRAME, pde=eq)
+    state = eq.initial_state()
+    _, info = eq.solve(state, t_range=len(masks) * FRAME, solver="exponential",
+                       tracker=[rec, masker], ret_info=True, **solver_args)
+    return np.array(rec.frames), rec.times, info["solver"]
+
+
+# Chebyshev coefficients ------------------------------------------------------------
+@pytest.mark.parametrize("lam", [0.0, 0.3, 7.0, 640.0])
+def test_chebyshev_series_reproduces_exponential(lam):
+    c = chebyshev_coefficients(lam)
+    x = np.linspace(-1, 1, 41)
+    assert c.sum() == pytest.approx(1.0, abs=1e-14)  # T_k(1) = 1, exp(0) = 1
+    np.testing.assert_allclose(npcheb.chebval(x, c), np.exp(lam * (x - 1) / 2), atol=1e-13)
+
+
+def test_degree_grows_like_sqrt_of_stiffness():
+    tails = truncation_tails(chebyshev_coefficients(640.0))
+    assert np.all(np.diff(tails) <= 0) and tails[-1] == 0
+    m4 = degree_for_tolerance(chebyshev_coefficients(640.0), 1e-4)
+    m8 = degree_for_tolerance(chebyshev_coefficients(640.0), 1e-8)
+    m4_big = degree_for_tolerance(chebyshev_coefficients(4 * 640.0), 1e-4)
+    assert 40 < m4 < m8 < 160
+    assert m4_big == pytest.approx(2 * m4, rel=0.15)  # m ∝ √λ
+
+
+# the solver --------------------------------------------------------------------------
+def test_registered_with_pypde():
+    assert SolverBase._subclasses["exponential"] is ExponentialSolver
+
+
+@pytest.mark.parametrize("tolerance", [1e-4, 1e-8])
+def test_changing_masks_match_expm_reference(tolerance):
+    cell = small_cell()
+    masks = finger_masks(cell.shape, 8)
+    eq = PorePressurePDE(cell, P_IN, 0.32)
+    frames, times, info = run(eq, masks, tolerance=tolerance)
+    ref = expm_frames(cell, masks, 0.32)
+    np.testing.assert_allclose(times, FRAME * np.arange(1, 9), rtol=0, atol=1e-15)
+    err = np.abs(frames - ref).max() / P_IN
+    assert err <= tolerance
+    assert err > 1e-3 * tolerance  # the degree follows the tolerance, not far tighter
+    assert info["estimated_error"] <= 0.5 * tolerance
+    assert info["estimated_error_sum"] >= info["estimated_error"]
+    assert info["steps"] == 8 and info["kernel"] == "uniform-diffusion"
+    assert frames.min() >= 0 and frames.max() <= P_IN
+
+
+def test_rigid_medium_semidiscrete_and_analytic():
+    cell = HeleShawCell(length=0.2, width=4e-3, spacing=2e-3)  # 100 x 2
+    nx = cell.shape[0]
+    d, dx = 0.32, 2e-3
+    eq = PorePressurePDE(cell, P_IN, d)
+    frames, _, _ = run(eq, np.zeros((5,) + cell.shape, bool), tolerance=1e-10)
+    # exact semi-discrete solution from the eigenbasis of the 1-D operator
+    main = np.full(nx, -2.0)
+    main[[0, -1]] = -3.0
+    T = (np.diag(main) + np.diag(np.ones(nx - 1), 1) + np.diag(np.ones(nx - 1), -1)) * d / dx**2
+    b = np.zeros(nx)
+    b[0] = 2 * P_IN * d / dx**2
+    steady = np.linalg.solve(T, -b)
+    lam, vec = np.linalg.eigh(T)
+    exact = steady + vec @ (np.exp(lam * 5 * FRAME) * (vec.T @ -steady))
+    np.testing.assert_allclose(frames[-1], np.repeat(exact[:, None], 2, 1), atol=1e-9 * P_IN)
+    # and the continuum solution within the grid's spatial error
+    analytic = analytic_pressure_1d(cell.x, 5 * FRAME, cell.length, d, P_IN)
+    assert np.abs(frames[-1].mean(axis=1) - analytic).max() < 2e-3 * P_IN
+
+
+def test_uniformization_and_threads_agree_with_chebyshev():
+    cell = small_cell()
+    masks = finger_masks(cell.shape, 4)
+    ref, _, _ = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-10)
+    uni, _, info = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-8,
+                       method="uniformization")
+    par, _, _ = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-10, parallel=True)
+    assert info["uniformization_intervals"] == 4
+    assert np.abs(uni - ref).max() < 1e-8 * P_IN
+    assert np.abs(par - ref).max() < 1e-12 * P_IN
+
+
+def test_diffusivity_field_uses_pde_kernel():
+    cell = small_cell()
+    rng = np.random.default_rng(3)
+    field = rng.uniform(0.05, 0.5, cell.shape)
+    masks = finger_masks(cell.shape, 3)
+    frames, _, info = run(PorePressurePDE(cell, P_IN, field), masks, tolerance=1e-8)
+    assert info["kernel"] == "pde-rate-kernel"
+    ref = expm_frames(cell, masks, field)
+    assert np.abs(frames - ref).max() < 1e-8 * P_IN
+
+
+def test_diffusivity_change_between_frames():
+    """D set by a tracker between stepper calls is honoured (no stale stiffness)."""
+    cell = small_cell()
+    eq = PorePressurePDE(cell, P_IN, 0.32)
+    masks = finger_masks(cell.shape, 4)
+
+    class Switch(TrackerBase):
+        def handle(self, field, t):
+            eq.set_diffusivity(0.32 if round(t / FRAME) % 2 == 0 else 0.05)
+
+    rec = FrameRecorder()
+    eq.solve(eq.initial_state(), t_range=4 * FRAME, solver="exponential", tolerance=1e-9,
+             tracker=[rec, ChannelMaskTracker(masks, FRAME, pde=eq), Switch(interrupts=FRAME)])
+    P = np.zeros(cell.shape)
+    for k, mask in enumerate(masks):
+        P[mask] = P_IN
+        d = 0.32 if k % 2 == 0 else 0.05
+        A, b = laplacian_system(cell, mask, d, P_IN, 0.0)
+        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, A.shape[0])), None]])
+        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
+        P[mask] = P_IN
+    assert np.abs(rec.frames[-1] - P).max() < 1e-9 * P_IN
+
+
+def test_strong_advection_falls_back_to_uniformization():
+    cell = small_cell()
+    v = np.zeros((2,) + cell.shape)
+    v[0] = 50.0  # m/s: cell Péclet 50 * 2e-3 / 1e-3 = 100
+    eq = PorePressurePDE(cell, P_IN, 1e-3, velocity=v, compaction=False)
+    frames, _, info = run(eq, np.zeros((2,) + cell.shape, bool), tolerance=1e-6)
+    assert info["uniformization_intervals"] >= 1
+    assert np.isfinite(frames).all() and frames.min() >= 0 and frames.max() <= P_IN
+    eq2 = PorePressurePDE(cell, P_IN, 1e-3, velocity=v, compaction=False)
+    with pytest.raises(FloatingPointError, match="spectrum"):
+        run(eq2, np.zeros((2,) + cell.shape, bool), tolerance=1e-6, method="chebyshev")
+
+
+def test_long_interval_without_trackers_reaches_steady_state():
+    cell = small_cell()
+    eq = PorePressurePDE(cell, P_IN, 0.32)
+    res = eq.solve(eq.initial_state(), t_range=0.5, solver="exponential", tolerance=1e-8)
+    np.testing.assert_allclose(res.data, P_IN * (1 - cell.x / cell.length)[:, None] + 0 * res.data,
+                               atol=1e-8 * P_IN)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(tolerance=-1.0), "`tolerance`"),
+        (dict(tolerance=2.0), "`tolerance`"),
+        (dict(method="rk4"), "`method`"),
+        (dict(max_step=0.0), "`max_step`"),
+    ],
+)
+def test_bad_arguments_are_named(kwargs, match):
+    eq = PorePressurePDE(small_cell(), P_IN, 0.32)
+    with pytest.raises(ValueError, match=match):
+        ExponentialSolver(eq, **kwargs)
+
+
+def test_nonlinear_and_foreign_pdes_are_refused():
+    cell = small_cell()
+    with pytest.raises(ValueError, match="affine"):
+        ExponentialSolver(PorePressurePDE(cell, P_IN, 0.32, nonlinear=True))
+    import pde
+
+    with pytest.raises(TypeError, match="PorePressurePDE"):
+        ExponentialSolver(pde.DiffusionPDE())
