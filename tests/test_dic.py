@@ -240,3 +240,25 @@ def test_nan_pixels_raise(reference):
         correlate(reference, bad)
     with pytest.raises(ValueError, match="2-D"):
         correlate(reference[0], reference[0])
+
+
+def test_explicit_seeds(pattern, reference):
+    moved = render_speckles(pattern, SHAPE, displacement=(3.2, 0.0))
+    res = correlate(reference, moved, subset_radius=15, step=8, seeds=[(60, 60)], n_seeds=1)
+    ok = res.converged.values == 1
+    assert ok.mean() > 0.6
+    np.testing.assert_allclose(res.u.values[ok], 3.2, atol=0.005)
+    with pytest.raises(ValueError, match="outside the subset grid"):
+        correlate(reference, moved, subset_radius=15, step=8, seeds=[(500, 60)])
+    with pytest.raises(ValueError, match=r"seeds\[0\]"):
+        correlate(reference, moved, subset_radius=15, step=8, seeds=[(1, 2, 3)])
+
+
+def test_displacement_beyond_search_is_not_invented(pattern, reference):
+    """A shift larger than the FFT search window cannot be found: NaN, never a guess."""
+    moved = render_speckles(pattern, SHAPE, displacement=(14.0, 0.0))
+    res = correlate(reference, moved, subset_radius=15, step=10, search_radius=5)
+    ok = res.converged.values == 1
+    if ok.any():  # anything reported must be right
+        np.testing.assert_allclose(res.u.values[ok], 14.0, atol=0.01)
+    assert np.all(np.isnan(res.u.values[~ok]))

@@ -92,3 +92,23 @@ def test_run_dic_without_pde(tmp_path, film, cell):
     np.testing.assert_allclose(mem.u_total.values, ds.u_total.values, equal_nan=True)
     assert mem.u.attrs["units"] == "m"
     np.testing.assert_allclose(np.nanmedian(ds.v.values), SHIFT_V * cell.pixel_size, atol=0.005 * cell.pixel_size)
+
+
+def test_channel_pixels_are_excluded_from_the_roi(cell):
+    from trackers.dic_tracker import DICSequence
+
+    pat = speckle_pattern(SHAPE, seed=8)
+    first = render_speckles(pat, SHAPE, background=0.5)
+    second = render_speckles(pat, SHAPE, (0.3, 0.0), background=0.5)
+    second[:, :30] = 0.01  # a channel opened near the inlet: dark, no texture
+    third = render_speckles(pat, SHAPE, (0.6, 0.0), background=0.5)
+    third[:, :30] = 0.01
+    seq = DICSequence([first, second, third], DT_FRAME, cell, subset_radius=10, step=5,
+                      channel_threshold=0.3)
+    seq.start(0)
+    seq.advance(1)
+    res = seq.advance(2)  # reference = frame 1, whose channel pixels are not material
+    col_px = res.x.values / cell.pixel_size - 0.5
+    assert np.all(np.isnan(res.u.values[:, col_px < 30]))
+    good = col_px > 45
+    np.testing.assert_allclose(res.u.values[:, good], 0.3 * cell.pixel_size, atol=0.01 * cell.pixel_size)
