@@ -144,6 +144,25 @@ def test_experiment_truth_is_consistent(experiment):
     assert np.any(speed[free] > 0)
 
 
+def test_frames_draw_the_tracers_at_their_true_positions(experiment):
+    ex = experiment
+    k = 20
+    assert np.abs(ex.tracer_displacement[k]).max() > 0.3  # px: the beads did move
+    clean = render_frame(ex.pattern, ex.geometry, ex.tracer_displacement[k],
+                         ex.channel_masks_image[k], bit_depth=None)
+    # the stored frame differs from the clean render only by noise (σ = 0.01) and
+    # 8-bit rounding
+    diff = ex.frames[k] / 255.0 - clean
+    assert np.abs(diff).max() < 6 * 0.01 + 1 / 255
+    assert abs(diff.std() - 0.01) < 0.002
+    moved = render_frame(ex.pattern, ex.geometry, None, ex.channel_masks_image[k],
+                         bit_depth=None)
+    assert np.abs(ex.frames[k] / 255.0 - moved).max() > 0.2
+    with xr.open_dataset(ex.truth_path) as ds:
+        np.testing.assert_allclose(ds["tracer_displacement_x"][k], ex.tracer_displacement[k, :, 0])
+        assert ds["tracer_displacement_y"].attrs["units"] == "px"
+
+
 def test_experiment_pressure_matches_crank_nicolson_reference(experiment):
     """Pressure truth of frame k: frame k − 1's channel diffused for 1 ms, channel k set."""
     ex = experiment

@@ -53,6 +53,7 @@ from .granular_flow import (
     interpolate_field,
     pressure_gradient_with_channel,
 )
+from .speckle import SpecklePattern
 from .render import (
     ImageGeometry,
     channel_mask_image,
@@ -154,6 +155,11 @@ class VirtualExperiment:
         Porosity of eq:porosity, D of eq:diffconst [m²/s], channel area [m²].
     threshold : numpy.ndarray (nx, ny)
         Displacement threshold ``∇P_c`` [Pa/m].
+    pattern : SpecklePattern
+        The tracer beads at their reference (frame 0) positions [px].
+    tracer_displacement : numpy.ndarray (n_frames, n_tracers, 2)
+        Total Lagrangian displacement ``(u, v)`` of every tracer bead [px]; frame k
+        draws tracer s at ``pattern.x[s] + u``, ``pattern.y[s] + v``.
     frames : numpy.ndarray or None
         The rendered frames (n_frames, rows, cols) when kept in memory.
     parameters : dict
@@ -178,6 +184,8 @@ class VirtualExperiment:
     diffusivity: np.ndarray
     channel_area: np.ndarray
     threshold: np.ndarray
+    pattern: SpecklePattern | None = None
+    tracer_displacement: np.ndarray | None = None
     frames: np.ndarray | None = None
     parameters: dict[str, Any] = field(default_factory=dict)
 
@@ -188,6 +196,7 @@ class VirtualExperiment:
 
 def _truth_schema(has_image: bool) -> dict[str, VariableSpec]:
     grid = ("time", "x", "y")
+    beads = ("time", "tracer")
     img = ("time", "row", "col")
     flag = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
     spec = {
@@ -206,6 +215,10 @@ def _truth_schema(has_image: bool) -> dict[str, VariableSpec]:
         "porosity": VariableSpec(("time",), "1", "porosity of the packing (eq:porosity)"),
         "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
         "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
+        "tracer_col": VariableSpec(("tracer",), "px", "reference column of the tracer bead centre (frame 0)"),
+        "tracer_row": VariableSpec(("tracer",), "px", "reference row of the tracer bead centre (frame 0)"),
+        "tracer_displacement_x": VariableSpec(beads, "px", "total Lagrangian x displacement of the tracer bead"),
+        "tracer_displacement_y": VariableSpec(beads, "px", "total Lagrangian y displacement of the tracer bead"),
     }
     if has_image:
         spec.update({
@@ -363,6 +376,7 @@ def run_virtual_experiment(
         "y": (cell.y, "m", "cell-centre position across the flow"),
         "row": (np.arange(geometry.shape[0]), "px", "image row (pixel centre, y = (row + 1/2) pixel_size_y)"),
         "col": (np.arange(geometry.shape[1]), "px", "image column (pixel centre, x = (col + 1/2) pixel_size_x)"),
+        "tracer": (np.arange(len(pattern)), "1", "index of the black tracer bead"),
     }
     attrs = dict(parameters)
     attrs.update(
@@ -372,7 +386,7 @@ def run_virtual_experiment(
         p_in_units="Pa", threshold_units="Pa m-1",
     )
     writer = FrameWriter(truth_path, coords, _truth_schema(True), attrs)
-    writer.write_static(threshold_gradient=threshold)
+    writer.write_static(threshold_gradient=threshold, tracer_col=pattern.x, tracer_row=pattern.y)
 
     times = np.arange(n_frames) * frame_interval
     masks = np.zeros((n_frames,) + shape, dtype=bool)
@@ -388,6 +402,7 @@ def run_virtual_experiment(
     frames = np.zeros((n_frames,) + geometry.shape, dtype=np.uint8 if bit_depth == 8
                       else np.uint16) if keep_frames else None
     frame_paths: list[Path] = []
+    tracer_disp = np.zeros((n_frames, len(pattern), 2))
 
     rho = np.full(shape, float(solid_fraction0))
     mask = np.zeros(shape, dtype=bool)
@@ -415,6 +430,9 @@ def run_virtual_experiment(
         tot_u[gone_px] = np.nan
         tot_v[gone_px] = np.nan
         lam = mobility[k]
+        disp_px = np.stack([(tx - tx0) / geometry.pixel_size_x,
+                            (ty - ty0) / geometry.pixel_size_y], axis=1)
+        tracer_disp[k] = disp_px
         writer.append(
             times[k],
             channel_mask=masks[k].astype(np.int8), pressure=pressure[k],
@@ -427,9 +445,8 @@ def run_virtual_experiment(
             velocity_x_image=vel_img[0], velocity_y_image=vel_img[1],
             displacement_x_image=inc_img[0], displacement_y_image=inc_img[1],
             total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
+            tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1],
         )
-        disp_px = np.stack([(tx - tx0) / geometry.pixel_size_x,
-                            (ty - ty0) / geometry.pixel_size_y], axis=1)
         image = render_frame(pattern, geometry, disp_px, masks_img[k], **render_kw)
         if frames is not None:
             frames[k] = image
@@ -484,5 +501,6 @@ def run_virtual_experiment(
         channel_masks=masks, channel_masks_image=masks_img, pressure=pressure,
         velocity=velocity, displacement=displacement, solid_fraction=solid,
         mobility=mobility, porosity=porosity, diffusivity=diffusivity,
-        channel_area=area, threshold=threshold, frames=frames, parameters=parameters,
+        channel_area=area, threshold=threshold, pattern=pattern,
+        tracer_displacement=tracer_disp, frames=frames, parameters=parameters,
     )
