@@ -168,11 +168,36 @@ def test_experiment_pressure_matches_crank_nicolson_reference(experiment):
     ex = experiment
     ref = crank_nicolson_reference(
         ex.cell, 150e3, ex.diffusivity[:-1], ex.channel_masks[:-1], 1e-3,
-        alpha=0.25, rannacher_steps=2,
+        alpha=0.1, rannacher_steps=2,
     )
     ref = np.where(ex.channel_masks[1:], 150e3, ref)
     err = np.abs(ex.pressure[1:] - ref).max()
-    assert err < 5e-3 * 150e3
+    # measured: 5.5e-6 p_in at alpha = 0.1, falling to 1.2e-6 at alpha = 0.05 (the
+    # reference converges onto the truth)
+    assert err < 3e-5 * 150e3
+
+
+def test_euler_pressure_stepper_agrees_with_exponential():
+    from pde_granular.pdes.pore_pressure import PorePressurePDE
+    from pde_granular.virtual.experiment import PressureStepper
+
+    mask = np.zeros(CELL.shape, dtype=bool)
+    mask[:12, 9:11] = True
+    fields = []
+    for method in ("exponential", "euler"):
+        eq = PorePressurePDE(CELL, 1e5, diffusivity=0.3)
+        stepper = PressureStepper(eq, method=method)
+        for _ in range(3):
+            stepper.advance(1e-3)
+        stepper.set_channel_mask(mask)
+        for _ in range(5):
+            stepper.advance(1e-3)
+        fields.append(stepper.pressure.copy())
+    assert np.all(fields[1][mask] == 1e5)
+    # explicit Euler is first order in time: a few 1e-3 p_in at 0.9 x its step limit
+    assert np.abs(fields[0] - fields[1]).max() < 5e-3 * 1e5
+    with pytest.raises(ValueError, match="method"):
+        PressureStepper(PorePressurePDE(CELL, 1e5, diffusivity=0.3), method="rk4")
 
 
 def test_experiment_is_reproducible(tmp_path, experiment):

@@ -22,10 +22,10 @@ The model is sane, not calibrated: its purpose is ground truth for the analysis
 chain. Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
 segmentation rule and of the Lagrangian displacements).
 
-The pressure is advanced with explicit Euler steps of the PDE's compiled rate kernel
-at a step below the kernel's stability (and positivity) limit ``2/ρ``, with ``ρ`` the
-Gershgorin bound of :meth:`PorePressurePDE.stiffness`; on the coarse grids of a
-virtual scene this costs milliseconds per frame.
+The pressure is advanced frame by frame with the project's exponential integrator
+(exact for each frame's linear system to a relative tolerance of 1e-6) or, on
+request, with explicit Euler steps of the PDE's compiled rate kernel; on the coarse
+grids of a virtual scene either costs milliseconds per frame.
 """
 
 from __future__ import annotations
@@ -69,9 +69,9 @@ _EULER_SAFETY = 0.9
 
 
 class PressureStepper:
-    """Advance a :class:`PorePressurePDE` frame by frame with compiled Euler steps.
+    """Advance a :class:`PorePressurePDE` frame by frame.
 
-    The kernel reads the PDE's live mask and diffusivity buffers, so channel and
+    Both methods read the PDE's live mask and diffusivity buffers, so channel and
     porosity updates between frames need no recompilation.
 
     Parameters
@@ -79,18 +79,45 @@ class PressureStepper:
     pde : PorePressurePDE
     state : numpy.ndarray, shape (nx, ny), optional
         Initial pressure [Pa] (default: zero, with the channel at ``p_in``).
+    method : {"exponential", "euler"}
+        ``"exponential"``: the project's exponential integrator
+        (:class:`~pde_granular.solvers.ExponentialSolver`), exact for the frame's
+        linear system up to ``tolerance``. ``"euler"``: explicit Euler steps of the
+        PDE's compiled rate kernel at 0.9 times the stability (and positivity) limit
+        ``2/ρ``; first order in time.
+    tolerance : float
+        Error allowed per frame relative to ``p_in`` (exponential method).
     """
 
-    def __init__(self, pde: PorePressurePDE, state: np.ndarray | None = None):
+    def __init__(self, pde: PorePressurePDE, state: np.ndarray | None = None, *,
+                 method: str = "exponential", tolerance: float = 1e-6):
+        from pde import ScalarField
+
+        if method not in ("exponential", "euler"):
+            raise ValueError(f"`method` must be 'exponential' or 'euler', got {method!r}")
         self.pde = pde
+        self.method = method
         shape = pde.cell.shape
-        self.pressure = np.zeros(shape) if state is None else np.array(state, dtype=float)
-        if self.pressure.shape != shape:
-            raise ValueError(f"`state` must have the grid shape {shape}, got {self.pressure.shape}")
-        pde.enforce_mask(self.pressure)
-        self._buffer = np.empty(shape)
-        self._advance = _make_euler(pde.make_rate_kernel())
+        data = np.zeros(shape) if state is None else np.array(state, dtype=float)
+        if data.shape != shape:
+            raise ValueError(f"`state` must have the grid shape {shape}, got {data.shape}")
+        pde.enforce_mask(data)
+        self._field = ScalarField(pde.cell.grid, data, label="pressure")
         self.steps = 0
+        self.time = 0.0
+        if method == "exponential":
+            from ..solvers import ExponentialSolver
+
+            self._solver = ExponentialSolver(pde, tolerance=tolerance)
+            self._stepper = self._solver.make_stepper(self._field)
+        else:
+            self._buffer = np.empty(shape)
+            self._advance = _make_euler(pde.make_rate_kernel())
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """The live pressure array [Pa], layout ``[x, y]``."""
+        return self._field.data
 
     def substeps(self, interval: float) -> int:
         """Number of Euler steps used for ``interval`` [s] at the current diffusivity."""
@@ -98,15 +125,19 @@ class PressureStepper:
 
     def advance(self, interval: float) -> np.ndarray:
         """Advance the pressure by ``interval`` [s]; returns the live pressure array."""
-        n = self.substeps(interval)
-        self._advance(self.pressure, self._buffer, n, interval / n)
-        self.steps += n
+        if self.method == "exponential":
+            self._stepper(self._field, self.time, self.time + interval)
+            self.steps += 1
+        else:
+            n = self.substeps(interval)
+            self._advance(self._field.data, self._buffer, n, interval / n)
+            self.steps += n
+        self.time += interval
         return self.pressure
 
     def set_channel_mask(self, mask: np.ndarray) -> None:
         """Replace the channel and hold the pressure at ``p_in`` inside it."""
-        self.pde.set_channel_mask(mask)
-        self.pde.enforce_mask(self.pressure)
+        self.pde.set_channel_mask(mask, state=self._field)
 
 
 def _make_euler(kernel):
@@ -259,6 +290,7 @@ def run_virtual_experiment(
     blur: float = 0.0,
     bit_depth: int = 8,
     seed: int = 0,
+    pressure_method: str = "exponential",
     write_frames: bool = True,
     keep_frames: bool = False,
     progress: bool = True,
@@ -302,6 +334,8 @@ def run_virtual_experiment(
         Bits per pixel of the TIFF frames.
     seed : int
         Seed of every random choice (threshold disorder, growth, tracers, noise).
+    pressure_method : {"exponential", "euler"}
+        Time integrator of the pressure, see :class:`PressureStepper`.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
@@ -353,7 +387,7 @@ def run_virtual_experiment(
                                         width=threshold_width)
     porosity0 = 1.0 - solid_fraction0
     pde = PorePressurePDE(cell, p_in, diffusivity=None, porosity=porosity0)
-    stepper = PressureStepper(pde)
+    stepper = PressureStepper(pde, method=pressure_method)
     pattern = tracer_pattern(geometry, rng_tracers, tracer_fraction=tracer_fraction)
 
     # material points: tracers, pixel centres (image truth), cell centres (grid truth)
@@ -370,6 +404,7 @@ def run_virtual_experiment(
         threshold_mean=threshold_mean, threshold_width=threshold_width,
         solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
+        pressure_method=pressure_method,
     )
     coords = {
         "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet)"),
