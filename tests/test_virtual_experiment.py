@@ -215,3 +215,31 @@ def test_experiment_is_reproducible(tmp_path, experiment):
                                pixel_size=2.5e-3, progress=False)
     with pytest.raises(ValueError, match="n_frames"):
         run_virtual_experiment(tmp_path, n_frames=1, progress=False)
+
+
+@pytest.mark.slow
+def test_dic_of_virtual_frames_recovers_the_true_increments(tmp_path):
+    """End to end: the project's DIC on two rendered frames against the truth file."""
+    from trackers.dic.engine import correlate
+
+    ex = run_virtual_experiment(
+        tmp_path, p_in=200e3, n_frames=21, length=0.35, width=0.16, spacing=5e-3,
+        pixel_size=1e-3, noise=0.005, seed=1, progress=False, keep_frames=True,
+        write_frames=False,
+    )
+    k = 20
+    res = correlate(ex.frames[k - 1].astype(float), ex.frames[k].astype(float),
+                    subset_radius=15, step=5, roi=~ex.channel_masks_image[k - 1])
+    rows, cols = res.y.values.astype(int), res.x.values.astype(int)
+    with xr.open_dataset(ex.truth_path) as ds:
+        tu = ds["displacement_x_image"][k].values[np.ix_(rows, cols)]
+        tv = ds["displacement_y_image"][k].values[np.ix_(rows, cols)]
+    ok = np.isfinite(res.u.values) & np.isfinite(tu)
+    assert ok.sum() > 500
+    moving = ok & (np.hypot(tu, tv) > 0.1)
+    assert moving.sum() > 50
+    err = np.hypot(res.u.values - tu, res.v.values - tv)
+    # subsets of 31 px average a velocity that varies on the 5 mm grid scale, so
+    # moving points match to tens of per cent and still points to a few 0.01 px
+    assert np.sqrt(np.mean(err[ok] ** 2)) < 0.1
+    assert np.median(err[moving] / np.hypot(tu, tv)[moving]) < 0.3

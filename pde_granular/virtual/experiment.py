@@ -6,7 +6,9 @@ Every frame (``frame_interval`` = 1 ms, as the paper's 1000 frames/s camera):
    diffusivity of the current porosity, eq:diffconst and eq:porosity) diffuses for one
    frame with the channel of the previous frame held at ``p_in``;
 2. the channel grows by the thresholded dielectric breakdown rule of
-   :mod:`~pde_granular.virtual.growth`, driven by that diffusing field;
+   :mod:`~pde_granular.virtual.growth`, driven by that diffusing field; interface
+   cells that the bead flow has emptied (solid fraction below ``open_fraction``) open
+   too;
 3. the new channel is injected into the pressure (``p_in`` in its cells), the stored
    pressure of the frame;
 4. the beads move with the Bingham field of that pressure, scaled so that the packing
@@ -21,6 +23,14 @@ displacement between frames k − 1 and k is the velocity of frame k times Δt.
 The model is sane, not calibrated: its purpose is ground truth for the analysis
 chain. Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
 segmentation rule and of the Lagrangian displacements).
+
+Known limits of the model: the channel is resolved by whole grid cells; the
+bead velocity is prescribed (Bingham shape times the bead-conserving mobility), so
+the solid fraction that follows from it by exact mass conservation has no jamming
+limit and exceeds random close packing (0.64) in a few per cent of the cells where
+the flow converges (the file attribute ``max_solid_fraction`` reports the largest
+value); the pressure is the rigid-medium diffusion of eq:Diffusion with the
+porosity of eq:porosity, not coupled back to the bead velocity.
 
 The pressure is advanced frame by frame with the project's exponential integrator
 (exact for each frame's linear system to a relative tolerance of 1e-6) or, on
@@ -291,6 +301,7 @@ def run_virtual_experiment(
     bit_depth: int = 8,
     seed: int = 0,
     pressure_method: str = "exponential",
+    open_fraction: float = 0.2,
     write_frames: bool = True,
     keep_frames: bool = False,
     progress: bool = True,
@@ -336,6 +347,11 @@ def run_virtual_experiment(
         Seed of every random choice (threshold disorder, growth, tracers, noise).
     pressure_method : {"exponential", "euler"}
         Time integrator of the pressure, see :class:`PressureStepper`.
+    open_fraction : float
+        Interface cells whose solid fraction the flow has lowered below this value
+        open as channel in the next frame (their remaining beads are pushed into the
+        packing like those of grown cells). Beads flowing away from the inlet wall
+        would otherwise leave an almost empty "packing" behind; 0 disables it.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
@@ -356,6 +372,12 @@ def run_virtual_experiment(
     frame_interval = check_positive("frame_interval", frame_interval)
     check_positive("eta", eta)
     check_positive("growth_rate", growth_rate, allow_zero=True)
+    open_fraction = check_positive("open_fraction", open_fraction, allow_zero=True)
+    if open_fraction >= solid_fraction0:
+        raise ValueError(
+            f"`open_fraction` ({open_fraction}) must be below `solid_fraction0` "
+            f"({solid_fraction0}), or every cell would open at once"
+        )
     cell = HeleShawCell(length=length, width=width, spacing=spacing, gap=gap,
                         pixel_size=pixel_size if pixel_size is not None else 0.7e-3)
     if image_shape is None:
@@ -404,7 +426,7 @@ def run_virtual_experiment(
         threshold_mean=threshold_mean, threshold_width=threshold_width,
         solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
-        pressure_method=pressure_method,
+        pressure_method=pressure_method, open_fraction=open_fraction,
     )
     coords = {
         "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet)"),
@@ -498,6 +520,8 @@ def run_virtual_experiment(
             p = stepper.advance(frame_interval)
             mask = _growth.growth_step(old, p, threshold, (dx, dy), p_in, rng_growth,
                                        rate=growth_rate, eta=eta)
+            if open_fraction > 0:
+                mask = mask | (_growth.interface_cells(old) & (rho < open_fraction))
             stepper.set_channel_mask(mask)
             if mask.any() and not mask.all():
                 pde.set_porosity(porosity_from_channel_area(
