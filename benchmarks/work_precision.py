@@ -119,19 +119,29 @@ def rigid_reference(cell, n_frames: int) -> np.ndarray:
 
 # runners ---------------------------------------------------------------------------
 class _Recorder(TrackerBase):
-    """Copies the state at every frame end, before the next mask is applied."""
+    """Copies the state at every frame end, before the next mask is applied.
+
+    Also notes the process CPU time at the first and the last interrupt: their
+    difference is the run without compilation, and unlike wall time it hardly
+    depends on what else the machine is doing.
+    """
 
     def __init__(self):
         super().__init__(interrupts=FRAME)
         self.frames: list[np.ndarray] = []
+        self.cpu: list[float] = []
 
     def handle(self, field, t):
+        self.cpu.append(time.process_time())
         if t > 0.5 * FRAME:
             self.frames.append(field.data.copy())
 
 
 def run_pypde(cell, masks, solver, dt, **kwargs):
-    """One py-pde run over len(masks) frames: frames, solver time, compile time."""
+    """One py-pde run over len(masks) frames.
+
+    Returns frames, solver wall time, compile time, CPU time and the solver info.
+    """
     eq = PorePressurePDE(cell, P_IN, D)
     state = eq.initial_state()
     rec = _Recorder()
@@ -141,130 +151,136 @@ def run_pypde(cell, masks, solver, dt, **kwargs):
         backend="numba", ret_info=True, **kwargs,
     )
     prof = info["controller"]["profiler"]
-    return np.array(rec.frames), prof["solver"], prof["compilation"], info["solver"]
+    cpu = rec.cpu[-1] - rec.cpu[0]
+    return np.array(rec.frames), prof["solver"], prof["compilation"], cpu, info["solver"]
 
 
 def run_cn(cell, masks):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     frames = crank_nicolson_reference(cell, P_IN, D, masks, FRAME, alpha=0.5)
-    return frames, time.perf_counter() - t0, 0.0, {}
+    return frames, time.perf_counter() - t0, 0.0, time.process_time() - c0, {}
 
 
 def measure(name, runner, ref, n_frames, repeats, params=""):
-    times, compiles, err, info = [], [], None, {}
+    walls, cpus, compiles, err, info = [], [], [], None, {}
     for _ in range(repeats):
         try:
-            frames, t_solve, t_compile, info = runner(n_frames)
+            frames, t_solve, t_compile, t_cpu, info = runner(n_frames)
         except Exception as exc:  # noqa: BLE001 - a failing method is a result too
-            print(f"  {name} {params}: failed: {type(exc).__name__}: {exc}", flush=True)
+            print(f"  {name:28s} {params:22s} failed: {type(exc).__name__}: {exc}", flush=True)
             return dict(method=name, params=params, frames=n_frames, failed=str(exc)[:300])
         if len(frames) != n_frames:
             raise RuntimeError(f"{name}: recorded {len(frames)} frames, expected {n_frames}")
-        err = float(np.abs(frames - ref[:n_frames]).max() / P_IN) if np.all(np.isfinite(frames)) else float("inf")
-        bounded = bool(np.all(frames >= -1e-9 * P_IN) and np.all(frames <= P_IN * (1 + 1e-9)))
-        times.append(t_solve)
+        finite = bool(np.all(np.isfinite(frames)))
+        err = float(np.abs(frames - ref[:n_frames]).max() / P_IN) if finite else float("inf")
+        bounded = finite and bool(frames.min() >= -1e-9 * P_IN and frames.max() <= P_IN * (1 + 1e-9))
+        walls.append(t_solve)
+        cpus.append(t_cpu)
         compiles.append(t_compile)
-    t = statistics.median(times)
     row = dict(
         method=name, params=params, frames=n_frames, error=err, bounded=bounded,
-        time_per_frame=t / n_frames, time_total=t, compile=statistics.median(compiles),
-        repeats=repeats, times=times,
+        stable="unstable" not in params,
+        cpu_per_frame=statistics.median(cpus) / n_frames,
+        wall_per_frame=statistics.median(walls) / n_frames,
+        compile=statistics.median(compiles), repeats=repeats, cpu_times=cpus, wall_times=walls,
     )
-    extra = {k: info.get(k) for k in ("rate_evaluations", "degree_max", "estimated_error",
-                                      "estimated_error_sum", "steps") if k in info}
-    row.update({k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in extra.items()})
+    for key in ("rate_evaluations", "degree_max", "estimated_error", "estimated_error_sum", "steps"):
+        if key in info:
+            value = info[key]
+            row[key] = float(value) if isinstance(value, (float, np.floating)) else value
     print(f"  {name:28s} {params:22s} frames={n_frames:3d} err={err:.2e} "
-          f"t/frame={1e3 * t / n_frames:9.3f} ms compile={row['compile']:.1f} s", flush=True)
+          f"cpu/frame={1e3 * row['cpu_per_frame']:9.3f} ms wall/frame={1e3 * row['wall_per_frame']:9.3f} ms "
+          f"compile={row['compile']:.1f} s", flush=True)
     return row
 
 
 def scene_rows(scene, cell, masks, ref, args):
+    """All methods on one scene; (frames, repeats) are budgeted by cost."""
     n = len(masks)
-    n_slow = args.slow_frames
-    rows = []
-    R = args.repeats
+    quick = args.quick
+    few = 2 if quick else 3
+    R = 1 if quick else 3
 
     def pp(solver, dt, **kw):
         return lambda k: run_pypde(cell, masks[:k], solver, dt, **kw)
 
+    plan = []
     for tol in args.tolerances:
-        rows.append(measure("exponential", _exp_runner(cell, masks, tol), ref, n, R, f"tol={tol:g}"))
-    rows.append(measure("exponential (2 threads)", _exp_runner(cell, masks, 1e-6, parallel=True),
-                        ref, n, R, "tol=1e-06"))
-    rows.append(measure("exponential uniformization", _exp_runner(cell, masks, 1e-6, method="uniformization"),
-                        ref, n_slow, R, "tol=1e-06"))
-    for dt in (2.5e-6, 1e-6, 5e-7):
-        k = n if dt >= 1e-6 else n_slow
-        rows.append(measure("py-pde euler", pp("euler", dt), ref, k, R, f"dt={dt:g}"))
-    rows.append(measure("py-pde euler", pp("euler", 4e-6), ref, n_slow, 1, "dt=4e-06 (unstable)"))
-    for tol in (1e-4, 1e-6):
-        rows.append(measure("py-pde runge-kutta", pp("runge-kutta", 1e-6, tolerance=tol),
-                            ref, n_slow, R, f"adaptive tol={tol:g}"))
-    rows.append(measure("py-pde implicit", pp("implicit", 1e-6, maxerror=1e-6 * P_IN),
-                        ref, max(2, n_slow // 3), R, "dt=1e-06"))
-    rows.append(measure("py-pde implicit", pp("implicit", 5e-6, maxerror=1e-6 * P_IN),
-                        ref, 1, 1, "dt=5e-06"))
-    rows.append(measure("py-pde crank-nicolson", pp("crank-nicolson", 2.5e-6, maxerror=1e-6 * P_IN),
-                        ref, max(2, n_slow // 3), R, "dt=2.5e-06"))
-    rows.append(measure("py-pde scipy", pp("scipy", 1e-6), ref, max(2, n_slow // 3), R, "RK45 default"))
-    rows.append(measure("paper CN alpha=1/2 (scipy)", lambda k: run_cn(cell, masks[:k]),
-                        ref, n_slow, R, "dt=6.25e-06"))
+        plan.append(("exponential", pp("exponential", None, tolerance=tol), n, 2 * R - 1 if not quick else 1, f"tol={tol:g}"))
+    plan += [
+        ("exponential (2 threads)", pp("exponential", None, tolerance=1e-6, parallel=True), n, R, "tol=1e-06"),
+        ("exponential uniformization", pp("exponential", None, tolerance=1e-6, method="uniformization"),
+         min(n, 10), R, "tol=1e-06"),
+        ("py-pde euler", pp("euler", 2.5e-6), min(n, 5 if quick else 20), R, "dt=2.5e-06"),
+        ("py-pde euler", pp("euler", 1e-6), min(n, 5), 1, "dt=1e-06"),
+        ("py-pde euler", pp("euler", 5e-7), few, 1, "dt=5e-07"),
+        ("py-pde euler", pp("euler", 4e-6), few, 1, "dt=4e-06 (unstable)"),
+        ("py-pde runge-kutta", pp("runge-kutta", 1e-6, tolerance=1e-4), 2, 1, "adaptive tol=1e-04"),
+        ("py-pde implicit", pp("implicit", 1e-6, maxerror=1e-6 * P_IN), 2, 1, "dt=1e-06"),
+        ("py-pde implicit", pp("implicit", 5e-6, maxerror=1e-6 * P_IN), 1, 1, "dt=5e-06"),
+        ("py-pde crank-nicolson", pp("crank-nicolson", 2.5e-6, maxerror=1e-6 * P_IN), 2, 1, "dt=2.5e-06"),
+        ("py-pde scipy", pp("scipy", 1e-6), 2, 1, "RK45 default"),
+        ("paper CN alpha=1/2 (scipy)", lambda k: run_cn(cell, masks[:k]), min(n, 3 if quick else 6), R,
+         "dt=6.25e-06"),
+    ]
+    rows = [measure(name, runner, ref, k, reps, params) for name, runner, k, reps, params in plan]
     for row in rows:
         row["scene"] = scene
     return rows
 
 
-def _exp_runner(cell, masks, tol, **kw):
-    def run(k):
-        return run_pypde(cell, masks[:k], "exponential", None, tolerance=tol, **kw)
-    return run
-
-
 # main ------------------------------------------------------------------------------
 def summarise(rows):
-    """Speed-up of the exponential solver at error ≤ 1e-4 against the baselines."""
+    """Speed-ups of the exponential solver at tolerance 1e-4 against the baselines.
+
+    Ratios are given for CPU time (robust on a shared machine) and wall time.
+    """
     out = {}
     for scene in sorted({r["scene"] for r in rows}):
         ok = [r for r in rows if r["scene"] == scene and "error" in r and np.isfinite(r["error"])]
-        ours = [r for r in ok if r["method"] == "exponential" and r["error"] <= 1e-4]
+        ours = [r for r in ok if r["method"] == "exponential" and r["params"] == "tol=0.0001"
+                and r["error"] <= 1e-4]
         if not ours:
             continue
-        best = min(ours, key=lambda r: r["time_per_frame"])
-        builtin = [r for r in ok if r["method"].startswith("py-pde") and r["bounded"]
-                   and r["error"] < 0.5]
-        as_good = [r for r in builtin if r["error"] <= best["error"]]
-        cn = [r for r in ok if r["method"].startswith("paper CN")]
-        entry = dict(ours=f"{best['params']}", ours_error=best["error"],
-                     ours_time_per_frame=best["time_per_frame"])
+        best = ours[0]
+        entry = dict(ours=f"exponential {best['params']}", ours_error=best["error"],
+                     ours_cpu_ms_per_frame=1e3 * best["cpu_per_frame"],
+                     ours_wall_ms_per_frame=1e3 * best["wall_per_frame"])
+
+        def ratios(prefix, other):
+            entry[prefix] = f"{other['method']} {other['params']}"
+            entry[prefix + "_error"] = other["error"]
+            entry[prefix + "_speedup_cpu"] = other["cpu_per_frame"] / best["cpu_per_frame"]
+            entry[prefix + "_speedup_wall"] = other["wall_per_frame"] / best["wall_per_frame"]
+
+        builtin = [r for r in ok if r["method"].startswith("py-pde") and r["stable"] and r["bounded"]]
         if builtin:
-            fastest = min(builtin, key=lambda r: r["time_per_frame"])
-            entry["fastest_stable_builtin"] = f"{fastest['method']} {fastest['params']}"
-            entry["fastest_stable_builtin_error"] = fastest["error"]
-            entry["speedup_vs_fastest_stable_builtin"] = fastest["time_per_frame"] / best["time_per_frame"]
+            ratios("fastest_stable_builtin", min(builtin, key=lambda r: r["cpu_per_frame"]))
+        as_good = [r for r in builtin if r["error"] <= best["error"]]
         if as_good:
-            fastest = min(as_good, key=lambda r: r["time_per_frame"])
-            entry["fastest_builtin_at_same_error"] = f"{fastest['method']} {fastest['params']}"
-            entry["speedup_vs_builtin_at_same_error"] = fastest["time_per_frame"] / best["time_per_frame"]
-        else:
-            entry["fastest_builtin_at_same_error"] = None
+            ratios("fastest_builtin_at_same_or_better_error", min(as_good, key=lambda r: r["cpu_per_frame"]))
+        cn = [r for r in ok if r["method"].startswith("paper CN")]
         if cn:
-            entry["paper_cn_error"] = cn[0]["error"]
-            entry["speedup_vs_paper_cn"] = cn[0]["time_per_frame"] / best["time_per_frame"]
+            ratios("paper_cn", cn[0])
         out[scene] = entry
     return out
 
 
 def markdown(rows):
-    lines = ["| scene | method | parameters | frames | max error / p_in | time per frame [ms] | compile [s] |",
-             "|---|---|---|---:|---:|---:|---:|"]
+    lines = ["| scene | method | parameters | frames | max error / p_in | CPU per frame [ms] "
+             "| wall per frame [ms] | compile [s] |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         if "failed" in r:
-            lines.append(f"| {r['scene']} | {r['method']} | {r['params']} | {r['frames']} | failed | – | – |")
+            lines.append(f"| {r['scene']} | {r['method']} | {r['params']} | {r['frames']} | "
+                         "failed (did not converge) | – | – | – |")
             continue
         err = "unbounded" if not np.isfinite(r["error"]) or r["error"] > 1 else f"{r['error']:.2e}"
+        if r["error"] <= 1 and not r["bounded"]:
+            err += " (left [0, p_in])"
         lines.append(
             f"| {r['scene']} | {r['method']} | {r['params']} | {r['frames']} | {err} | "
-            f"{1e3 * r['time_per_frame']:.3g} | {r['compile']:.1f} |"
+            f"{1e3 * r['cpu_per_frame']:.3g} | {1e3 * r['wall_per_frame']:.3g} | {r['compile']:.1f} |"
         )
     return "\n".join(lines)
 
@@ -276,20 +292,22 @@ def plot(rows, path):
     import matplotlib.pyplot as plt
 
     scenes = sorted({r["scene"] for r in rows})
-    fig, axes = plt.subplots(1, len(scenes), figsize=(6 * len(scenes), 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
         groups: dict[str, list] = {}
         for r in rows:
-            if r["scene"] == scene and "error" in r and np.isfinite(r["error"]) and r["error"] < 1:
+            if (r["scene"] == scene and "error" in r and np.isfinite(r["error"]) and r["error"] < 1
+                    and r.get("stable", True)):
                 groups.setdefault(r["method"], []).append(r)
         for method, rs in groups.items():
-            rs = sorted(rs, key=lambda r: r["time_per_frame"])
-            ax.loglog([1e3 * r["time_per_frame"] for r in rs], [max(r["error"], 1e-16) for r in rs],
+            rs = sorted(rs, key=lambda r: r["cpu_per_frame"])
+            ax.loglog([1e3 * r["cpu_per_frame"] for r in rs], [max(r["error"], 1e-16) for r in rs],
                       "o-" if len(rs) > 1 else "s", label=method)
         ax.axhline(1e-4, color="0.6", lw=0.8, ls="--")
-        ax.set_xlabel("run time per 1 ms frame [ms]")
+        ax.set_xlabel("CPU time per 1 ms frame [ms]")
         ax.set_ylabel("max-norm error / p_in")
-        ax.set_title(f"{scene}: 350 × 160 grid, D = 0.32 m²/s")
+        title = "rigid medium" if scene == "rigid" else "growing fingers, new mask every frame"
+        ax.set_title(f"{title}\n350 × 160 grid, D = 0.32 m²/s", fontsize=10)
         ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -303,14 +321,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     quick = args.quick
     args.frames = 10 if quick else 50
-    args.slow_frames = 3 if quick else 6
-    args.repeats = 1 if quick else 3
     args.tolerances = [1e-2, 1e-3, 1e-4, 1e-6, 1e-8, 1e-10]
     args.output.mkdir(parents=True, exist_ok=True)
 
     cell = HeleShawCell()
     nx, ny = cell.shape
     t_start = time.perf_counter()
+    load_start = os.getloadavg()
     rows, checks = [], {}
 
     print("(a) rigid medium, no channel", flush=True)
@@ -328,7 +345,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     ref_b = expm_reference(cell, masks_b)
     checks["expm_reference_seconds"] = time.perf_counter() - t0
-    tight, _, _, _ = run_pypde(cell, masks_b, "exponential", None, tolerance=1e-12)
+    tight = run_pypde(cell, masks_b, "exponential", None, tolerance=1e-12)[0]
     checks["expm_vs_exponential_1e-12"] = float(np.abs(tight - ref_b).max() / P_IN)
     checks["channel_fraction_last_frame"] = float(masks_b[-1].mean())
     print(f"  expm_multiply vs exponential(tol=1e-12): {checks['expm_vs_exponential_1e-12']:.2e} p_in",
@@ -340,20 +357,25 @@ def main(argv=None):
     second = {}
     for tol in (1e-4, 1e-6):
         t0 = time.perf_counter()
-        frames, t_solve, t_compile, info = run_pypde(cell, masks_s, "exponential", None, tolerance=tol)
+        frames, t_solve, t_compile, t_cpu, info = run_pypde(cell, masks_s, "exponential", None,
+                                                            tolerance=tol)
         second[f"tol={tol:g}"] = dict(
-            frames=len(masks_s), solver_seconds=t_solve, wall_seconds=time.perf_counter() - t0,
+            frames=len(masks_s), solver_seconds=t_solve, cpu_seconds=t_cpu,
+            wall_seconds=time.perf_counter() - t0,
             compile_seconds=t_compile, rate_evaluations=info["rate_evaluations"],
             bounded=bool(frames.min() >= 0 and frames.max() <= P_IN),
         )
-        print(f"  tol={tol:g}: {len(masks_s)} frames in {t_solve:.2f} s solver time "
-              f"({second[f'tol={tol:g}']['wall_seconds']:.2f} s wall incl. trackers)", flush=True)
+        print(f"  tol={tol:g}: {len(masks_s)} frames in {t_solve:.2f} s solver wall time, "
+              f"{t_cpu:.2f} s CPU incl. trackers, "
+              f"{second[f'tol={tol:g}']['wall_seconds']:.2f} s wall incl. compile and trackers",
+              flush=True)
 
     summary = summarise(rows)
     result = dict(
         description="work-precision of pore-pressure integrators, see benchmarks/work_precision.py",
         machine=dict(platform=platform.platform(), python=sys.version.split()[0],
-                     cpus=os.cpu_count(), numba_threads=int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1))),
+                     cpus=os.cpu_count(), load_average_start=load_start,
+                     load_average_end=os.getloadavg()),
         grid=list(cell.shape), spacing=cell.spacings, diffusivity=D, p_in=P_IN, frame_interval=FRAME,
         quick=quick, checks=checks, rows=rows, one_second=second, summary=summary,
         total_seconds=time.perf_counter() - t_start,

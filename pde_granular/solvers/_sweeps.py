@@ -6,13 +6,14 @@ affine rate this is the linear map of the *augmented* operator
 of eigenvalue 0 that every polynomial maps to itself, so the constant part needs no
 bookkeeping as long as the polynomial's coefficients sum to one.
 
-* Chebyshev: ``w_0 = P``, ``w_1 = X w_0``, ``w_{k+1} = 2 X w_k − w_{k−1}``.
+* Chebyshev: ``w_0 = P``, ``w_1 = X w_0``, ``w_{k+1} = 2 X w_k − w_{k−1}`` (the
+  fused diffusion path sums the same series backwards, by Clenshaw's recurrence).
 * Uniformisation (Poisson weights): ``u_{k+1} = X u_k``.
 
 The uniform-diffusion sweeps assume the state holds ``p_in`` inside the channel mask
 (the solver enforces it); a neighbour in the mask then contributes ``p_in`` through
-the state itself and the stencil needs no mask branches, only a 0/1 ``free`` factor
-that freezes masked cells. Everything a sweep reads is passed as an argument, never
+the state itself and the stencil needs no mask branches, only a select that freezes
+masked cells. Everything a sweep reads is passed as an argument, never
 captured, so each function compiles once per process (and is cached on disk).
 """
 
@@ -24,6 +25,8 @@ import numpy as np
 __all__ = [
     "sweep_serial",
     "sweep_parallel",
+    "clenshaw_serial",
+    "clenshaw_parallel",
     "chebyshev_diffusion",
     "poisson_diffusion",
     "chebyshev_combine",
@@ -34,7 +37,7 @@ _JIT = dict(cache=True, fastmath=False, nogil=True, boundscheck=False)
 
 
 @nb.njit(**_JIT)
-def _sweep_row(i, w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+def _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
     """One x row of :func:`sweep_serial`."""
     nx, ny = w.shape
     im = i - 1 if i > 0 else 0
@@ -48,18 +51,18 @@ def _sweep_row(i, w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, i
     wr = w[ip]
     wc = w[i]
     wo = w_old[i]
-    fr = free[i]
+    fr = mask[i]
     ac = acc[i]
     if ny == 1:
         c = wc[0]
         lap = (al * wl[0] + bl + ar * wr[0] + br - 2.0 * c) * idx2
-        new = alpha * (c + sd * fr[0] * lap) - beta * wo[0]
+        new = alpha * (c + (0.0 if fr[0] else sd) * lap) - beta * wo[0]
         wo[0] = new
         ac[0] += ck * new
         return
     c = wc[0]
     lap = (al * wl[0] + bl + ar * wr[0] + br - 2.0 * c) * idx2 + (wc[1] - c) * idy2
-    new = alpha * (c + sd * fr[0] * lap) - beta * wo[0]
+    new = alpha * (c + (0.0 if fr[0] else sd) * lap) - beta * wo[0]
     wo[0] = new
     ac[0] += ck * new
     for j in range(1, ny - 1):
@@ -67,70 +70,140 @@ def _sweep_row(i, w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, i
         lap = (al * wl[j] + bl + ar * wr[j] + br - 2.0 * c) * idx2 + (
             wc[j - 1] + wc[j + 1] - 2.0 * c
         ) * idy2
-        new = alpha * (c + sd * fr[j] * lap) - beta * wo[j]
+        new = alpha * (c + (0.0 if fr[j] else sd) * lap) - beta * wo[j]
         wo[j] = new
         ac[j] += ck * new
     j = ny - 1
     c = wc[j]
     lap = (al * wl[j] + bl + ar * wr[j] + br - 2.0 * c) * idx2 + (wc[j - 1] - c) * idy2
-    new = alpha * (c + sd * fr[j] * lap) - beta * wo[j]
+    new = alpha * (c + (0.0 if fr[j] else sd) * lap) - beta * wo[j]
     wo[j] = new
     ac[j] += ck * new
 
 
 @nb.njit(**_JIT)
-def sweep_serial(w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
-    """``w_old ← α (w + sd·free·∇²w) − β w_old`` and ``acc += ck · w_old``.
+def sweep_serial(w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+    """``w_old ← α (w + sd·∇²w) − β w_old`` off the mask, and ``acc += ck · w_old``.
 
     ``sd = s·D`` with the scale s = 2/ρ. The x faces carry the Dirichlet values
     (ghost = 2·face − P), the y faces are sealed (ghost = P). The interior of each
     row is a branch-free loop so that it vectorises.
     """
     for i in range(w.shape[0]):
-        _sweep_row(i, w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
+        _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(parallel=True, **_JIT)
-def sweep_parallel(w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+def sweep_parallel(w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
     """:func:`sweep_serial` with the x rows spread over threads."""
     for i in nb.prange(w.shape[0]):
-        _sweep_row(i, w, w_old, acc, free, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
+        _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(**_JIT)
-def chebyshev_diffusion(P, wa, wb, acc, free, sd, coeffs, m, p_in, p_out, idx2, idy2,
+def _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """One x row of ``out ← a·v + α(u + sd·∇²u) − out`` (∇² off the mask only)."""
+    nx, ny = u.shape
+    im = i - 1 if i > 0 else 0
+    ip = i + 1 if i < nx - 1 else nx - 1
+    al = 1.0 if i > 0 else -1.0
+    bl = 0.0 if i > 0 else 2.0 * p_in
+    ar = 1.0 if i < nx - 1 else -1.0
+    br = 0.0 if i < nx - 1 else 2.0 * p_out
+    ul = u[im]
+    ur = u[ip]
+    uc = u[i]
+    vc = v[i]
+    oc = out[i]
+    mc = mask[i]
+    if ny == 1:
+        c = uc[0]
+        lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2
+        oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * lap) - oc[0]
+        return
+    c = uc[0]
+    lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2 + (uc[1] - c) * idy2
+    oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * lap) - oc[0]
+    for j in range(1, ny - 1):
+        c = uc[j]
+        lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (
+            uc[j - 1] + uc[j + 1] - 2.0 * c
+        ) * idy2
+        oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * lap) - oc[j]
+    j = ny - 1
+    c = uc[j]
+    lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (uc[j - 1] - c) * idy2
+    oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * lap) - oc[j]
+
+
+@nb.njit(**_JIT)
+def clenshaw_serial(v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """One Clenshaw step ``out ← a·v + α X u − out`` over the grid."""
+    for i in range(u.shape[0]):
+        _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2)
+
+
+@nb.njit(parallel=True, **_JIT)
+def clenshaw_parallel(v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """:func:`clenshaw_serial` with the x rows spread over threads."""
+    for i in nb.prange(u.shape[0]):
+        _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2)
+
+
+@nb.njit(**_JIT)
+def chebyshev_diffusion(P, wa, wb, acc, mask, sd, coeffs, m, p_in, p_out, idx2, idy2,
                         lo, hi, parallel):
-    """Replace P by ``Σ_{k≤m} c_k w_k + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
+    """Replace P by ``Σ_{k≤m} c_k T_k(X) P + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
 
-    Putting the left-out weight on the initial state makes the result exact for a
-    steady P. Returns ``max |w_m − P|`` (iterates stay bounded when the spectral
-    bound holds) and the largest correction made by the clipping, both in Pa.
+    Clenshaw's backward recurrence ``b_k = c_k P + 2X b_{k+1} − b_{k+2}`` needs one
+    stored vector less per sweep than the forward three-term recurrence. Each ``b_k``
+    is an augmented vector ``(u_k, β_k)`` whose constant part obeys the same
+    recurrence with scalars, ``β_k = c_k + 2β_{k+1} − β_{k+2}``; X applied to it
+    scales the face values by ``β_{k+1}`` (and the mask holds ``β_k p_in``, as it
+    should, because X is the identity there). Putting the left-out weight on the
+    initial state makes the result exact for a steady P.
+
+    Returns ``(0.0, clip)``: the first slot (iterate growth) is only measured by the
+    forward recurrence of the generic path; here the rate is symmetric and the bound
+    is a theorem. ``clip`` is the largest correction made by the clipping [Pa].
     """
-    acc[:, :] = coeffs[0] * P
-    wb[:, :] = 0.0
-    total = coeffs[0]
-    cur = P
-    if m >= 1:
-        # wb ← X P
+    total = 0.0
+    for k in range(m + 1):
+        total += coeffs[k]
+    if m == 0:
+        acc[:, :] = coeffs[0] * P
+        return _finish(P, P, acc, 1.0 - total, lo, hi)
+    # b_{m+1} = b_{m+2} = 0
+    b1 = wa  # b_{k+1}
+    b2 = wb  # b_{k+2}, overwritten by b_k
+    b1[:, :] = 0.0
+    b2[:, :] = 0.0
+    beta1 = 0.0
+    beta2 = 0.0
+    for k in range(m, 0, -1):
         if parallel:
-            sweep_parallel(P, wb, acc, free, sd, 1.0, 0.0, coeffs[1], p_in, p_out, idx2, idy2)
+            clenshaw_parallel(P, b1, b2, mask, coeffs[k], 2.0, sd,
+                              beta1 * p_in, beta1 * p_out, idx2, idy2)
         else:
-            sweep_serial(P, wb, acc, free, sd, 1.0, 0.0, coeffs[1], p_in, p_out, idx2, idy2)
-        total += coeffs[1]
-        wa[:, :] = P
-        cur, old = wb, wa
-        for k in range(2, m + 1):
-            if parallel:
-                sweep_parallel(cur, old, acc, free, sd, 2.0, 1.0, coeffs[k], p_in, p_out, idx2, idy2)
-            else:
-                sweep_serial(cur, old, acc, free, sd, 2.0, 1.0, coeffs[k], p_in, p_out, idx2, idy2)
-            total += coeffs[k]
-            cur, old = old, cur
-    return _finish(P, cur, acc, 1.0 - total, lo, hi)
+            clenshaw_serial(P, b1, b2, mask, coeffs[k], 2.0, sd,
+                            beta1 * p_in, beta1 * p_out, idx2, idy2)
+        beta0 = coeffs[k] + 2.0 * beta1 - beta2
+        b1, b2 = b2, b1
+        beta2 = beta1
+        beta1 = beta0
+    # S = c_0 P + X b_1 − b_2
+    if parallel:
+        clenshaw_parallel(P, b1, b2, mask, coeffs[0], 1.0, sd,
+                          beta1 * p_in, beta1 * p_out, idx2, idy2)
+    else:
+        clenshaw_serial(P, b1, b2, mask, coeffs[0], 1.0, sd,
+                        beta1 * p_in, beta1 * p_out, idx2, idy2)
+    spread, clip = _finish(P, P, b2, 1.0 - total, lo, hi)
+    return 0.0, clip
 
 
 @nb.njit(**_JIT)
-def poisson_diffusion(P, wa, wb, acc, free, sd, weights, k0, m, p_in, p_out, idx2, idy2,
+def poisson_diffusion(P, wa, wb, acc, mask, sd, weights, k0, m, p_in, p_out, idx2, idy2,
                       lo, hi, parallel):
     """Replace P by ``Σ_{k0≤k≤m} p_k X^k P + (1 − Σ p_k) P`` (uniformisation)."""
     acc[:, :] = 0.0
@@ -144,9 +217,9 @@ def poisson_diffusion(P, wa, wb, acc, free, sd, weights, k0, m, p_in, p_out, idx
     for k in range(1, m + 1):
         ck = weights[k] if k >= k0 else 0.0
         if parallel:
-            sweep_parallel(cur, nxt, acc, free, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
+            sweep_parallel(cur, nxt, acc, mask, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
         else:
-            sweep_serial(cur, nxt, acc, free, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
+            sweep_serial(cur, nxt, acc, mask, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
         total += ck
         cur, nxt = nxt, cur
     return _finish(P, cur, acc, 1.0 - total, lo, hi)

@@ -283,20 +283,20 @@ class _DiffusionPropagator:
         dx, dy = eq.cell.spacings
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
         self.parallel = bool(parallel)
-        self.free = np.empty(self.shape)
+        self.mask = np.zeros(self.shape, dtype=np.bool_)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
         self.refresh()
         _verify_stencil(eq, self)
 
     def refresh(self) -> None:
-        np.logical_not(self.eq.channel_mask, out=self.free, casting="unsafe")
+        np.copyto(self.mask, self.eq.channel_mask)
         self.d = self.eq.diffusivity_value
 
     def rate(self, P: np.ndarray) -> np.ndarray:
         """dP/dt of P through the fused sweep (P must hold p_in in the mask)."""
         out = np.zeros(self.shape)
         acc = np.zeros(self.shape)
-        _sweeps.sweep_serial(P, out, acc, self.free, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
+        _sweeps.sweep_serial(P, out, acc, self.mask, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
                        self.eq.p_out, self.idx2, self.idy2)
         return out - P
 
@@ -309,13 +309,13 @@ class _DiffusionPropagator:
     def chebyshev(self, P, rho, coeffs, m, lo, hi):
         a, b, acc = self.work
         return _sweeps.chebyshev_diffusion(
-            P, a, b, acc, self.free, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
+            P, a, b, acc, self.mask, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
             self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
         return _sweeps.poisson_diffusion(
-            P, a, b, acc, self.free, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
+            P, a, b, acc, self.mask, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
             self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
 
