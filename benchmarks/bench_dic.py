@@ -13,7 +13,9 @@ Two 1024 × 1024 8-bit speckle frames with 1 % noise and a known smooth motion
   radius 20), read at the same grid points.
 
 Rates are subsets per second (grid points with a result / wall time, compilation
-excluded by a warm-up run). Prints a table with ratios against each baseline and
+excluded by a warm-up run; the best of three runs for the DIC engine, whose runs are
+short, so that load from other processes on the machine distorts less). The load
+average before and after is recorded in the JSON. Prints a table with ratios against each baseline and
 writes ``benchmarks/results/dic_bench.json``.
 
 Run: ``/work/venv/bin/python benchmarks/bench_dic.py [--size 1024]``
@@ -86,6 +88,7 @@ def main():
     small = correlate(ref[:150, :150], cur[:150, :150], r, step)
     correlate(ref[:150, :150], cur[:150, :150], r, step, initial_guess=small)
 
+    load_before = os.getloadavg()[0]
     results = {}
     cold = None
     threads = numba.get_num_threads()
@@ -93,7 +96,7 @@ def main():
         ("dic_cold_parallel", {}, True),
         ("dic_cold_serial", {}, False),
     ):
-        wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), repeat=2)
+        wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), repeat=3)
         cold = res if cold is None else cold
         X, Y = np.meshgrid(res.x.values, res.y.values)
         tu, tv = truth(X, Y, n)
@@ -107,7 +110,7 @@ def main():
     # the frame-to-frame case: the previous pair's field as the starting guess
     for label, parallel in (("dic_warm_parallel", True), ("dic_warm_serial", False)):
         wall, res = timed(
-            lambda: correlate(ref, cur, r, step, parallel=parallel, initial_guess=cold), repeat=2
+            lambda: correlate(ref, cur, r, step, parallel=parallel, initial_guess=cold), repeat=3
         )
         X, Y = np.meshgrid(res.x.values, res.y.values)
         tu, tv = truth(X, Y, n)
@@ -182,6 +185,7 @@ def main():
     print(f"parallel speed-up (cold): {par / ser:.2f}x; warm/cold: "
           f"{results['dic_warm_parallel']['subsets_per_s'] / par:.2f}x")
     meta = {
+        "load_average_1min_before_after": [load_before, os.getloadavg()[0]],
         "image_size_px": n, "subset_radius_px": r, "step_px": step,
         "numba_threads": threads, "cpu_count": os.cpu_count(),
         "machine": platform.machine(), "python": platform.python_version(),

@@ -116,6 +116,7 @@ def solve_subset(
     """
     rows, cols = ref.shape
     n = 0
+    rmax = 0.0
     for k in range(off_x.size):
         x = cx + off_x[k]
         y = cy + off_y[k]
@@ -125,6 +126,7 @@ def solve_subset(
             ws_gy[n] = grad_y[y, x]
             ws_dx[n] = off_x[k]
             ws_dy[n] = off_y[k]
+            rmax = max(rmax, abs(off_x[k]), abs(off_y[k]))
             n += 1
     if n < min_points:
         return TOO_FEW_POINTS, np.nan, 0
@@ -146,64 +148,115 @@ def solve_subset(
             H[i, j] = 0.0
     for i in range(12):
         sums[i] = 0.0
-    # Hessian Σ JᵀJ, Σ J f̃ (sums[0:6]) and Σ J (sums[6:12]) of the reference subset
-    rmax = 0.0
-    for k in range(n):
-        gx = ws_gx[k]
-        gy = ws_gy[k]
-        dx = ws_dx[k]
-        dy = ws_dy[k]
-        rmax = max(rmax, abs(dx), abs(dy))
-        f = ws_f[k]
-        if shape_order == 1:
+    # Hessian Σ JᵀJ, Σ J f̃ (sums[0:6]) and Σ J (sums[6:12]) of the reference subset,
+    # accumulated in scalars so that they stay in registers
+    if shape_order == 1:
+        h00 = h10 = h11 = h20 = h21 = h22 = 0.0
+        h30 = h31 = h32 = h33 = 0.0
+        h40 = h41 = h42 = h43 = h44 = 0.0
+        h50 = h51 = h52 = h53 = h54 = h55 = 0.0
+        b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+        c0 = c1 = c2 = c3 = c4 = c5 = 0.0
+        for k in range(n):
+            gx = ws_gx[k]
+            gy = ws_gy[k]
+            dx = ws_dx[k]
+            dy = ws_dy[k]
+            f = ws_f[k]
             j0 = gx
             j1 = gx * dx
             j2 = gx * dy
             j3 = gy
             j4 = gy * dx
             j5 = gy * dy
-            H[0, 0] += j0 * j0
-            H[1, 0] += j1 * j0
-            H[1, 1] += j1 * j1
-            H[2, 0] += j2 * j0
-            H[2, 1] += j2 * j1
-            H[2, 2] += j2 * j2
-            H[3, 0] += j3 * j0
-            H[3, 1] += j3 * j1
-            H[3, 2] += j3 * j2
-            H[3, 3] += j3 * j3
-            H[4, 0] += j4 * j0
-            H[4, 1] += j4 * j1
-            H[4, 2] += j4 * j2
-            H[4, 3] += j4 * j3
-            H[4, 4] += j4 * j4
-            H[5, 0] += j5 * j0
-            H[5, 1] += j5 * j1
-            H[5, 2] += j5 * j2
-            H[5, 3] += j5 * j3
-            H[5, 4] += j5 * j4
-            H[5, 5] += j5 * j5
-            sums[0] += j0 * f
-            sums[1] += j1 * f
-            sums[2] += j2 * f
-            sums[3] += j3 * f
-            sums[4] += j4 * f
-            sums[5] += j5 * f
-            sums[6] += j0
-            sums[7] += j1
-            sums[8] += j2
-            sums[9] += j3
-            sums[10] += j4
-            sums[11] += j5
-        else:
-            # translation only: parameters (u, v) stored at indices 0 and 1
-            H[0, 0] += gx * gx
-            H[1, 0] += gy * gx
-            H[1, 1] += gy * gy
-            sums[0] += gx * f
-            sums[1] += gy * f
-            sums[6] += gx
-            sums[7] += gy
+            h00 += j0 * j0
+            h10 += j1 * j0
+            h11 += j1 * j1
+            h20 += j2 * j0
+            h21 += j2 * j1
+            h22 += j2 * j2
+            h30 += j3 * j0
+            h31 += j3 * j1
+            h32 += j3 * j2
+            h33 += j3 * j3
+            h40 += j4 * j0
+            h41 += j4 * j1
+            h42 += j4 * j2
+            h43 += j4 * j3
+            h44 += j4 * j4
+            h50 += j5 * j0
+            h51 += j5 * j1
+            h52 += j5 * j2
+            h53 += j5 * j3
+            h54 += j5 * j4
+            h55 += j5 * j5
+            b0 += j0 * f
+            b1 += j1 * f
+            b2 += j2 * f
+            b3 += j3 * f
+            b4 += j4 * f
+            b5 += j5 * f
+            c0 += j0
+            c1 += j1
+            c2 += j2
+            c3 += j3
+            c4 += j4
+            c5 += j5
+        H[0, 0] = h00
+        H[1, 0] = h10
+        H[1, 1] = h11
+        H[2, 0] = h20
+        H[2, 1] = h21
+        H[2, 2] = h22
+        H[3, 0] = h30
+        H[3, 1] = h31
+        H[3, 2] = h32
+        H[3, 3] = h33
+        H[4, 0] = h40
+        H[4, 1] = h41
+        H[4, 2] = h42
+        H[4, 3] = h43
+        H[4, 4] = h44
+        H[5, 0] = h50
+        H[5, 1] = h51
+        H[5, 2] = h52
+        H[5, 3] = h53
+        H[5, 4] = h54
+        H[5, 5] = h55
+        sums[0] = b0
+        sums[1] = b1
+        sums[2] = b2
+        sums[3] = b3
+        sums[4] = b4
+        sums[5] = b5
+        sums[6] = c0
+        sums[7] = c1
+        sums[8] = c2
+        sums[9] = c3
+        sums[10] = c4
+        sums[11] = c5
+    else:
+        # translation only: parameters (u, v) stored at indices 0 and 1
+        h00 = h10 = h11 = 0.0
+        b0 = b1 = c0 = c1 = 0.0
+        for k in range(n):
+            gx = ws_gx[k]
+            gy = ws_gy[k]
+            f = ws_f[k]
+            h00 += gx * gx
+            h10 += gy * gx
+            h11 += gy * gy
+            b0 += gx * f
+            b1 += gy * f
+            c0 += gx
+            c1 += gy
+        H[0, 0] = h00
+        H[1, 0] = h10
+        H[1, 1] = h11
+        sums[0] = b0
+        sums[1] = b1
+        sums[6] = c0
+        sums[7] = c1
     for i in range(npar):
         for j in range(i):
             H[j, i] = H[i, j]
