@@ -144,6 +144,19 @@ def test_experiment_truth_is_consistent(experiment):
     assert np.any(speed[free] > 0)
 
 
+def test_project_segmentation_recovers_the_grid_masks(experiment):
+    """The analysis side (segmentation, mask transfer to the grid) reads the frames."""
+    segmentation = pytest.importorskip("trackers.segmentation")
+    from trackers.channel_mask import masks_on_grid
+
+    ex = experiment
+    for k in (10, 24):
+        found = segmentation.segment_channel(ex.frames[k], ex.frames[0])
+        np.testing.assert_array_equal(found, ex.channel_masks_image[k])
+    grid = masks_on_grid(ex.frames, ex.cell, source="frames")
+    np.testing.assert_array_equal(grid, ex.channel_masks)
+
+
 def test_frames_draw_the_tracers_at_their_true_positions(experiment):
     ex = experiment
     k = 20
