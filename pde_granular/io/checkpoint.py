@@ -256,6 +256,7 @@ def commit_frame(
     diffusivity: float = np.nan,
     records: Mapping[str, int | FrameWriter] | None = None,
     manifest: dict[str, Any] | None = None,
+    allow_nonfinite: bool = False,
     **extra: Any,
 ) -> dict[str, Any]:
     """Commit frame ``frame``: write the checkpoint, then update the manifest.
@@ -280,6 +281,9 @@ def commit_frame(
         taken) for each NetCDF file of the run.
     manifest : dict, optional
         The manifest returned by the previous call (saves re-reading it).
+    allow_nonfinite : bool
+        Accept NaN in ``state`` (e.g. DIC displacements of subsets that could not
+        be correlated); a pressure state must stay finite.
     **extra : array_like
         Further state needed to continue (e.g. the DIC reference frame index).
 
@@ -298,7 +302,7 @@ def commit_frame(
     state = np.asarray(state)
     if not np.issubdtype(state.dtype, np.number):
         raise TypeError(f"`state` must be a numeric array, got dtype {state.dtype}")
-    if not np.all(np.isfinite(state)):
+    if not allow_nonfinite and not np.all(np.isfinite(state)):
         bad = int(np.count_nonzero(~np.isfinite(state)))
         raise ValueError(
             f"`state` of frame {frame} has {bad} NaN or infinite values; the frame is not "

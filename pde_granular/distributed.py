@@ -1,0 +1,657 @@
+"""Run the expensive parts of a study over Dask workers, or serially without Dask.
+
+Three jobs:
+
+:func:`correlate_sequence`
+    Frame-to-frame DIC of a whole film. The pairs are cut into blocks of
+    ``block_size`` consecutive pairs; each block is one task that reads its own frames
+    and correlates them in order, warm-starting each pair from the previous one of the
+    block (the first pair of a block starts from FFT seeds). Results are written to
+    ``dic.nc`` strictly in frame order as blocks complete, the total Lagrangian
+    displacement is accumulated there, and every pair is committed to the run
+    manifest and checkpoint (:mod:`pde_granular.io.checkpoint`), so a job that dies
+    resumes at the block holding the first uncommitted pair. Blocks depend on nothing
+    but their frames, so any scheduler gives the same numbers as the serial run with
+    the same ``block_size``.
+:func:`sweep`
+    Independent runs of one scene with parameters varied over a grid, each through
+    :func:`pde_granular.pipeline.run_scene` into its own directory, recorded in
+    ``sweep.json``; a sweep run again skips the runs already complete.
+:func:`open_results`
+    A run (or sweep) directory as an xarray Dataset, dask-backed when ``chunks`` is
+    given, cut to the committed records of a run that did not finish.
+
+``scheduler`` is ``None`` (serial, in this process, Dask not needed), ``"local"`` (a
+:class:`distributed.LocalCluster` of single-threaded worker processes, closed at the
+end), an address such as ``"tcp://10.0.0.5:8786"``, or a ``distributed.Client``.
+Dask is imported only when a scheduler is asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from .io.checkpoint import (
+    MANIFEST_NAME,
+    ResumeError,
+    commit_frame,
+    finish_run,
+    read_manifest,
+    reopen_writers,
+    resume_point,
+    start_run,
+    write_json_atomic,
+)
+
+__all__ = [
+    "DIC_FILE",
+    "SWEEP_FILE",
+    "SweepRun",
+    "get_client",
+    "correlate_sequence",
+    "sweep",
+    "open_results",
+]
+
+DIC_FILE = "dic.nc"
+SWEEP_FILE = "sweep.json"
+
+_INSTALL_HINT = (
+    "install it with `pip install \"dask[distributed]\"`, or pass scheduler=None to run "
+    "serially in this process"
+)
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError as err:
+        raise ImportError(f"a Dask scheduler was requested but dask.distributed is not "
+                          f"installed ({err}); {_INSTALL_HINT}") from err
+    return distributed
+
+
+@contextlib.contextmanager
+def get_client(scheduler: Any = None, n_workers: int | None = None) -> Iterator[Any]:
+    """A ``distributed.Client`` for ``scheduler``, or ``None`` for serial work.
+
+    Parameters
+    ----------
+    scheduler : None, "local", str or distributed.Client
+        ``None``: no Dask. ``"local"``: start a ``LocalCluster`` of ``n_workers``
+        single-threaded processes (default: one per core) and close it on exit. Any
+        other string: the address of a running scheduler. A ``Client``: used as is
+        and left open.
+    n_workers : int, optional
+        Workers of the local cluster.
+    """
+    if scheduler is None:
+        yield None
+        return
+    if not isinstance(scheduler, str):
+        if type(scheduler).__name__ == "Client" and hasattr(scheduler, "submit"):
+            yield scheduler
+            return
+        raise TypeError(
+            "`scheduler` must be None, 'local', a scheduler address string or a "
+            f"distributed.Client, got {type(scheduler).__name__}"
+        )
+    distributed = _import_distributed()
+    if scheduler == "local":
+        n = (os.cpu_count() or 1) if n_workers is None else int(n_workers)
+        if n < 1:
+            raise ValueError(f"`n_workers` must be at least 1, got {n_workers!r}")
+        # one thread per worker process: the DIC kernels are numba code that holds
+        # the GIL-free threads of its own, and processes keep them from competing
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0")
+        client = distributed.Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+            cluster.close()
+        return
+    if not scheduler.strip():
+        raise ValueError("`scheduler` must not be an empty string; use None for serial work")
+    try:
+        client = distributed.Client(scheduler, timeout="10s")
+    except OSError as err:
+        raise OSError(f"cannot reach the Dask scheduler at {scheduler!r}: {err}") from err
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+# -- DIC over frame pairs -----------------------------------------------------------
+
+
+def _frame_reader(frames: Any, bit_depth: int | None) -> tuple[Any, int, tuple[int, int]]:
+    """What a task needs to read frames, the number of frames and their shape.
+
+    A path (folder or TIFF) travels as the path, each task opening it; anything in
+    memory travels as the slice of frames a block needs.
+    """
+    from trackers.frames import FrameSource
+
+    if isinstance(frames, (str, os.PathLike)):
+        source = FrameSource(frames, bit_depth=bit_depth)
+        return ("path", os.fspath(frames), bit_depth), len(source), source.shape
+    source = frames if isinstance(frames, FrameSource) else FrameSource(frames, bit_depth=bit_depth)
+    return ("memory", source), len(source), source.shape
+
+
+def _block_input(reader: tuple, k0: int, k1: int) -> tuple:
+    if reader[0] == "path":
+        return reader + (k0, k1)
+    source = reader[1]
+    return ("arrays", [source[k] for k in range(k0, k1 + 1)], k0, k1)
+
+
+def _read_block(spec: tuple) -> tuple[Callable[[int], np.ndarray], int, int]:
+    if spec[0] == "path":
+        from trackers.frames import FrameSource
+
+        _, path, bit_depth, k0, k1 = spec
+        source = FrameSource(path, bit_depth=bit_depth)
+        return (lambda k: source[k]), k0, k1
+    _, arrays, k0, k1 = spec
+    # fresh, aligned copies: buffers unpickled on a worker may sit at any offset, and
+    # the vectorised (fastmath) kernels then round sums differently from the serial run
+    arrays = [np.array(a, dtype=np.float64, order="C", copy=True) for a in arrays]
+    return (lambda k: arrays[k - k0]), k0, k1
+
+
+def correlate_block(
+    spec: tuple,
+    first_frame: np.ndarray | None,
+    subset_radius: int,
+    step: int,
+    roi: Any,
+    channel_threshold: float | None,
+    correlate_kwargs: Mapping[str, Any],
+) -> list:
+    """Correlate the consecutive pairs of one block; runs on a worker.
+
+    Returns the :func:`~trackers.dic.correlate` results [px] of pairs ``k0 → k0+1``
+    up to ``k1−1 → k1``, each warm-started from the previous pair of the block. This
+    mirrors :meth:`trackers.dic_tracker.DICSequence.advance`, so one block spanning
+    the whole film reproduces :func:`trackers.dic_tracker.run_dic` exactly.
+    """
+    from trackers.dic import SplineImage, correlate
+    from trackers.segmentation import segment_channel
+
+    frame, k0, k1 = _read_block(spec)
+    ref = SplineImage(frame(k0), correlate_kwargs.get("interpolation", "bicubic"))
+    previous = None
+    out = []
+    for k in range(k0 + 1, k1 + 1):
+        current = SplineImage(frame(k), ref.order)
+        roi_k = roi(k - 1) if callable(roi) else roi
+        if channel_threshold is not None:
+            channel = segment_channel(ref.image, first_frame, channel_threshold)
+            roi_k = ~channel if roi_k is None else (np.asarray(roi_k, dtype=bool) & ~channel)
+        res = correlate(ref, current, subset_radius, step, roi=roi_k,
+                        initial_guess=previous, **correlate_kwargs)
+        out.append(res)
+        previous = res
+        ref = current
+    return out
+
+
+def _si_record(seq, res, dt: float) -> dict[str, np.ndarray]:
+    """The stored variables of one pair, as :class:`DICSequence` writes them."""
+    ps = seq.pixel_size
+    return {
+        "u": res.u.values * ps,
+        "v": res.v.values * ps,
+        "u_total": seq.accumulator.u * ps,
+        "v_total": seq.accumulator.v * ps,
+        "vx": res.u.values * ps / dt,
+        "vy": res.v.values * ps / dt,
+        "correlation": res.correlation.values,
+        "converged": res.converged.values.astype(np.int8),
+    }
+
+
+def _blocks(first_pair: int, n_frames: int, block_size: int) -> list[tuple[int, int]]:
+    """Blocks ``(k0, k1)`` of frames; pair ``k`` (frames k → k+1) is in block k // size."""
+    start = (first_pair // block_size) * block_size
+    return [(k0, min(k0 + block_size, n_frames - 1)) for k0 in range(start, n_frames - 1, block_size)]
+
+
+def correlate_sequence(
+    frames: Any,
+    output: str | os.PathLike,
+    frame_interval: float = 1e-3,
+    cell: Any = None,
+    *,
+    block_size: int = 20,
+    scheduler: Any = None,
+    n_workers: int | None = None,
+    resume: bool = False,
+    bit_depth: int | None = None,
+    subset_radius: int = 20,
+    step: int = 3,
+    roi: Any = None,
+    channel_threshold: float | None = None,
+    progress: bool = False,
+    **correlate_kwargs: Any,
+) -> Path:
+    """Frame-to-frame DIC of a film, distributed over blocks of frame pairs.
+
+    Parameters
+    ----------
+    frames : path, FrameSource, ndarray or list of ndarray
+        The film (see :class:`trackers.frames.FrameSource`). A path is opened by each
+        worker; in-memory frames are sent to the workers block by block.
+    output : path
+        Run directory; receives ``dic.nc`` (the variables of
+        :func:`trackers.dic_tracker.run_dic`, on ``time, y, x`` in SI units, record
+        ``k−1`` for frame ``k`` at ``t = k · frame_interval``), ``manifest.json`` and
+        ``checkpoint.npz``.
+    frame_interval : float
+        Time between frames [s].
+    cell : HeleShawCell, optional
+        Source of the pixel size [m/px].
+    block_size : int
+        Frame pairs per task. Results depend on it (each block starts cold) but not
+        on the scheduler or the number of workers.
+    scheduler : None, "local", str or distributed.Client
+        See :func:`get_client`.
+    n_workers : int, optional
+        Workers of a ``"local"`` cluster.
+    resume : bool
+        Continue an interrupted job in ``output`` after its last committed pair.
+    bit_depth : int, optional
+        Declared bit depth of integer frames (see ``FrameSource``).
+    subset_radius, step, roi, channel_threshold, **correlate_kwargs
+        As for :class:`trackers.dic_tracker.DICSequence`; ``roi`` may be a callable
+        ``roi(k)`` (it must be picklable to reach the workers).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    Path
+        The ``dic.nc`` file (open it with :func:`open_results`).
+    """
+    from trackers.dic_tracker import DICSequence
+
+    if int(block_size) != block_size or block_size < 1:
+        raise ValueError(f"`block_size` must be a whole number of frame pairs >= 1, got {block_size!r}")
+    block_size = int(block_size)
+    output = Path(output)
+    reader, n_frames, shape = _frame_reader(frames, bit_depth)
+    if n_frames < 2:
+        raise ValueError(f"`frames` must hold at least two frames, got {n_frames}")
+    if scheduler is not None and "parallel" not in correlate_kwargs:
+        # each worker is one single-threaded process; numba threads would oversubscribe
+        correlate_kwargs["parallel"] = False
+    seq = DICSequence(np.zeros((2,) + tuple(shape)), frame_interval, cell,
+                      subset_radius=subset_radius, step=step, **correlate_kwargs)
+    first = None
+    if channel_threshold is not None:
+        first = _read_block(_block_input(reader, 0, 0))[0](0)
+    job = {
+        "job": "dic",
+        "n_frames": int(n_frames),
+        "frame_interval": float(frame_interval),
+        "pixel_size": float(seq.pixel_size),
+        "subset_radius": int(subset_radius),
+        "step": int(step),
+        "block_size": block_size,
+        "channel_threshold": channel_threshold,
+        "correlate": {k: v for k, v in correlate_kwargs.items() if k != "parallel"},
+        "frames": os.fspath(frames) if isinstance(frames, (str, os.PathLike)) else "in memory",
+    }
+
+    if resume and (output / MANIFEST_NAME).exists() and read_manifest(output).get("status") != "complete":
+        try:
+            point = resume_point(output, scene=job)
+        except ResumeError as err:
+            if "no checkpoint" not in str(err) and "nothing to resume" not in str(err):
+                raise
+            point = None
+        if point is not None:
+            writer = reopen_writers(output, point)[DIC_FILE]
+            seq.accumulator.u = point.extra["u_total_px"].copy()
+            seq.accumulator.v = point.extra["v_total_px"].copy()
+            seq.accumulator.n_increments = point.frame
+            next_pair = point.frame  # frame index k of the last committed record = pair k-1
+        else:
+            resume = False
+    else:
+        resume = False
+    if not resume:
+        start_run(output, job, files=[DIC_FILE])
+        writer = seq.writer(output / DIC_FILE)
+        next_pair = 0
+    manifest = read_manifest(output)
+
+    blocks = _blocks(next_pair, n_frames, block_size)
+    args = (first, int(subset_radius), int(step), roi, channel_threshold, dict(correlate_kwargs))
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_frames - 1, initial=next_pair, desc="DIC", unit="pair")
+    try:
+        with get_client(scheduler, n_workers) as client:
+            for (k0, k1), results in _ordered_results(client, reader, blocks, args):
+                for j, res in enumerate(results):
+                    pair = k0 + j
+                    if pair < next_pair:
+                        continue  # recomputed only to warm-start the rest of its block
+                    k = pair + 1
+                    seq.accumulator.add_result(res)
+                    t = k * seq.frame_interval
+                    writer.append(t, **_si_record(seq, res, seq.frame_interval))
+                    manifest = commit_frame(
+                        output, k, t, np.stack([seq.accumulator.u, seq.accumulator.v]),
+                        records={DIC_FILE: writer}, manifest=manifest, allow_nonfinite=True,
+                        u_total_px=seq.accumulator.u, v_total_px=seq.accumulator.v,
+                    )
+                    next_pair = pair + 1
+                    if bar is not None:
+                        bar.update(1)
+    except BaseException as err:
+        writer.close()
+        if hasattr(err, "add_note"):
+            err.add_note(f"pairs up to frame {next_pair} are committed in {output / DIC_FILE}; "
+                         "run again with resume=True to continue")
+        finish_run(output, "failed", error=err)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    writer.close()
+    finish_run(output, "complete")
+    return output / DIC_FILE
+
+
+def _ordered_results(client, reader, blocks, args) -> Iterator[tuple[tuple[int, int], list]]:
+    """Yield ``(block, results)`` in block order, computing blocks on ``client``.
+
+    With Dask, a bounded window of blocks is in flight and finished blocks wait in a
+    buffer until all earlier ones are written, so memory stays bounded by the window
+    even when one block is slow.
+    """
+    if client is None:
+        for k0, k1 in blocks:
+            yield (k0, k1), correlate_block(_block_input(reader, k0, k1), *args)
+        return
+    distributed = _import_distributed()
+    n_threads = sum(client.nthreads().values()) or 1
+    window = max(2 * n_threads, 2)
+    shared = list(args)
+    if shared[0] is not None:
+        shared[0] = client.scatter(shared[0], broadcast=True)  # the film's first frame
+    pending = iter(enumerate(blocks))
+    futures: dict[Any, int] = {}
+    ac = distributed.as_completed()
+
+    def submit_next() -> bool:
+        try:
+            i, (k0, k1) = next(pending)
+        except StopIteration:
+            return False
+        fut = client.submit(correlate_block, _block_input(reader, k0, k1), *shared, pure=False)
+        futures[fut] = i
+        ac.add(fut)
+        return True
+
+    for _ in range(window):
+        if not submit_next():
+            break
+    done_buffer: dict[int, list] = {}
+    next_index = 0
+    try:
+        for fut in ac:
+            i = futures.pop(fut)
+            done_buffer[i] = fut.result()  # re-raises a worker's error here
+            fut.release()
+            while next_index in done_buffer:
+                yield blocks[next_index], done_buffer.pop(next_index)
+                next_index += 1
+            while len(futures) + len(done_buffer) < window and submit_next():
+                pass
+    finally:
+        for fut in list(futures):
+            fut.cancel()
+
+
+# -- parameter sweeps ---------------------------------------------------------------
+
+
+@dataclass
+class SweepRun:
+    """One run of a sweep: its overrides, directory, status and error text."""
+
+    index: int
+    overrides: dict[str, Any]
+    output: Path
+    status: str
+    error: str | None = None
+    results: Path | None = None
+
+
+def _run_one(scene_path: str | None, overrides: dict[str, Any], output: str,
+             run: Callable | None) -> dict[str, Any]:
+    """One sweep member; returns a JSON-ready status instead of raising."""
+    try:
+        if run is not None:
+            result = run(scene_path, overrides, output)
+        else:
+            from .pipeline import run_scene
+            from .scenes import load_scene
+
+            result = run_scene(load_scene(scene_path, **overrides), output, progress=False).results
+        return {"status": "complete", "results": os.fspath(result) if result is not None else None}
+    except Exception as err:  # noqa: BLE001 - one failed member must not stop the sweep
+        return {"status": "failed", "error": f"{type(err).__name__}: {err}",
+                "traceback": traceback.format_exc(limit=5)}
+
+
+def _grid(parameters: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
+    if not isinstance(parameters, Mapping) or not parameters:
+        raise ValueError(
+            "`parameters` must map scene keys like 'injection__p_in' to lists of values, "
+            f"got {parameters!r}"
+        )
+    names, values = [], []
+    for key, vals in parameters.items():
+        if "__" not in key:
+            raise ValueError(f"sweep parameter {key!r} must be written 'table__key' (e.g. 'injection__p_in')")
+        if isinstance(vals, (str, bytes)) or not isinstance(vals, Sequence) or len(vals) == 0:
+            raise ValueError(f"sweep parameter {key!r} needs a non-empty list of values, got {vals!r}")
+        names.append(key)
+        values.append(list(vals))
+    return [dict(zip(names, combo)) for combo in itertools.product(*values)]
+
+
+def sweep(
+    scene_path: str | os.PathLike | None,
+    parameters: Mapping[str, Sequence[Any]],
+    output: str | os.PathLike,
+    *,
+    scheduler: Any = None,
+    n_workers: int | None = None,
+    run: Callable[[str | None, dict[str, Any], str], Any] | None = None,
+) -> list[SweepRun]:
+    """Run a scene once per combination of parameter values.
+
+    Parameters
+    ----------
+    scene_path : path or None
+        Scene file (``None``: the embedded default).
+    parameters : mapping
+        ``"table__key" -> list of values``, e.g. ``{"injection__p_in": [50e3, 1e5]}``;
+        the runs cover their Cartesian product.
+    output : path
+        Sweep directory: ``run_000``, ``run_001``, ... and ``sweep.json``.
+    scheduler, n_workers
+        See :func:`get_client`.
+    run : callable, optional
+        ``run(scene_path, overrides, output_dir)`` replacing the default
+        ``run_scene(load_scene(scene_path, **overrides), output_dir)``; it must be
+        picklable to reach Dask workers.
+
+    Returns
+    -------
+    list of SweepRun
+        In grid order. A failed member is recorded (``status="failed"``, ``error``)
+        and the others still run; a second call skips members already complete.
+    """
+    grid = _grid(parameters)
+    scene_str = None if scene_path is None else os.fspath(scene_path)
+    if run is None:
+        # every scene is validated before any work starts
+        from .scenes import load_scene
+
+        for overrides in grid:
+            load_scene(scene_str, **overrides)
+    output = Path(output)
+    output.mkdir(parents=True, exist_ok=True)
+    record_path = output / SWEEP_FILE
+    old = {}
+    if record_path.is_file():
+        previous = json.loads(record_path.read_text())
+        if previous.get("scene") != scene_str or previous.get("parameters") != json.loads(json.dumps(dict(parameters))):
+            raise ValueError(
+                f"{output} holds a sweep of other parameters; choose another output directory"
+            )
+        old = {r["index"]: r for r in previous.get("runs", [])}
+    runs = [
+        SweepRun(i, overrides, output / f"run_{i:03d}",
+                 old.get(i, {}).get("status", "pending"), old.get(i, {}).get("error"),
+                 Path(old[i]["results"]) if old.get(i, {}).get("results") else None)
+        for i, overrides in enumerate(grid)
+    ]
+
+    def save() -> None:
+        write_json_atomic(record_path, {
+            "scene": scene_str,
+            "parameters": dict(parameters),
+            "runs": [{"index": r.index, "overrides": r.overrides, "output": r.output.name,
+                      "status": r.status, "error": r.error,
+                      "results": os.fspath(r.results) if r.results else None} for r in runs],
+        })
+
+    def record(r: SweepRun, outcome: dict[str, Any]) -> None:
+        r.status = outcome["status"]
+        r.error = outcome.get("error")
+        r.results = Path(outcome["results"]) if outcome.get("results") else None
+        save()
+
+    todo = [r for r in runs if r.status != "complete"]
+    save()
+    with get_client(scheduler, n_workers) as client:
+        if client is None:
+            for r in todo:
+                record(r, _run_one(scene_str, r.overrides, os.fspath(r.output), run))
+        else:
+            distributed = _import_distributed()
+            futures = {client.submit(_run_one, scene_str, r.overrides, os.fspath(r.output), run,
+                                     pure=False): r for r in todo}
+            for fut in distributed.as_completed(futures):
+                record(futures[fut], fut.result())
+    return runs
+
+
+# -- reading results ----------------------------------------------------------------
+
+
+def open_results(
+    directory: str | os.PathLike,
+    name: str | None = None,
+    *,
+    chunks: Any = None,
+) -> Any:
+    """Open the stored results of a run or sweep directory with xarray.
+
+    Parameters
+    ----------
+    directory : path
+        A run directory (``results.nc``, ``dic.nc``, ... and usually a manifest) or a
+        sweep directory (``sweep.json``).
+    name : str, optional
+        File to open; default ``results.nc`` if present, else the only NetCDF file
+        listed in the manifest.
+    chunks : optional
+        Passed to :func:`xarray.open_dataset`; any value other than ``None`` gives
+        dask-backed variables (needs dask), e.g. ``{"time": 50}``.
+
+    Returns
+    -------
+    xarray.Dataset
+        For a run that did not finish, only its committed records (attribute
+        ``run_status`` says which state the run is in). For a sweep, the complete
+        members concatenated along a new ``run`` dimension with one coordinate per
+        swept parameter.
+    """
+    import xarray as xr
+
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"results directory {directory} does not exist")
+    if chunks is not None:
+        try:
+            import dask  # noqa: F401
+        except ImportError as err:
+            raise ImportError(f"`chunks` needs dask for lazy arrays ({err}); install dask or "
+                              "pass chunks=None") from err
+    if (directory / SWEEP_FILE).is_file():
+        return _open_sweep(directory, name, chunks)
+    manifest = None
+    if (directory / MANIFEST_NAME).is_file():
+        manifest = read_manifest(directory)
+    if name is None:
+        if (directory / "results.nc").is_file():
+            name = "results.nc"
+        elif manifest and len(manifest.get("files", {})) == 1:
+            name = next(iter(manifest["files"]))
+        else:
+            found = sorted(p.name for p in directory.glob("*.nc"))
+            if len(found) != 1:
+                raise ValueError(f"{directory} holds the NetCDF files {found}; choose one with `name`")
+            name = found[0]
+    path = directory / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist")
+    ds = xr.open_dataset(path, chunks=chunks)
+    if manifest is not None:
+        ds.attrs["run_status"] = manifest.get("status", "unknown")
+        if manifest.get("status") != "complete":
+            from .io.checkpoint import committed_records
+
+            n = committed_records(directory).get(name)
+            if n is not None and n < ds.sizes["time"]:
+                ds = ds.isel(time=slice(0, n))
+    return ds
+
+
+def _open_sweep(directory: Path, name: str | None, chunks: Any) -> Any:
+    import xarray as xr
+
+    record = json.loads((directory / SWEEP_FILE).read_text())
+    members = [r for r in record["runs"] if r["status"] == "complete"]
+    if not members:
+        raise ValueError(f"the sweep in {directory} has no complete run yet")
+    datasets = [open_results(directory / r["output"], name, chunks=chunks) for r in members]
+    combined = xr.concat(datasets, dim="run", combine_attrs="drop_conflicts",
+                         data_vars="all", coords="minimal", compat="override", join="outer")
+    combined = combined.assign_coords(run=[r["index"] for r in members])
+    for key in record["parameters"]:
+        combined = combined.assign_coords({key: ("run", [r["overrides"][key] for r in members])})
+    return combined
