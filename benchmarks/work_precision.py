@@ -355,6 +355,9 @@ def main(argv=None):
     print("one simulated second (1000 frames), exponential solver, one thread", flush=True)
     masks_s = growing_fingers(cell.shape, 100 if quick else 1000, seed=2)
     second = {}
+    t0 = time.perf_counter()
+    tight_s = run_pypde(cell, masks_s, "exponential", None, tolerance=1e-10)[0]
+    print(f"  reference run at tol=1e-10: {time.perf_counter() - t0:.1f} s", flush=True)
     for tol in (1e-4, 1e-6):
         t0 = time.perf_counter()
         frames, t_solve, t_compile, t_cpu, info = run_pypde(cell, masks_s, "exponential", None,
@@ -364,10 +367,13 @@ def main(argv=None):
             wall_seconds=time.perf_counter() - t0,
             compile_seconds=t_compile, rate_evaluations=info["rate_evaluations"],
             bounded=bool(frames.min() >= 0 and frames.max() <= P_IN),
+            error_vs_tol_1e-10=float(np.abs(frames - tight_s).max() / P_IN),
+            estimated_error_sum=float(info["estimated_error_sum"]),
         )
         print(f"  tol={tol:g}: {len(masks_s)} frames in {t_solve:.2f} s solver wall time, "
               f"{t_cpu:.2f} s CPU incl. trackers, "
-              f"{second[f'tol={tol:g}']['wall_seconds']:.2f} s wall incl. compile and trackers",
+              f"{second[f'tol={tol:g}']['wall_seconds']:.2f} s wall incl. compile and trackers; "
+              f"max error against tol=1e-10: {second[f'tol={tol:g}']['error_vs_tol_1e-10']:.2e} p_in",
               flush=True)
 
     summary = summarise(rows)

@@ -93,6 +93,21 @@ def test_chebyshev_series_reproduces_exponential(lam):
     np.testing.assert_allclose(npcheb.chebval(x, c), np.exp(lam * (x - 1) / 2), atol=1e-13)
 
 
+@pytest.mark.parametrize("lam", [5.0, 640.0, 6400.0])
+def test_truncated_series_error_is_bounded_by_its_tail(lam):
+    """The stability polynomial of degree m stays within tail(m) of exp on [−1, 1]."""
+    c = chebyshev_coefficients(lam)
+    tails = truncation_tails(c)
+    x = np.cos(np.linspace(0, np.pi, 2001))
+    exact = np.exp(lam * (x - 1) / 2)
+    for tol in (1e-2, 1e-4, 1e-8):
+        m = degree_for_tolerance(c, tol)
+        p = npcheb.chebval(x, c[: m + 1])
+        assert tails[m] <= tol
+        assert np.abs(p - exact).max() <= tails[m] * (1 + 1e-9) + 1e-13  # + round-off of ~m ulp
+        assert p.min() >= -tails[m] - 1e-15 and p.max() <= 1 + 1e-15  # no amplification
+
+
 def test_degree_grows_like_sqrt_of_stiffness():
     tails = truncation_tails(chebyshev_coefficients(640.0))
     assert np.all(np.diff(tails) <= 0) and tails[-1] == 0
@@ -227,6 +242,14 @@ def test_bad_arguments_are_named(kwargs, match):
     eq = PorePressurePDE(small_cell(), P_IN, 0.32)
     with pytest.raises(ValueError, match=match):
         ExponentialSolver(eq, **kwargs)
+
+
+def test_non_finite_state_is_refused():
+    eq = PorePressurePDE(small_cell(), P_IN, 0.32)
+    state = eq.initial_state()
+    state.data[3, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        eq.solve(state, t_range=1e-3, solver="exponential", tracker=None)
 
 
 def test_nonlinear_and_foreign_pdes_are_refused():

@@ -227,7 +227,11 @@ def poisson_diffusion(P, wa, wb, acc, mask, sd, weights, k0, m, p_in, p_out, idx
 
 @nb.njit(**_JIT)
 def _finish(P, last, acc, rest, lo, hi):
-    """P ← clip(acc + rest·P, lo, hi); return (max |last − P|, largest clip) before update."""
+    """P ← clip(acc + rest·P, lo, hi).
+
+    Returns ``max |last − P|`` (taken before the update; NaN if any result is NaN)
+    and the largest correction made by the clipping.
+    """
     nx, ny = P.shape
     spread = 0.0
     clipped = 0.0
@@ -237,7 +241,9 @@ def _finish(P, last, acc, rest, lo, hi):
             if dev > spread or dev != dev:  # keep NaN visible
                 spread = dev
             val = acc[i, j] + rest * P[i, j]
-            if val < lo:
+            if val != val:
+                spread = val  # NaN: reported through the growth check
+            elif val < lo:
                 clipped = max(clipped, lo - val)
                 val = lo
             elif val > hi:

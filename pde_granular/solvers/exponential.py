@@ -47,29 +47,34 @@ __all__ = ["ExponentialSolver"]
 _METHODS = ("auto", "chebyshev", "uniformization")
 # iterates larger than this multiple of the value range mean the spectral bound failed
 _GROWTH_LIMIT = 4.0
-# share of the tolerance given to the truncation (the rest covers round-off and
-# the max-norm vs. 2-norm gap of the Chebyshev bound)
-_SAFETY = 0.5
+# share of the tolerance given to the truncation of each interval: the errors of
+# successive frames add up (measured: about 2.4x the per-frame estimate after 50
+# frames, saturating because the error sits in modes that decay within a few frames),
+# and the Chebyshev bound is a 2-norm statement used in the max norm
+_SAFETY = 0.2
 
 
 class ExponentialSolver(SolverBase):
     """Polynomial exponential integrator for :class:`~pde_granular.PorePressurePDE`.
 
     Use it by name, ``eq.solve(state, t_range, solver="exponential", tracker=[...])``,
-    or pass an instance. Each call of the stepper advances the state exactly over the
-    interval between tracker interrupts (no fixed step: ``dt`` only bounds the
-    interval if ``max_step`` is not given).
+    or pass an instance. Each call of the stepper advances the state over the whole
+    interval between tracker interrupts in one propagator (to the tolerance); there is
+    no time step to choose, so the ``dt`` that py-pde passes is not used for stepping
+    (``max_step`` splits long intervals if wanted).
 
     Parameters
     ----------
     pde : PorePressurePDE
         The equation; its rate must be affine in P (``nonlinear=False``).
     tolerance : float
-        Max-norm error allowed per stepper call, relative to ``p_in``. The degree of
-        every propagator is chosen from it; ``solver.info["estimated_error"]`` is the
-        largest estimate met, ``solver.info["estimated_error_sum"]`` their sum (an
-        upper bound of the accumulated error, since the propagator of this equation
-        is a max-norm contraction without a compaction source).
+        Max-norm error allowed, relative to ``p_in``. Each stepper call (one frame)
+        gets a fifth of it, so that the error accumulated over a run of many frames
+        stays below it too (see ``benchmarks/README.md`` for the measurements).
+        ``solver.info["estimated_error"]`` is the largest per-call estimate,
+        ``solver.info["estimated_error_sum"]`` their sum (a strict upper bound of the
+        accumulated error, since without a compaction source the propagator of this
+        equation is a max-norm contraction).
     method : {"auto", "chebyshev", "uniformization"}
         Propagator, see the module description.
     parallel : bool
@@ -162,7 +167,8 @@ class ExponentialSolver(SolverBase):
             else:
                 lo, hi = p_lo, p_hi
             use_cheb = self.method in ("auto", "chebyshev")
-            backup = P.copy() if self.method == "auto" else None
+            # only the generic (possibly non-symmetric) rate can need a second attempt
+            backup = P.copy() if self.method == "auto" and not fast else None
             if use_cheb:
                 lam = rho * tau
                 coeffs, tails = coefficients("chebyshev", lam)
@@ -172,7 +178,12 @@ class ExponentialSolver(SolverBase):
                 spread, clipped = propagator.chebyshev(P, rho, coeffs, m, lo, hi)
                 estimate = tails[m] * max(2.0 * value_range, spread)
                 grew = not (spread <= _GROWTH_LIMIT * value_range)
-                if grew and self.method == "chebyshev":
+                if grew and (backup is None or math.isnan(spread)):
+                    if math.isnan(spread) or self.method == "auto":
+                        raise FloatingPointError(
+                            "the exponential solver produced NaN; check the state, the "
+                            "diffusivity and the velocity for non-finite values"
+                        )
                     raise FloatingPointError(
                         f"Chebyshev iterates grew to {spread:.3g} Pa against a value range "
                         f"of {value_range:.3g} Pa: the rate's spectrum is not in "
@@ -209,6 +220,8 @@ class ExponentialSolver(SolverBase):
             P = np.ascontiguousarray(state.data, dtype=np.float64)
             if P is state.data:
                 P = P.copy()
+            if not np.isfinite(P).all():
+                raise ValueError(f"the state holds NaN or infinite pressure at t = {t_start} s")
             eq.enforce_mask(P)
             propagator.refresh()
             rho = float(eq.stiffness())
