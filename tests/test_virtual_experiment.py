@@ -108,7 +108,7 @@ def test_experiment_writes_frames_and_truth_with_units(experiment):
     first = tifffile.imread(ex.frame_paths[0])
     assert first.shape == (64, 128) and first.dtype == np.uint8
     np.testing.assert_array_equal(tifffile.imread(ex.frame_paths[-1]), ex.frames[-1])
-    with xr.open_dataset(ex.truth_path) as ds:
+    with ex.open_truth() as ds:
         for name, var in ds.variables.items():
             assert "units" in var.attrs, name
             assert "long_name" in var.attrs, name

@@ -232,50 +232,54 @@ class VirtualExperiment:
 
     @property
     def n_frames(self) -> int:
+        """Number of frames, frame 0 included."""
         return int(self.times.size)
 
+    def open_truth(self):
+        """The truth file as an :class:`xarray.Dataset` (close it when done)."""
+        import xarray as xr
 
-def _truth_schema(has_image: bool) -> dict[str, VariableSpec]:
+        return xr.open_dataset(self.truth_path)
+
+
+def _truth_schema() -> dict[str, VariableSpec]:
     grid = ("time", "x", "y")
     beads = ("time", "tracer")
     img = ("time", "row", "col")
     flag = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
-    spec = {
-        "channel_mask": VariableSpec(grid, "1", "channel (bead-free) cells on the grid", "i1", flag),
-        "pressure": VariableSpec(grid, "Pa", "pore overpressure above P0, channel at p_in"),
-        "velocity_x": VariableSpec(grid, "m s-1", "bead velocity along x during the frame"),
-        "velocity_y": VariableSpec(grid, "m s-1", "bead velocity along y during the frame"),
-        "total_displacement_x": VariableSpec(
-            grid, "m", "total Lagrangian x displacement of the bead that started at the cell centre"),
-        "total_displacement_y": VariableSpec(
-            grid, "m", "total Lagrangian y displacement of the bead that started at the cell centre"),
-        "solid_fraction": VariableSpec(grid, "1", "solid (bead) area fraction"),
-        "mobility": VariableSpec(("time",), "m2 Pa-1 s-1", "Bingham mobility h^2/mu_B of the frame"),
-        "bingham_viscosity": VariableSpec(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
-        "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),
-        "porosity": VariableSpec(("time",), "1", "porosity of the packing (eq:porosity)"),
-        "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
-        "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
-        "tracer_col": VariableSpec(("tracer",), "px", "reference column of the tracer bead centre (frame 0)"),
-        "tracer_row": VariableSpec(("tracer",), "px", "reference row of the tracer bead centre (frame 0)"),
-        "tracer_displacement_x": VariableSpec(beads, "px", "total Lagrangian x displacement of the tracer bead"),
-        "tracer_displacement_y": VariableSpec(beads, "px", "total Lagrangian y displacement of the tracer bead"),
+
+    def v(dims, units, long_name, dtype="f8", attrs=None):
+        return VariableSpec(dims, units, long_name, dtype, attrs or {})
+
+    lagrangian = "total Lagrangian {} displacement of the material that started at the {}"
+    increment = ("frame-to-frame {} displacement of the material at the pixel centre in "
+                 "the previous frame")
+    return {
+        "channel_mask": v(grid, "1", "channel (bead-free) cells on the grid", "i1", flag),
+        "pressure": v(grid, "Pa", "pore overpressure above P0, channel at p_in"),
+        "velocity_x": v(grid, "m s-1", "bead velocity along x during the frame"),
+        "velocity_y": v(grid, "m s-1", "bead velocity along y during the frame"),
+        "total_displacement_x": v(grid, "m", lagrangian.format("x", "cell centre")),
+        "total_displacement_y": v(grid, "m", lagrangian.format("y", "cell centre")),
+        "solid_fraction": v(grid, "1", "solid (bead) area fraction"),
+        "mobility": v(("time",), "m2 Pa-1 s-1", "Bingham mobility h^2/mu_B of the frame"),
+        "bingham_viscosity": v(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
+        "channel_area": v(("time",), "m2", "channel area A_c"),
+        "porosity": v(("time",), "1", "porosity of the packing (eq:porosity)"),
+        "diffusivity": v(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
+        "threshold_gradient": v(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
+        "tracer_col": v(("tracer",), "px", "column of the tracer bead centre in frame 0"),
+        "tracer_row": v(("tracer",), "px", "row of the tracer bead centre in frame 0"),
+        "tracer_displacement_x": v(beads, "px", "total Lagrangian x displacement of the tracer"),
+        "tracer_displacement_y": v(beads, "px", "total Lagrangian y displacement of the tracer"),
+        "channel_mask_image": v(img, "1", "channel pixels of the frame", "i1", flag),
+        "velocity_x_image": v(img, "m s-1", "bead velocity along x at the pixel centre", "f4"),
+        "velocity_y_image": v(img, "m s-1", "bead velocity along y at the pixel centre", "f4"),
+        "displacement_x_image": v(img, "px", increment.format("x (u)"), "f4"),
+        "displacement_y_image": v(img, "px", increment.format("y (v)"), "f4"),
+        "total_displacement_x_image": v(img, "px", lagrangian.format("x", "pixel centre"), "f4"),
+        "total_displacement_y_image": v(img, "px", lagrangian.format("y", "pixel centre"), "f4"),
     }
-    if has_image:
-        spec.update({
-            "channel_mask_image": VariableSpec(img, "1", "channel pixels of the frame", "i1", flag),
-            "velocity_x_image": VariableSpec(img, "m s-1", "bead velocity along x at the pixel centres", "f4"),
-            "velocity_y_image": VariableSpec(img, "m s-1", "bead velocity along y at the pixel centres", "f4"),
-            "displacement_x_image": VariableSpec(
-                img, "px", "frame-to-frame x displacement u of the material at the pixel centre of the previous frame", "f4"),
-            "displacement_y_image": VariableSpec(
-                img, "px", "frame-to-frame y displacement v of the material at the pixel centre of the previous frame", "f4"),
-            "total_displacement_x_image": VariableSpec(
-                img, "px", "total Lagrangian x displacement of the material that started at the pixel centre", "f4"),
-            "total_displacement_y_image": VariableSpec(
-                img, "px", "total Lagrangian y displacement of the material that started at the pixel centre", "f4"),
-        })
-    return spec
 
 
 def run_virtual_experiment(
@@ -367,7 +371,9 @@ def run_virtual_experiment(
 
     p_in = check_positive("p_in", p_in)
     if int(n_frames) != n_frames or n_frames < 2:
-        raise ValueError(f"`n_frames` must be an integer >= 2 (frame 0 plus growth), got {n_frames!r}")
+        raise ValueError(
+            f"`n_frames` must be an integer >= 2 (frame 0 plus growth), got {n_frames!r}"
+        )
     n_frames = int(n_frames)
     frame_interval = check_positive("frame_interval", frame_interval)
     check_positive("eta", eta)
@@ -378,8 +384,12 @@ def run_virtual_experiment(
             f"`open_fraction` ({open_fraction}) must be below `solid_fraction0` "
             f"({solid_fraction0}), or every cell would open at once"
         )
+    if pixel_size is None and image_shape is not None:
+        pixel_size_cell = length / float(image_shape[1]) if len(image_shape) == 2 else 0.7e-3
+    else:
+        pixel_size_cell = pixel_size if pixel_size is not None else 0.7e-3
     cell = HeleShawCell(length=length, width=width, spacing=spacing, gap=gap,
-                        pixel_size=pixel_size if pixel_size is not None else 0.7e-3)
+                        pixel_size=pixel_size_cell)
     if image_shape is None:
         if pixel_size is None:
             raise ValueError("give `image_shape` or `pixel_size`")
@@ -431,8 +441,10 @@ def run_virtual_experiment(
     coords = {
         "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet)"),
         "y": (cell.y, "m", "cell-centre position across the flow"),
-        "row": (np.arange(geometry.shape[0]), "px", "image row (pixel centre, y = (row + 1/2) pixel_size_y)"),
-        "col": (np.arange(geometry.shape[1]), "px", "image column (pixel centre, x = (col + 1/2) pixel_size_x)"),
+        "row": (np.arange(geometry.shape[0]), "px",
+                "image row; its pixel centre is at y = (row + 1/2) pixel_size_y"),
+        "col": (np.arange(geometry.shape[1]), "px",
+                "image column; its pixel centre is at x = (col + 1/2) pixel_size_x"),
         "tracer": (np.arange(len(pattern)), "1", "index of the black tracer bead"),
     }
     attrs = dict(parameters)
@@ -442,7 +454,7 @@ def run_virtual_experiment(
               "(eq:Bingham) scaled to conserve beads; sane, not calibrated",
         p_in_units="Pa", threshold_units="Pa m-1",
     )
-    writer = FrameWriter(truth_path, coords, _truth_schema(True), attrs)
+    writer = FrameWriter(truth_path, coords, _truth_schema(), attrs)
     writer.write_static(threshold_gradient=threshold, tracer_col=pattern.x, tracer_row=pattern.y)
 
     times = np.arange(n_frames) * frame_interval
@@ -464,7 +476,6 @@ def run_virtual_experiment(
     rho = np.full(shape, float(solid_fraction0))
     mask = np.zeros(shape, dtype=bool)
     render_kw = dict(blur=blur, noise=noise, bit_depth=bit_depth, rng=rng_noise)
-    rows, cols = geometry.shape
 
     def record(k, vel, vel_img, inc_img):
         masks[k] = mask
@@ -547,7 +558,7 @@ def run_virtual_experiment(
             bar.update(1)
         bar.close()
         writer.set_attrs(
-            pressure_substeps=stepper.steps,
+            pressure_steps=stepper.steps,
             final_channel_area=float(area[-1]),
             max_solid_fraction=float(solid.max()),
         )

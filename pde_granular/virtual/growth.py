@@ -141,8 +141,9 @@ def growth_drive(
 ) -> np.ndarray:
     """Excess gradient ``(|∇P| − ∇P_c)₊`` [Pa/m] on the interface, zero elsewhere.
 
-    The gradient is the central difference of :func:`~pde_granular.analysis.profiles.gradient_magnitude`
-    with the channel cells held at ``p_in`` (whatever ``pressure`` holds there), so a
+    The gradient is the central difference of
+    :func:`~pde_granular.analysis.profiles.gradient_magnitude` with the channel cells
+    held at ``p_in`` (whatever ``pressure`` holds there), so a
     cell next to the channel feels the full drop from the injection pressure.
 
     Parameters
