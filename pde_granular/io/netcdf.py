@@ -151,6 +151,7 @@ class FrameWriter:
     ):
         self.path = Path(path)
         self.durable = bool(durable)
+        self._shapes: dict[str, tuple[int, ...]] = {}
         if mode not in ("w", "a"):
             raise ValueError(f"`mode` must be 'w' or 'a', got {mode!r}")
         if format not in FORMATS:
@@ -272,7 +273,10 @@ class FrameWriter:
                 os.close(fd)
 
     def _record_shape(self, name: str) -> tuple[int, ...]:
-        return tuple(len(self._ds.dimensions[d]) for d in self.variables[name].dims[1:])
+        if name not in self._shapes:
+            self._shapes[name] = tuple(
+                len(self._ds.dimensions[d]) for d in self.variables[name].dims[1:])
+        return self._shapes[name]
 
     def write_static(self, **data: np.ndarray) -> None:
         """Write variables that have no time dimension."""
@@ -302,6 +306,8 @@ class FrameWriter:
         the records written before stay intact and the writer's frame count does not
         advance, so the same frame may be appended again.
         """
+        if not self._ds.isopen():
+            raise ValueError(f"the writer of {self.path} is closed; reopen it with mode='a'")
         unknown = set(data) - set(self.variables)
         if unknown:
             raise KeyError(
