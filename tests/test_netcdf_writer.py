@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from pde_granular.io import netcdf as netcdf_module
 from pde_granular.io.netcdf import FORMATS, FrameWriter, VariableSpec
 
 NX, NY = 12, 5
@@ -184,10 +185,17 @@ def test_durable_writes_the_same_file(tmp_path):
         xr.testing.assert_identical(a, b)
 
 
+# the writer module is loaded from its file alone: importing the package would compile
+# numba code in every killed process
 APPENDER = r"""
+import importlib.util
 import sys
 import numpy as np
-from pde_granular.io.netcdf import FrameWriter, VariableSpec
+spec = importlib.util.spec_from_file_location("frame_writer", sys.argv[3])
+mod = importlib.util.module_from_spec(spec)
+sys.modules["frame_writer"] = mod
+spec.loader.exec_module(mod)
+FrameWriter, VariableSpec = mod.FrameWriter, mod.VariableSpec
 path, fmt = sys.argv[1], sys.argv[2]
 nx, ny = 350, 160
 w = FrameWriter(path, {"x": (np.arange(nx) * 1.0, "m", "x"), "y": (np.arange(ny) * 1.0, "m", "y")},
@@ -210,7 +218,7 @@ def kill_and_check(tmp_path, fmt, n_kills, seed=0):
     outcome = {"intact": 0, "unreadable": 0, "lost_or_wrong": 0}
     for i in range(n_kills):
         path = tmp_path / f"kill_{i}.nc"
-        proc = subprocess.Popen([sys.executable, str(script), str(path), fmt],
+        proc = subprocess.Popen([sys.executable, str(script), str(path), fmt, netcdf_module.__file__],
                                 stdout=subprocess.PIPE, text=True)
         first = proc.stdout.readline()
         assert first.strip() == "0", "the appender did not start"
