@@ -30,7 +30,11 @@ the solid fraction that follows from it by exact mass conservation has no jammin
 limit and exceeds random close packing (0.64) in a few per cent of the cells where
 the flow converges (the file attribute ``max_solid_fraction`` reports the largest
 value); the pressure is the rigid-medium diffusion of eq:Diffusion with the
-porosity of eq:porosity, not coupled back to the bead velocity.
+porosity of eq:porosity, not coupled back to the bead velocity. Nothing jams: with
+the defaults at 200 kPa the tip crosses the cell in about 250 frames and the
+channel then reaches the outlet; at low injection pressures (≲ 60 kPa) the
+coarse-grid gradients stay below the paper's early threshold of 10–15 kPa/cm and
+the channel hardly grows (lower ``threshold_mean`` for such runs).
 
 The pressure is advanced frame by frame with the project's exponential integrator
 (exact for each frame's linear system to a relative tolerance of 1e-6) or, on
