@@ -32,7 +32,7 @@ the flow converges (the file attribute ``max_solid_fraction`` reports the larges
 value); the pressure is the rigid-medium diffusion of eq:Diffusion with the
 porosity of eq:porosity, not coupled back to the bead velocity. Nothing jams: with
 the defaults at 200 kPa the tip crosses the cell in about 250 frames and the
-channel then reaches the outlet; at low injection pressures (≲ 60 kPa) the
+channel then reaches the outlet; at 50 kPa (measured: 10 cells in 300 frames) the
 coarse-grid gradients stay below the paper's early threshold of 10–15 kPa/cm and
 the channel hardly grows (lower ``threshold_mean`` for such runs).
 
