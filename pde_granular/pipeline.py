@@ -1,9 +1,25 @@
-"""The main job: run a scene from channel masks to stored pressure fields and figures.
+"""The main job: run a scene from frames (or masks) to stored fields, figures and a summary.
 
-Only what the scene asks for is built: the Laplace solve only when
-``[analyses] laplace`` is on, advection/compaction terms only with a velocity source.
-The run records in ``results.nc`` (global attribute ``components``) which parts were
-included and which were left out.
+Only what the scene asks for is built. The plan (:func:`plan_components`) decides
+from the scene which parts run: the pressure PDE and its terms (advection and
+compaction only with a velocity source), the Laplace solve (only when profiles or
+storage compare with it), DIC (only when an analysis needs displacements), strains,
+compaction and rheology. Parts left out are never constructed or compiled, and the
+run records in ``results.nc`` (global attribute ``components``) and in
+``summary.md`` what was included and what was left out.
+
+Files written into the output directory:
+
+``results.nc``
+    pressure fields (dims ``time, x, y``), see :mod:`trackers.storage`.
+``dic.nc``, ``strain.nc``
+    DIC and strain fields (dims ``time, y, x``), see :mod:`trackers.dic_tracker`.
+``analysis.nc``, ``compaction.nc``
+    width-averaged profiles and characteristic depths; compaction zone and front.
+``*.png``
+    the paper's figures that the stored variables allow (:mod:`pde_granular.figures`).
+``summary.md``
+    what was measured, and for a virtual experiment the error of each stage.
 """
 
 from __future__ import annotations
@@ -17,10 +33,9 @@ from typing import Any
 import numpy as np
 
 from .geometry import HeleShawCell
-from .pdes import PorePressurePDE
 from .scenes import Scene
 
-__all__ = ["RunResult", "run_scene", "choose_solver"]
+__all__ = ["RunResult", "run_scene", "choose_solver", "plan_components", "LaplaceCache"]
 
 # fastest first; the first one that is registered with py-pde is used by "auto"
 _PREFERRED_SOLVERS = ("exponential",)
@@ -33,20 +48,51 @@ class RunResult:
     """Where a run wrote its files and what it measured."""
 
     output: Path
-    results: Path
+    results: Path | None
+    files: dict[str, Path] = field(default_factory=dict)
     figures: list[Path] = field(default_factory=list)
     summary: Path | None = None
     components: dict[str, bool] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    measurements: dict[str, Any] = field(default_factory=dict)
 
 
-def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto",
+def plan_components(scene: Scene) -> dict[str, bool]:
+    """Which parts a scene needs; everything not listed as True is left out."""
+    a, m, f = scene["analyses"], scene["material"], scene["frames"]
+    images = f["source"] in ("images", "virtual")
+    pressure = bool(a["pressure"])
+    velocity = pressure and m["velocity"] != "none"
+    needs_dic = images and (a["dic"] or a["strain"] or a["compaction"] or a["rheology"]
+                            or (velocity and m["velocity"] == "dic"))
+    return {
+        "virtual_experiment": f["source"] == "virtual",
+        "segmentation": images and pressure,
+        "pressure": pressure,
+        "diffusion": pressure,
+        "nonlinear": pressure and bool(m["nonlinear"]),
+        "advection": velocity and bool(m["advection"]),
+        "compaction_source": velocity and bool(m["compaction"]),
+        "porosity_update": pressure and bool(m["update_porosity"]),
+        "laplace": pressure and bool(a["laplace"]),
+        "profiles": pressure and bool(a["profiles"]),
+        "dic": bool(needs_dic),
+        "strain": bool(needs_dic and a["strain"]),
+        "compaction_zone": bool(needs_dic and a["compaction"]),
+        "rheology": bool(needs_dic and a["rheology"] and pressure),
+        "patterns": pressure and bool(a["patterns"]),
+        "figures": bool(a["figures"]),
+    }
+
+
+def choose_solver(eq, frame_interval: float, name: str = "auto",
                   tolerance: float = 1e-4, dt: float | None = None) -> tuple[str, float | None, dict]:
     """Pick a py-pde solver, its step and options for one frame interval.
 
     ``auto`` takes the first registered solver of this package built for stiff
-    problems; without one it falls back to explicit Euler at 90 % of its stability
-    limit, with a step that divides the frame interval exactly.
+    problems (the exponential integrator, for rates affine in P); otherwise explicit
+    Euler at 90 % of its stability limit, with a step that divides the frame
+    interval exactly.
     """
     from pde.solvers.base import SolverBase
 
@@ -58,7 +104,8 @@ def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto"
         raise ValueError(f"solver {name!r} needs a rate affine in P; the nonlinear (ideal-gas) "
                          "form needs another solver, e.g. 'euler'")
     if name not in registered:
-        raise ValueError(f"unknown solver {name!r}; registered: {sorted(k for k in registered if not k.endswith('Solver'))}")
+        known = sorted(k for k in registered if not k.endswith("Solver"))
+        raise ValueError(f"unknown solver {name!r}; registered: {known}")
     options: dict[str, Any] = {}
     if name in _PREFERRED_SOLVERS:
         # these integrate each interval between interrupts exactly; with no step
@@ -72,46 +119,62 @@ def choose_solver(eq: PorePressurePDE, frame_interval: float, name: str = "auto"
     return name, step, options
 
 
-def _scene_masks(scene: Scene, cell: HeleShawCell) -> np.ndarray:
-    frames = scene["frames"]
-    n_frames = scene["time"]["n_frames"]
-    if frames["source"] == "synthetic":
-        from .virtual.fingers import growing_finger_masks
+class LaplaceCache:
+    """Steady pressure of a channel mask, solved once per distinct mask.
 
-        return growing_finger_masks(cell.shape, n_frames, advance=frames["advance"], seed=frames["seed"])
-    # folder of binary mask images
-    from trackers.channel_mask import masks_on_grid
+    Storage and profile analyses both ask for the Laplace field of the same frame;
+    the solve (a sparse LU of the whole grid) is by far the costlier part.
+    """
 
-    images = _read_mask_folder(Path(frames["path"]), n_frames)
-    return masks_on_grid(images, cell)
+    def __init__(self, cell: HeleShawCell, p_in: float):
+        self.cell, self.p_in = cell, p_in
+        self._key: bytes | None = None
+        self._value: np.ndarray | None = None
+        self.solves = 0
+
+    def __call__(self, mask) -> np.ndarray:
+        from .references.steady import steady_pressure
+
+        mask = np.zeros(self.cell.shape, bool) if mask is None else np.asarray(mask, bool)
+        key = np.packbits(mask).tobytes()
+        if key != self._key:
+            self._value = steady_pressure(self.cell, self.p_in, mask).data.copy()
+            self._key = key
+            self.solves += 1
+        return self._value
+
+
+def _cell_from_scene(scene: Scene) -> HeleShawCell:
+    c = scene["cell"]
+    return HeleShawCell(length=c["length"], width=c["width"], spacing=c["spacing"],
+                        gap=c["gap"], pixel_size=c["pixel_size"])
 
 
 def _read_mask_folder(folder: Path, n_frames: int) -> list[np.ndarray]:
-    import re
+    from trackers.frames import FrameSource
 
-    import tifffile
+    source = FrameSource(folder)
+    if len(source) < n_frames:
+        raise ValueError(f"the masks folder {folder} holds {len(source)} masks but the scene "
+                         f"asks for {n_frames} frames")
+    return [source[k] > 0 for k in range(n_frames)]
 
-    files = sorted(
-        (p for p in folder.iterdir() if p.suffix.lower() in (".tif", ".tiff", ".npy")),
-        key=lambda p: int(re.findall(r"\d+", p.stem)[-1]) if re.findall(r"\d+", p.stem) else -1,
-    )
-    if len(files) < n_frames:
-        raise ValueError(
-            f"the masks folder {folder} holds {len(files)} mask files but the scene asks "
-            f"for {n_frames} frames"
-        )
-    images = []
-    for path in files[:n_frames]:
-        img = np.load(path) if path.suffix == ".npy" else tifffile.imread(path)
-        images.append(np.asarray(img) > 0)
-    shapes = {im.shape for im in images}
-    if len(shapes) > 1:
-        raise ValueError(f"the masks in {folder} have different sizes: {sorted(shapes)}")
-    return images
+
+def _grid_masks_from_frames(frames, cell: HeleShawCell, n_frames: int, threshold: float):
+    """Segment each frame against frame 0 (the paper's 30 % rule), map onto the grid."""
+    from trackers.segmentation import segment_channel
+
+    first = frames[0]
+    image_masks = np.empty((n_frames,) + first.shape, dtype=bool)
+    grid = np.empty((n_frames,) + cell.shape, dtype=bool)
+    for k in range(n_frames):
+        image_masks[k] = segment_channel(frames[k], first, threshold)
+        grid[k] = cell.mask_from_image(image_masks[k])
+    return grid, image_masks
 
 
 def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> RunResult:
-    """Run a validated scene and write ``results.nc``, figures and ``summary.md``.
+    """Run a validated scene; see the module description for what is written.
 
     Parameters
     ----------
@@ -122,102 +185,228 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
     progress : bool
         Show progress bars.
     """
-    from trackers.channel_mask import ChannelMaskTracker
-    from trackers.storage import PressureStorageTracker
-
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
+    plan = plan_components(scene)
     timings: dict[str, float] = {}
-    c, m, inj, tm = scene["cell"], scene["material"], scene["injection"], scene["time"]
-    cell = HeleShawCell(length=c["length"], width=c["width"], spacing=c["spacing"],
-                        gap=c["gap"], pixel_size=c["pixel_size"])
+    cell = _cell_from_scene(scene)
+    tm, fr = scene["time"], scene["frames"]
     frame_interval, n_frames = float(tm["frame_interval"]), int(tm["n_frames"])
+    result = RunResult(output, None, components=plan, timings=timings)
 
-    t0 = time.perf_counter()
-    masks = _scene_masks(scene, cell)
-    timings["masks"] = time.perf_counter() - t0
+    # 1. frames: virtual experiment, folder of images, masks or synthetic fingers
+    experiment = None
+    frames = None
+    if plan["virtual_experiment"]:
+        from .virtual.experiment import run_virtual_experiment
 
-    eq = PorePressurePDE(cell, inj["p_in"], m["diffusivity"], porosity=m["porosity"],
-                         nonlinear=m["nonlinear"])
-    components = {
-        "channel_mask": True,
-        "diffusion": True,
-        "advection": False,  # no velocity source in this scene
-        "compaction": False,
-        "porosity_update": bool(m["update_porosity"]),
-        "laplace": bool(scene["analyses"]["laplace"]),
-        "dic": False,
-    }
+        v = scene["virtual"]
+        t0 = time.perf_counter()
+        experiment = run_virtual_experiment(
+            output / "virtual", p_in=scene["injection"]["p_in"], n_frames=n_frames,
+            length=cell.length, width=cell.width, spacing=cell.spacings[0],
+            pixel_size=cell.pixel_size, frame_interval=frame_interval, eta=v["eta"],
+            growth_rate=v["growth_rate"], gap=cell.gap, tracer_fraction=v["tracer_fraction"],
+            noise=v["noise"], blur=v["blur"], bit_depth=v["bit_depth"], seed=v["seed"],
+            progress=progress)
+        timings["virtual experiment"] = time.perf_counter() - t0
+        result.files["truth"] = experiment.truth_path
+        frames_path = experiment.frames_dir
+    elif fr["source"] == "images":
+        frames_path = Path(fr["path"])
+    if plan["virtual_experiment"] or fr["source"] == "images":
+        from trackers.frames import FrameSource
+
+        frames = FrameSource(frames_path)
+        if len(frames) < n_frames:
+            raise ValueError(f"the film at {frames_path} has {len(frames)} frames but the scene "
+                             f"asks for {n_frames}")
+        expected = cell.image_shape()
+        if frames.shape != expected and not plan["virtual_experiment"]:
+            # the scale follows from the image, so only warn through the summary
+            result.measurements["image_shape_note"] = (
+                f"frames are {frames.shape} px; the cell at pixel_size {cell.pixel_size} m/px "
+                f"spans {expected} px")
+
+    trackers: list[Any] = []
+    eq = None
     laplace = None
-    include = ["pressure", "channel_mask", "porosity", "diffusivity"]
-    if components["laplace"]:
-        from .references.steady import steady_pressure
+    image_masks = None
+    if plan["pressure"]:
+        from trackers.channel_mask import ChannelMaskTracker
+        from trackers.storage import PressureStorageTracker
 
-        def laplace(mask):
-            return steady_pressure(cell, eq.p_in, np.asarray(mask)).data
+        from .pdes import PorePressurePDE
 
-        include.append("laplace_pressure")
+        t0 = time.perf_counter()
+        if fr["source"] == "synthetic":
+            from .virtual.fingers import growing_finger_masks
 
-    results = output / "results.nc"
-    solver, dt, options = choose_solver(eq, frame_interval, scene["solver"]["name"],
-                                        scene["solver"]["tolerance"], scene["solver"]["dt"])
-    store_interval = frame_interval * scene["analyses"]["store_every"]
-    attrs = {**scene.as_attrs(),
-             "components": json.dumps(components),
-             "solver_name": solver}
-    trackers = [
-        ChannelMaskTracker(masks, frame_interval, pde=eq, update_porosity=m["update_porosity"]),
-        PressureStorageTracker(results, eq, store_interval, include=tuple(include),
-                               laplace=laplace, attrs=attrs),
-    ]
-    if progress:
-        trackers.append("progress")
+            masks = growing_finger_masks(cell.shape, n_frames, advance=fr["advance"], seed=fr["seed"])
+        elif fr["source"] == "masks":
+            from trackers.channel_mask import masks_on_grid
+
+            masks = masks_on_grid(_read_mask_folder(Path(fr["path"]), n_frames), cell)
+        else:
+            masks, image_masks = _grid_masks_from_frames(frames, cell, n_frames, fr["threshold"])
+        timings["channel masks"] = time.perf_counter() - t0
+
+        m = scene["material"]
+        velocity = np.zeros((2,) + cell.shape) if plan["advection"] or plan["compaction_source"] else None
+        eq = PorePressurePDE(cell, scene["injection"]["p_in"], m["diffusivity"],
+                             porosity=m["porosity"], nonlinear=m["nonlinear"], velocity=velocity,
+                             advection=plan["advection"], compaction=plan["compaction_source"])
+        if plan["laplace"]:
+            laplace = LaplaceCache(cell, eq.p_in)
+        store_interval = frame_interval * scene["analyses"]["store_every"]
+        include = ["pressure", "channel_mask", "porosity", "diffusivity"]
+        if plan["laplace"]:
+            include.append("laplace_pressure")
+        result.results = output / "results.nc"
+        attrs = {**scene.as_attrs(), "components": json.dumps(plan)}
+        trackers.append(ChannelMaskTracker(masks, frame_interval, pde=eq,
+                                           update_porosity=plan["porosity_update"]))
+    if plan["dic"]:
+        from trackers.dic_tracker import DICTracker, StrainTracker
+
+        a = scene["analyses"]
+        dic = DICTracker(frames, frame_interval, cell, output / "dic.nc",
+                         subset_radius=a["subset_radius"], step=a["subset_step"],
+                         channel_threshold=fr["threshold"])
+        result.files["dic"] = output / "dic.nc"
+        trackers.append(dic)
+        if plan["strain"]:
+            trackers.append(StrainTracker(dic, output / "strain.nc"))
+            result.files["strain"] = output / "strain.nc"
+        if plan["compaction_zone"]:
+            from trackers.analysis_trackers import CompactionTracker
+
+            # the paper's threshold is a tenth of a pixel (70 µm at 0.7 mm/px)
+            trackers.append(CompactionTracker(dic, output / "compaction.nc",
+                                              threshold=cell.pixel_size / 10,
+                                              outlet_x=cell.length, interrupts=frame_interval))
+            result.files["compaction"] = output / "compaction.nc"
+    if eq is not None:
+        if plan["advection"] or plan["compaction_source"]:
+            from trackers.velocity import VelocityTracker, dic_velocity_on_grid
+
+            if scene["material"]["velocity"] == "dic":
+                def velocity_source(k, t, _dic=dic):
+                    res = _dic.last_result
+                    return None if res is None else dic_velocity_on_grid(res, cell)
+            else:
+                truth_velocity = np.nan_to_num(experiment.velocity)
+
+                def velocity_source(k, t):
+                    # the velocity of the frame starting at t_k ends at t_{k+1}
+                    return truth_velocity[min(k + 1, n_frames - 1)]
+            trackers.append(VelocityTracker(velocity_source, eq, frame_interval))
+        trackers.append(PressureStorageTracker(result.results, eq, store_interval,
+                                               include=tuple(include), laplace=laplace,
+                                               attrs={**attrs, "solver_name": "pending"}))
+        if plan["profiles"]:
+            from trackers.analysis_trackers import PressureAnalysisTracker
+
+            trackers.append(PressureAnalysisTracker(output / "analysis.nc", eq, laplace=laplace,
+                                                    interrupts=store_interval))
+            result.files["analysis"] = output / "analysis.nc"
+
     t0 = time.perf_counter()
-    eq.solve(eq.initial_state(), t_range=n_frames * frame_interval, dt=dt, solver=solver,
-             backend="numba", tracker=trackers, **options)
-    timings["simulation"] = time.perf_counter() - t0
+    if eq is not None:
+        solver, dt, options = choose_solver(eq, frame_interval, scene["solver"]["name"],
+                                            scene["solver"]["tolerance"], scene["solver"]["dt"])
+        trackers[[type(t).__name__ for t in trackers].index("PressureStorageTracker")].attrs[
+            "solver_name"] = solver
+        if progress:
+            trackers.append("progress")
+        eq.solve(eq.initial_state(), t_range=(n_frames - 1) * frame_interval, dt=dt,
+                 solver=solver, backend="numba", tracker=trackers, **options)
+        result.measurements["solver"] = solver
+        result.measurements["dt"] = dt
+    elif plan["dic"]:
+        # no pressure: correlate the film directly, the same work without a PDE
+        from trackers.dic_tracker import run_dic
 
-    t0 = time.perf_counter()
-    figures = _draw_figures(results, output)
-    timings["figures"] = time.perf_counter() - t0
-    summary = _write_summary(output, scene, results, components, timings, solver, dt)
-    return RunResult(output, results, figures, summary, components, timings)
+        a = scene["analyses"]
+        run_dic(frames, frame_interval, cell, output / "dic.nc", progress=progress,
+                subset_radius=a["subset_radius"], step=a["subset_step"],
+                channel_threshold=fr["threshold"])
+    timings["simulation and trackers"] = time.perf_counter() - t0
+
+    if plan["figures"]:
+        t0 = time.perf_counter()
+        result.figures = _draw_figures(result, output)
+        timings["figures"] = time.perf_counter() - t0
+    if experiment is not None:
+        from .virtual.compare import compare_with_truth
+
+        t0 = time.perf_counter()
+        result.measurements["truth"] = compare_with_truth(experiment, result.files, result.results,
+                                                          image_masks=image_masks)
+        timings["comparison with truth"] = time.perf_counter() - t0
+    result.summary = _write_summary(output, scene, result)
+    return result
 
 
-def _draw_figures(results: Path, output: Path) -> list[Path]:
+def _open(path: Path | None):
+    import xarray as xr
+
+    return None if path is None or not Path(path).exists() else xr.open_dataset(path)
+
+
+def _draw_figures(result: RunResult, output: Path) -> list[Path]:
     """The paper's figures that the stored variables allow (see pde_granular.figures)."""
     import xarray as xr
 
     from .figures import save_all_figures
 
-    with xr.open_dataset(results) as ds:
-        return list(save_all_figures(ds, outdir=output).values())
+    if result.results is None:
+        return []
+    pressure = _open(result.results)
+    dic = _open(result.files.get("dic"))
+    strain = _open(result.files.get("strain"))
+    if dic is not None and strain is not None:
+        dic = xr.merge([dic, strain[["volumetric_rate", "shear_rate"]]], join="left",
+                       combine_attrs="override")
+    analysis = _open(result.files.get("compaction"))
+    try:
+        return list(save_all_figures(pressure, dic, analysis, outdir=output).values())
+    finally:
+        for ds in (pressure, dic, strain, analysis):
+            if ds is not None:
+                ds.close()
 
 
-def _write_summary(output: Path, scene: Scene, results: Path, components: dict[str, bool],
-                   timings: dict[str, float], solver: str, dt: float | None) -> Path:
-    import xarray as xr
-
-    with xr.open_dataset(results) as ds:
-        p = ds["pressure"]
-        p_in = float(ds.attrs["p_in"])
-        lines = [
-            f"# Run summary: {scene.name}",
-            "",
-            f"{scene['scene']['description']}",
-            "",
-            f"- frames simulated: {scene['time']['n_frames']} at {scene['time']['frame_interval']} s",
-            f"- records stored: {p.sizes['time']} in `{results.name}`",
-            f"- solver: `{solver}`" + ("" if dt is None else f" (step {dt:.3g} s)"),
-            f"- pressure range: [{float(p.min()):.6g}, {float(p.max()):.6g}] Pa (p_in = {p_in:.6g} Pa)",
-            f"- final channel area: {float(ds['channel_mask'].isel(time=-1).sum()) * float(ds.attrs['spacing_x']) * float(ds.attrs['spacing_y']):.4g} m²",
-            f"- final porosity: {float(ds['porosity'].isel(time=-1)):.4f}, diffusivity {float(ds['diffusivity'].isel(time=-1)):.4g} m²/s",
-            "",
-            "## Components",
-            "",
-        ]
-        lines += [f"- {name}: {'included' if on else 'left out'}" for name, on in components.items()]
-        lines += ["", "## Timings", ""] + [f"- {k}: {v:.2f} s" for k, v in timings.items()]
+def _write_summary(output: Path, scene: Scene, result: RunResult) -> Path:
+    lines = [f"# Run summary: {scene.name}", "", f"{scene['scene']['description']}", ""]
+    tm = scene["time"]
+    lines.append(f"- frames: {tm['n_frames']} at {tm['frame_interval']} s")
+    ds = _open(result.results)
+    if ds is not None:
+        with ds:
+            p = ds["pressure"]
+            p_in = float(ds.attrs["p_in"])
+            area = float(ds["channel_mask"].isel(time=-1).sum()) * float(ds.attrs["spacing_x"]) \
+                * float(ds.attrs["spacing_y"])
+            lines += [
+                f"- pressure records stored: {p.sizes['time']} in `{result.results.name}`",
+                f"- solver: `{result.measurements.get('solver')}`"
+                + ("" if result.measurements.get("dt") is None else f" (step {result.measurements['dt']:.3g} s)"),
+                f"- pressure range: [{float(p.min()):.6g}, {float(p.max()):.6g}] Pa (p_in = {p_in:.6g} Pa)",
+                f"- final channel area: {area:.4g} m²",
+                f"- final porosity {float(ds['porosity'].isel(time=-1)):.4f}, diffusivity "
+                f"{float(ds['diffusivity'].isel(time=-1)):.4g} m²/s",
+            ]
+    for name, path in result.files.items():
+        lines.append(f"- {name}: `{Path(path).name}`")
+    truth = result.measurements.get("truth")
+    if truth:
+        lines += ["", "## Error against the virtual experiment's ground truth", "",
+                  "| stage | measure | value |", "|---|---|---|"]
+        lines += [f"| {stage} | {measure} | {value} |" for stage, measure, value in truth.get("table", [])]
+    lines += ["", "## Components", ""]
+    lines += [f"- {name}: {'included' if on else 'left out'}" for name, on in result.components.items()]
+    lines += ["", "## Timings", ""] + [f"- {k}: {v:.2f} s" for k, v in result.timings.items()]
     path = output / "summary.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -26,7 +26,7 @@ spacing = 0.002
 [injection]
 p_in = 50e3
 [time]
-n_frames = 12
+n_frames = 13
 [analyses]
 laplace = true
 store_every = 3

@@ -210,7 +210,7 @@ class CompactionTracker(TrackerBase):
         self.compaction_time = t_c
         if self.writer is not None:
             if speed.size:
-                self.writer.write_static(front_speed=speed)
+                self.writer.write_series(front_speed=speed)
             self.writer.set_attrs(compaction_time=t_c, compaction_time_units="s",
                                   mean_front_speed=v, mean_front_speed_error=dv,
                                   outlet_x=outlet)

@@ -289,6 +289,24 @@ class FrameWriter:
             self._ds.variables[name][...] = np.asarray(values)
         self._sync()
 
+    def write_series(self, **data: np.ndarray) -> None:
+        """Overwrite whole per-frame variables of the frames written so far.
+
+        For quantities known only once all frames are in (a front speed from
+        differences of the stored front positions); ``values`` has one entry per
+        committed frame.
+        """
+        for name, values in data.items():
+            if name not in self.variables or self.variables[name].dims[:1] != ("time",):
+                raise KeyError(f"`{name}` is not a per-frame variable of {self.path}")
+            values = np.asarray(values)
+            if len(values) != self.n_frames:
+                raise ValueError(
+                    f"`{name}` needs one value per committed frame ({self.n_frames}), "
+                    f"got {len(values)}")
+            self._ds.variables[name][: self.n_frames, ...] = values
+        self._sync()
+
     def _write_record(self, k: int, time: float, data: Mapping[str, np.ndarray]) -> None:
         # data first and time last: a reader of a half-written record sees either no
         # time for it or NaN data, never a valid time over fill values of a lost frame

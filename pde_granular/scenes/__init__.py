@@ -22,15 +22,24 @@ _SCHEMA: dict[str, dict[str, Any]] = {
     "scene": {"name": "unnamed", "description": ""},
     "cell": {"length": 0.70, "width": 0.32, "spacing": 0.002, "gap": 0.001, "pixel_size": 0.0007},
     "material": {"porosity": 0.56, "update_porosity": True, "diffusivity": None,
-                 "nonlinear": False},
+                 "nonlinear": False, "velocity": "none", "advection": True,
+                 "compaction": True},
     "injection": {"p_in": 100e3},
     "time": {"frame_interval": 1e-3, "n_frames": 100},
     "frames": {"source": "synthetic", "path": "", "seed": 0, "advance": 1.0,
                "threshold": 0.3},
+    "virtual": {"eta": 2.0, "growth_rate": 4.0, "noise": 0.01, "blur": 0.0,
+                "bit_depth": 8, "seed": 0, "tracer_fraction": 0.1},
     "solver": {"name": "auto", "tolerance": 1e-4, "dt": None},
-    "analyses": {"laplace": True, "store_every": 1},
+    "analyses": {"pressure": True, "laplace": True, "profiles": True, "dic": False,
+                 "strain": False, "compaction": False, "rheology": False,
+                 "patterns": False, "figures": True, "store_every": 1,
+                 "subset_radius": 20, "subset_step": 3},
 }
-_SOURCES = ("synthetic", "masks")
+_SOURCES = ("synthetic", "masks", "images", "virtual")
+_VELOCITY_SOURCES = ("none", "dic", "truth")
+# analyses that need the displacement field, hence DIC and camera frames
+_NEEDS_DIC = ("strain", "compaction", "rheology")
 
 
 class SceneError(ValueError):
@@ -123,13 +132,37 @@ def _validate(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
     source = tables["frames"]["source"]
     if source not in _SOURCES:
         problems.append(f"[frames] source must be one of {_SOURCES}, got {source!r}")
-    elif source == "masks":
-        folder = Path(str(tables["frames"]["path"]))
+    elif source in ("masks", "images"):
+        given = str(tables["frames"]["path"])
+        folder = Path(given)
         if not folder.is_absolute():
             folder = path.parent / folder
         tables["frames"]["path"] = str(folder)
-        if not tables["frames"]["path"] or not folder.is_dir():
-            problems.append(f"[frames] path: the masks folder {folder} does not exist")
+        if not given or not folder.exists():
+            problems.append(f"[frames] path: the {source} folder {folder} does not exist")
+    analyses = tables["analyses"]
+    for key in ("subset_radius", "subset_step"):
+        v = analyses[key]
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            problems.append(f"[analyses] {key} must be a whole number >= 1 px, got {v!r}")
+    velocity = tables["material"]["velocity"]
+    if velocity not in _VELOCITY_SOURCES:
+        problems.append(f"[material] velocity must be one of {_VELOCITY_SOURCES}, got {velocity!r}")
+    has_images = source in ("images", "virtual")
+    wants_dic = analyses["dic"] or velocity == "dic" or any(analyses[a] for a in _NEEDS_DIC)
+    if wants_dic and not has_images:
+        needing = [a for a in ("dic",) + _NEEDS_DIC if analyses[a]] + (
+            ["material.velocity = 'dic'"] if velocity == "dic" else [])
+        problems.append(
+            f"{', '.join(needing)} need displacements from camera frames, but [frames] "
+            f"source = {source!r} has no images; use 'images' or 'virtual'"
+        )
+    if velocity == "truth" and source != "virtual":
+        problems.append("[material] velocity = 'truth' needs [frames] source = 'virtual'")
+    if tables["material"]["nonlinear"] and velocity != "none":
+        pass  # allowed: the flux form and the transport terms combine
+    if velocity != "none" and not (tables["material"]["advection"] or tables["material"]["compaction"]):
+        problems.append("[material] a velocity source with advection = compaction = false has no effect")
     if problems:
         raise SceneError(f"scene {path} cannot run:\n  - " + "\n  - ".join(problems))
     return tables

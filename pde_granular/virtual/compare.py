@@ -1,0 +1,156 @@
+"""Error of each analysis stage against the ground truth of a virtual experiment.
+
+Every number reported here compares what the analysis chain recovered from the
+rendered frames alone with what the forward model put in: channel masks
+(segmentation), frame-to-frame displacements (DIC), the pressure field (PDE on the
+segmented masks), the compaction front, and the Bingham mobility α = h²/μ_B and
+threshold ∇P_c.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["intersection_over_union", "compare_with_truth"]
+
+
+def intersection_over_union(a, b) -> float:
+    """IoU of two boolean images; 1 when both are empty."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    union = np.logical_or(a, b).sum()
+    return 1.0 if union == 0 else float(np.logical_and(a, b).sum() / union)
+
+
+def _mask_scores(image_masks, truth_masks) -> dict[str, float]:
+    scores = [intersection_over_union(m, t) for m, t in zip(image_masks, truth_masks) if t.any()]
+    if not scores:
+        return {"mask_iou_min": float("nan"), "mask_iou_mean": float("nan")}
+    return {"mask_iou_min": float(np.min(scores)), "mask_iou_mean": float(np.mean(scores))}
+
+
+def _pressure_error(results: Path, truth: xr.Dataset, p_in: float) -> float:
+    with xr.open_dataset(results) as ds:
+        index = np.rint(ds["time"].values / float(ds.attrs["frame_interval"])).astype(int)
+        got = ds["pressure"].values
+    expected = truth["pressure"].values[index]
+    return float(np.nanmax(np.abs(got - expected)) / p_in)
+
+
+def _dic_error(dic_path: Path, truth: xr.Dataset, pixel_size: float) -> dict[str, float]:
+    with xr.open_dataset(dic_path) as dic:
+        frame_interval = float(np.median(np.diff(dic["time"].values))) if dic.sizes["time"] > 1 else None
+        times = dic["time"].values
+        cols = np.rint(dic["x"].values / pixel_size - 0.5).astype(int)
+        rows = np.rint(dic["y"].values / pixel_size - 0.5).astype(int)
+        u = dic["u"].values / pixel_size
+        v = dic["v"].values / pixel_size
+    interval = frame_interval or float(truth["time"].values[1] - truth["time"].values[0])
+    index = np.rint(times / interval).astype(int)
+    tu = truth["displacement_x_image"].values[index][:, rows][:, :, cols]
+    tv = truth["displacement_y_image"].values[index][:, rows][:, :, cols]
+    err = np.hypot(u - tu, v - tv)
+    ok = np.isfinite(err)
+    still = ok & (np.hypot(tu, tv) < 0.05)
+    return {
+        "dic_rms_px": float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else float("nan"),
+        "dic_rms_still_px": float(np.sqrt(np.mean(err[still] ** 2))) if still.any() else float("nan"),
+        "dic_points": int(ok.sum()),
+    }
+
+
+def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: float) -> dict[str, float]:
+    from trackers.compaction import compacted_zone, front_depth
+
+    with xr.open_dataset(compaction_path) as comp:
+        times = comp["time"].values
+        fronts = comp["front_depth"].values
+    interval = float(truth["time"].values[1] - truth["time"].values[0])
+    index = np.rint(times / interval).astype(int)
+    dx = cell.spacings[0]
+    errors = []
+    for k, front in zip(index, fronts):
+        magnitude = np.hypot(truth["total_displacement_x"].values[k],
+                             truth["total_displacement_y"].values[k])
+        # truth on the grid [x, y]; the zone functions take images [y, x]
+        zone = compacted_zone(np.nan_to_num(magnitude.T), threshold, 0.01 / dx)
+        true_front = front_depth(zone, cell.x) if zone.any() else np.nan
+        if np.isfinite(front) and np.isfinite(true_front):
+            errors.append(abs(front - true_front))
+    return {"front_error_max_m": float(np.max(errors)) if errors else float("nan"),
+            "front_frames": len(errors)}
+
+
+def _rheology_error(results: Path, dic_path: Path, truth: xr.Dataset) -> dict[str, float]:
+    from trackers.coupling import rheology_from_datasets
+
+    with xr.open_dataset(results) as p, xr.open_dataset(dic_path) as d:
+        rheo = rheology_from_datasets(p, d)
+    index = np.rint(rheo["time"].values / float(truth["time"].values[1] - truth["time"].values[0])).astype(int)
+    true_alpha = truth["mobility"].values[index]
+    alpha = rheo["alpha"].values
+    ok = np.isfinite(alpha) & np.isfinite(true_alpha) & (true_alpha > 0)
+    out = {"alpha_frames": int(ok.sum())}
+    if ok.any():
+        out["alpha_median_ratio"] = float(np.median(alpha[ok] / true_alpha[ok]))
+    threshold = rheo["threshold_gradient"].values
+    okt = np.isfinite(threshold)
+    out["threshold_fit_median_Pa_per_m"] = float(np.median(threshold[okt])) if okt.any() else float("nan")
+    out["threshold_true_mean_Pa_per_m"] = float(np.nanmean(truth["threshold_gradient"].values))
+    return out
+
+
+def compare_with_truth(experiment, files: dict[str, Path], results: Path | None, *,
+                       image_masks=None) -> dict[str, Any]:
+    """Errors of every stage that ran, against the virtual experiment's truth.
+
+    Parameters
+    ----------
+    experiment : VirtualExperiment
+        The forward run (its ``truth.nc`` is read).
+    files : dict
+        Output files of the analysis run (keys ``dic``, ``compaction``).
+    results : Path or None
+        The pressure file of the run.
+    image_masks : array of bool, optional
+        Channel segmented from the frames, ``(n_frames, rows, cols)``.
+
+    Returns
+    -------
+    dict
+        Numbers per stage and ``table``: rows ``(stage, measure, value)`` for the
+        run summary.
+    """
+    out: dict[str, Any] = {}
+    table: list[tuple[str, str, str]] = []
+    cell = experiment.cell
+    pixel_size = float(experiment.geometry.pixel_size_x)
+    p_in = float(experiment.parameters.get("p_in", np.nan))
+    with experiment.open_truth() as truth:
+        if image_masks is not None:
+            out.update(_mask_scores(image_masks, experiment.channel_masks_image))
+            table.append(("segmentation", "channel mask IoU (min over frames, pixels)",
+                          f"{out['mask_iou_min']:.4f}"))
+        if results is not None and Path(results).exists():
+            out["pressure_error"] = _pressure_error(Path(results), truth, p_in)
+            table.append(("pressure", "max abs(P − P_true) / p_in", f"{out['pressure_error']:.2e}"))
+        if "dic" in files and Path(files["dic"]).exists():
+            out.update(_dic_error(Path(files["dic"]), truth, pixel_size))
+            table.append(("DIC", "displacement RMS, all points (px)", f"{out['dic_rms_px']:.4f}"))
+            table.append(("DIC", "displacement RMS, points at rest (px)", f"{out['dic_rms_still_px']:.4f}"))
+        if "compaction" in files and Path(files["compaction"]).exists():
+            with xr.open_dataset(files["compaction"]) as comp:
+                threshold = float(comp.attrs.get("displacement_threshold", pixel_size / 10))
+            out.update(_front_error(Path(files["compaction"]), truth, cell, threshold))
+            table.append(("compaction", "max front error (m)", f"{out['front_error_max_m']:.4f}"))
+        if results is not None and "dic" in files and Path(files["dic"]).exists():
+            out.update(_rheology_error(Path(results), Path(files["dic"]), truth))
+            if "alpha_median_ratio" in out:
+                table.append(("rheology", "median α_fit / α_true", f"{out['alpha_median_ratio']:.3f}"))
+            table.append(("rheology", "median fitted ∇P_c (Pa/m)", f"{out['threshold_fit_median_Pa_per_m']:.4g}"))
+            table.append(("rheology", "mean true ∇P_c (Pa/m)", f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
+    out["table"] = table
+    return out
