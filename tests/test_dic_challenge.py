@@ -79,10 +79,20 @@ def test_sample14(level, reference, command):
     transfer = np.array([np.mean(np.cos(kk * off_x)) for kk in k])
     below = np.flatnonzero(transfer < 0.9)
     x10 = int(below[0]) if below.size else None
+    # measured: first window centre where the recovered amplitude ratio drops below
+    # 0.9, linearly interpolated between window centres
+    centres = np.array([w[0] + 128 for w in windows], dtype=float)
+    ratios = np.array([w[1] for w in windows])
+    low = np.flatnonzero(ratios < 0.9)
+    x10_measured = None
+    if low.size and low[0] > 0:
+        i = low[0]
+        f = (ratios[i - 1] - 0.9) / (ratios[i - 1] - ratios[i])
+        x10_measured = float(centres[i - 1] + f * (centres[i] - centres[i - 1]))
     print(
         f"\nSample14 {level} (command pair {pair}): bias {bias:+.5f} px, RMS {rms:.5f} px, "
         f"noise {noise:.5f} px, v RMS {v_rms:.5f} px, predicted 10 % attenuation at "
-        f"x = {x10} px; windows (x0, measured, predicted): "
+        f"x = {x10} px, measured at x = {x10_measured}; windows (x0, measured, predicted): "
         + ", ".join(f"({a}, {b:.3f}, {c:.3f})" for a, b, c in windows)
     )
     assert abs(bias) <= 0.003
