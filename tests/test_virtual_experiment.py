@@ -256,3 +256,25 @@ def test_dic_of_virtual_frames_recovers_the_true_increments(tmp_path):
     # moving points match to tens of per cent and still points to a few 0.01 px
     assert np.sqrt(np.mean(err[ok] ** 2)) < 0.1
     assert np.median(err[moving] / np.hypot(tu, tv)[moving]) < 0.3
+
+
+def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
+    """With a uniform threshold the Bingham fit of eq:alphafit is exact on the truth."""
+    coupling = pytest.importorskip("trackers.coupling")
+    from pde_granular.analysis.profiles import gradient_magnitude
+
+    ex = run_virtual_experiment(
+        tmp_path, p_in=150e3, n_frames=15, length=0.2, width=0.1, spacing=5e-3,
+        image_shape=(64, 128), pixel_size=None, growth_rate=3.0, threshold_mean=5e5,
+        threshold_width=0.0, noise=0.0, seed=4, progress=False, write_frames=False,
+    )
+    k = 14
+    mask = ex.channel_masks[k]
+    grad = gradient_magnitude(np.where(mask, 150e3, ex.pressure[k]), 5e-3, 150e3)
+    speed = np.hypot(*ex.velocity[k])
+    moving = (speed > 0) & ~mask
+    assert moving.sum() > 20 and ex.mobility[k] > 0
+    fit = coupling.bingham_fit(grad[moving], speed[moving], gap=1e-3)
+    assert fit.alpha == pytest.approx(ex.mobility[k], rel=1e-9)
+    assert fit.threshold_gradient == pytest.approx(5e5, rel=1e-9)
+    assert fit.viscosity == pytest.approx(1e-6 / ex.mobility[k], rel=1e-9)
