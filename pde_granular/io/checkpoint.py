@@ -14,8 +14,9 @@ An output directory of a run holds, beside its NetCDF files,
 A frame is *committed* in this order: (1) every NetCDF record of the frame is
 appended and flushed (:meth:`FrameWriter.append`), (2) the checkpoint is replaced,
 (3) the manifest is replaced. Both replacements are atomic (a temporary file in the
-same directory, ``fsync``, then :func:`os.replace`), so at any moment of a crash the
-directory holds a complete old or a complete new version of each. The checkpoint is
+same directory, then :func:`os.replace`), so whenever the process dies the directory
+holds a complete old or a complete new version of each; with ``durable=True`` the
+files and the directory are also ``fsync``-ed, which a power cut needs. The checkpoint is
 the authority: a crash between (2) and (3) leaves the manifest one frame behind and
 :func:`resume_point` follows the checkpoint; a crash between (1) and (2) leaves
 records beyond the checkpoint's counts, which :func:`reopen_writers` overwrites.
@@ -135,14 +136,15 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _atomic_write(path: Path, write) -> None:
+def _atomic_write(path: Path, write, durable: bool) -> None:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         # also on KeyboardInterrupt: never leave a half-written temporary behind
@@ -151,18 +153,23 @@ def _atomic_write(path: Path, write) -> None:
         except FileNotFoundError:
             pass
         raise
-    _fsync_dir(path.parent)
+    if durable:
+        _fsync_dir(path.parent)
 
 
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Replace ``path`` by the JSON text of ``obj`` in one atomic step."""
+def write_json_atomic(path: str | os.PathLike, obj: Any, *, durable: bool = True) -> None:
+    """Replace ``path`` by the JSON text of ``obj`` in one atomic step.
+
+    The rename is atomic for any crash of the process; ``durable`` adds the
+    ``fsync`` calls that make it survive a power cut as well.
+    """
     text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default).encode()
-    _atomic_write(Path(path), lambda fh: fh.write(text))
+    _atomic_write(Path(path), lambda fh: fh.write(text), durable)
 
 
-def write_npz_atomic(path: str | os.PathLike, **arrays: Any) -> None:
+def write_npz_atomic(path: str | os.PathLike, *, durable: bool = True, **arrays: Any) -> None:
     """Replace ``path`` by an uncompressed ``.npz`` of ``arrays`` in one atomic step."""
-    _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays))
+    _atomic_write(Path(path), lambda fh: np.savez(fh, **arrays), durable)
 
 
 def _json_default(value: Any) -> Any:
@@ -257,6 +264,7 @@ def commit_frame(
     records: Mapping[str, int | FrameWriter] | None = None,
     manifest: dict[str, Any] | None = None,
     allow_nonfinite: bool = False,
+    durable: bool = False,
     **extra: Any,
 ) -> dict[str, Any]:
     """Commit frame ``frame``: write the checkpoint, then update the manifest.
@@ -284,6 +292,9 @@ def commit_frame(
     allow_nonfinite : bool
         Accept NaN in ``state`` (e.g. DIC displacements of subsets that could not
         be correlated); a pressure state must stay finite.
+    durable : bool
+        ``fsync`` checkpoint and manifest (survives a power cut, not only a killed
+        process; four disk round trips per frame). Match the writers' ``durable``.
     **extra : array_like
         Further state needed to continue (e.g. the DIC reference frame index).
 
@@ -332,6 +343,7 @@ def commit_frame(
         records_names=names,
         records_counts=np.array([counts[n] for n in counts], dtype=np.int64),
         format_version=np.int64(_FORMAT_VERSION),
+        durable=durable,
         **{k: np.asarray(v) for k, v in extra.items()},
     )
     manifest = dict(manifest)
@@ -342,7 +354,7 @@ def commit_frame(
     for name, n in counts.items():
         files.setdefault(name, {})["records"] = n
     manifest["files"] = files
-    write_json_atomic(output / MANIFEST_NAME, manifest)
+    write_json_atomic(output / MANIFEST_NAME, manifest, durable=durable)
     return manifest
 
 
