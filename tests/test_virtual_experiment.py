@@ -221,6 +221,13 @@ def test_experiment_is_reproducible(tmp_path, experiment):
         write_frames=False,
     )
     np.testing.assert_array_equal(again.channel_masks, experiment.channel_masks[:8])
+    # rerunning into the folder of a longer run leaves only the new frames
+    kw = dict(p_in=150e3, length=0.2, width=0.1, spacing=5e-3, image_shape=(64, 128),
+              pixel_size=None, progress=False)
+    run_virtual_experiment(tmp_path / "rerun", n_frames=5, **kw)
+    shorter = run_virtual_experiment(tmp_path / "rerun", n_frames=3, **kw)
+    assert sorted(p.name for p in shorter.frames_dir.glob("*.tif")) == [
+        p.name for p in shorter.frame_paths]
     np.testing.assert_allclose(again.displacement, experiment.displacement[:8])
     assert again.frame_paths == []
     with pytest.raises(ValueError, match="image_shape"):

@@ -319,7 +319,8 @@ def run_virtual_experiment(
     Parameters
     ----------
     output_dir : path
-        Receives ``frames/frame_NNNN.tif`` and ``truth.nc``.
+        Receives ``frames/frame_NNNN.tif`` and ``truth.nc``; earlier
+        ``frames/frame_*.tif`` files there are removed first.
     p_in : float
         Injection overpressure [Pa] (paper: 5–250 kPa).
     n_frames : int
@@ -416,6 +417,10 @@ def run_virtual_experiment(
     truth_path = output_dir / "truth.nc"
     output_dir.mkdir(parents=True, exist_ok=True)
     digits = max(4, len(str(n_frames - 1)))
+    if write_frames and frames_dir.is_dir():
+        # frames of an earlier, longer run would otherwise mix with this one's
+        for old_frame in frames_dir.glob("frame_*.tif"):
+            old_frame.unlink()
 
     shape = cell.shape
     dx, dy = cell.spacings

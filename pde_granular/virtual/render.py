@@ -197,7 +197,10 @@ def render_frame(
     blur : float
         Standard deviation of a Gaussian blur [px] (0: none).
     noise : float
-        Standard deviation of additive Gaussian noise (fraction of full scale).
+        Standard deviation of additive Gaussian noise (fraction of full scale). With
+        the default levels, noise up to about 0.02 keeps the 30 % rule exact: the
+        darkest packing pixel (0.34) stays well above 30 % of the brightest first
+        frame value (0.26) and the channel (0.04) well below 30 % of the darkest.
     bit_depth : int or None
         Quantise to ``uint8`` (8) or ``uint16`` (10–16 bits); None keeps float64.
     rng : numpy.random.Generator, optional
