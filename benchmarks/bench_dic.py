@@ -15,8 +15,9 @@ Two 1024 × 1024 8-bit speckle frames with 1 % noise and a known smooth motion
 Rates are subsets per second (grid points with a result / wall time, compilation
 excluded by a warm-up run; the best of three runs for the DIC engine, whose runs are
 short, so that load from other processes on the machine distorts less). The load
-average before and after is recorded in the JSON. Prints a table with ratios against each baseline and
-writes ``benchmarks/results/dic_bench.json``.
+average before and after goes into the JSON, and so does the process CPU time of
+each method: its per-CPU-second rate depends much less on other load. Prints a table
+with ratios against each baseline and writes ``benchmarks/results/dic_bench.json``.
 
 Run: ``/work/venv/bin/python benchmarks/bench_dic.py [--size 1024]``
 """
@@ -58,13 +59,22 @@ def errors(u, v, tu, tv):
     }
 
 
-def timed(fn, repeat=1):
+CPU_TIMES: dict[str, float] = {}
+
+
+def timed(fn, repeat=1, label=None):
+    """Best wall time of ``repeat`` runs; the CPU time of that run goes to CPU_TIMES."""
     best = np.inf
     out = None
     for _ in range(repeat):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        if wall < best:
+            best = wall
+            if label is not None:
+                CPU_TIMES[label] = time.process_time() - c0
     return best, out
 
 
@@ -84,6 +94,14 @@ def main():
     cur = render_speckles(
         pat, (n, n), displacement=lambda x, y: truth(x, y, n), bit_depth=8, noise=0.01, seed=3
     )
+    # speckle renderer speed (the virtual experiment renders 1024 x 1024 frames)
+    render_speckles(pat, (64, 64))
+    c0 = time.perf_counter()
+    render_speckles(pat, (n, n), displacement=lambda x, y: truth(x, y, n), bit_depth=8,
+                    noise=0.01, seed=4)
+    render_s = time.perf_counter() - c0
+    print(f"render one {n} x {n} frame ({len(pat)} speckles, erf pixel integrals): "
+          f"{render_s * 1e3:.0f} ms")
     # warm-up: compile (or load from cache) every kernel on a small crop
     small = correlate(ref[:150, :150], cur[:150, :150], r, step)
     correlate(ref[:150, :150], cur[:150, :150], r, step, initial_guess=small)
@@ -96,7 +114,7 @@ def main():
         ("dic_cold_parallel", {}, True),
         ("dic_cold_serial", {}, False),
     ):
-        wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), repeat=3)
+        wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), 3, label)
         cold = res if cold is None else cold
         X, Y = np.meshgrid(res.x.values, res.y.values)
         tu, tv = truth(X, Y, n)
@@ -110,7 +128,7 @@ def main():
     # the frame-to-frame case: the previous pair's field as the starting guess
     for label, parallel in (("dic_warm_parallel", True), ("dic_warm_serial", False)):
         wall, res = timed(
-            lambda: correlate(ref, cur, r, step, parallel=parallel, initial_guess=cold), repeat=3
+            lambda: correlate(ref, cur, r, step, parallel=parallel, initial_guess=cold), 3, label
         )
         X, Y = np.meshgrid(res.x.values, res.y.values)
         tu, tv = truth(X, Y, n)
@@ -145,7 +163,7 @@ def main():
     tu, tv = truth(xs[ix].astype(float), ys[iy].astype(float), n)
     for label, norm in (("skimage_phase_cross_correlation", "phase"),
                         ("skimage_cross_correlation_unnormalised", None)):
-        wall, shifts = timed(lambda: pcc(norm))
+        wall, shifts = timed(lambda: pcc(norm), 1, label)
         # the shift registers the moving patch onto the reference: displacement = −shift
         results[label] = {
             "wall_s": wall, "subsets": int(pick.size), "subsets_per_s": pick.size / wall,
@@ -157,7 +175,7 @@ def main():
     def ilk():
         return optical_flow_ilk(ref_f, cur_f, radius=r, num_warp=10, gaussian=False, prefilter=False)
 
-    wall, flow = timed(ilk)
+    wall, flow = timed(ilk, 1, "skimage_optical_flow_ilk")
     X, Y = np.meshgrid(xs, ys)
     tu, tv = truth(X, Y, n)
     fv = flow[0][np.ix_(ys, xs)]
@@ -173,18 +191,23 @@ def main():
     print(f"{n} x {n} px, radius {r} px, step {step} px, {threads} numba threads, "
           f"{os.cpu_count()} CPUs")
     print(f"{'method':34s} {'subsets/s':>11s} {'vs PCC':>8s} {'vs ILK':>8s} "
-          f"{'RMS u':>8s} {'RMS v':>8s} {'bias u':>9s} {'iter':>5s}")
+          f"{'RMS u':>8s} {'RMS v':>8s} {'bias u':>9s} {'iter':>5s} {'per CPU-s':>10s}")
+    for label, row in results.items():
+        row["cpu_s"] = CPU_TIMES[label]
+        row["subsets_per_cpu_s"] = row["subsets"] / row["cpu_s"]
     for label, row in results.items():
         row["ratio_vs_phase_cross_correlation"] = row["subsets_per_s"] / base_pcc
         row["ratio_vs_optical_flow_ilk"] = row["subsets_per_s"] / base_ilk
         print(f"{label:34s} {row['subsets_per_s']:11.0f} {row['ratio_vs_phase_cross_correlation']:8.1f} "
               f"{row['ratio_vs_optical_flow_ilk']:8.2f} {row['rms_u_px']:8.4f} {row['rms_v_px']:8.4f} "
-              f"{row['bias_u_px']:+9.5f} {row.get('mean_iterations', float('nan')):5.2f}")
+              f"{row['bias_u_px']:+9.5f} {row.get('mean_iterations', float('nan')):5.2f} "
+              f"{row['subsets_per_cpu_s']:10.0f}")
     par = results["dic_cold_parallel"]["subsets_per_s"]
     ser = results["dic_cold_serial"]["subsets_per_s"]
     print(f"parallel speed-up (cold): {par / ser:.2f}x; warm/cold: "
           f"{results['dic_warm_parallel']['subsets_per_s'] / par:.2f}x")
     meta = {
+        "render_frame_s": render_s, "n_speckles": len(pat),
         "load_average_1min_before_after": [load_before, os.getloadavg()[0]],
         "image_size_px": n, "subset_radius_px": r, "step_px": step,
         "numba_threads": threads, "cpu_count": os.cpu_count(),
