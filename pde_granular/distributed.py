@@ -53,6 +53,7 @@ from .io.checkpoint import (
 )
 
 __all__ = [
+    "FrameError",
     "DIC_FILE",
     "SWEEP_FILE",
     "SweepRun",
@@ -69,6 +70,10 @@ _INSTALL_HINT = (
     "install it with `pip install \"dask[distributed]\"`, or pass scheduler=None to run "
     "serially in this process"
 )
+
+
+class FrameError(ValueError):
+    """A frame of the film could not be read or used; the message names it."""
 
 
 def _import_distributed():
@@ -144,18 +149,34 @@ def _frame_reader(frames: Any, bit_depth: int | None) -> tuple[Any, int, tuple[i
     """
     from trackers.frames import FrameSource
 
-    if isinstance(frames, (str, os.PathLike)):
-        source = FrameSource(frames, bit_depth=bit_depth)
-        return ("path", os.fspath(frames), bit_depth), len(source), source.shape
-    source = frames if isinstance(frames, FrameSource) else FrameSource(frames, bit_depth=bit_depth)
-    return ("memory", source), len(source), source.shape
+    try:
+        if isinstance(frames, (str, os.PathLike)):
+            source = FrameSource(frames, bit_depth=bit_depth)
+            return ("path", os.fspath(frames), bit_depth), len(source), source.shape
+        if not isinstance(frames, FrameSource):
+            frames = FrameSource(frames, bit_depth=bit_depth)
+    except Exception as err:  # noqa: BLE001 - say which film, keep the cause
+        where = os.fspath(frames) if isinstance(frames, (str, os.PathLike)) else "the frames given"
+        raise FrameError(f"cannot open the film {where}: {type(err).__name__}: {err}") from err
+    return ("memory", frames), len(frames), frames.shape
+
+
+def _read_frame(source: Any, k: int, where: str) -> np.ndarray:
+    try:
+        return source[k]
+    except Exception as err:  # noqa: BLE001 - say which frame, keep the cause
+        files = getattr(source, "_files", None)
+        name = f" ({files[k].name})" if files is not None and 0 <= k < len(files) else ""
+        raise FrameError(
+            f"frame {k}{name} of {where} cannot be used: {type(err).__name__}: {err}"
+        ) from err
 
 
 def _block_input(reader: tuple, k0: int, k1: int) -> tuple:
     if reader[0] == "path":
         return reader + (k0, k1)
     source = reader[1]
-    return ("arrays", [source[k] for k in range(k0, k1 + 1)], k0, k1)
+    return ("arrays", [_read_frame(source, k, "the film") for k in range(k0, k1 + 1)], k0, k1)
 
 
 def _read_block(spec: tuple) -> tuple[Callable[[int], np.ndarray], int, int]:
@@ -164,7 +185,7 @@ def _read_block(spec: tuple) -> tuple[Callable[[int], np.ndarray], int, int]:
 
         _, path, bit_depth, k0, k1 = spec
         source = FrameSource(path, bit_depth=bit_depth)
-        return (lambda k: source[k]), k0, k1
+        return (lambda k: _read_frame(source, k, path)), k0, k1
     _, arrays, k0, k1 = spec
     # fresh, aligned copies: buffers unpickled on a worker may sit at any offset, and
     # the vectorised (fastmath) kernels then round sums differently from the serial run

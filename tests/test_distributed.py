@@ -185,7 +185,8 @@ def test_sweep_of_real_runs_on_workers_is_linear_in_p_in(tmp_path, client):
     params = {"injection__p_in": [5e4, 2e5]}
     scene = tmp_path / "scene.toml"
     scene.write_text('[time]\nn_frames = 4\n[cell]\nlength = 0.1\nwidth = 0.04\n'
-                     '[analyses]\nlaplace = false\n')
+                     '[frames]\nsource = "synthetic"\n'
+                     '[analyses]\nlaplace = false\nprofiles = false\nfigures = false\n')
     runs = sweep(scene, params, tmp_path / "s", scheduler=client)
     assert [r.status for r in runs] == ["complete", "complete"], [r.error for r in runs]
     ds = open_results(tmp_path / "s")

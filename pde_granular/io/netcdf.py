@@ -76,6 +76,13 @@ def _clean_attr(value: Any) -> Any:
 _RESERVED = {"_FillValue", "units", "long_name", "_Netcdf4Dimid", "_Netcdf4Coordinates"}
 
 
+def _reason(err: BaseException) -> str:
+    """The cause of an error without a repeated ``[Errno n]`` prefix."""
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror + (f": {err.filename}" if err.filename else "")
+    return str(err)
+
+
 def _spec_from_file(var: netCDF4.Variable) -> VariableSpec:
     attrs = {k: var.getncattr(k) for k in var.ncattrs() if k not in _RESERVED}
     return VariableSpec(
@@ -178,7 +185,7 @@ class FrameWriter:
         except (PermissionError, OSError) as err:
             raise OSError(
                 getattr(err, "errno", None) or errno.EIO,
-                f"cannot create the output file {self.path}: {err}; choose a writable "
+                f"cannot create the output file {self.path}: {_reason(err)}; choose a writable "
                 "output directory",
             ) from err
         ds = self._ds
@@ -229,7 +236,7 @@ class FrameWriter:
         except OSError as err:
             raise OSError(
                 getattr(err, "errno", None) or errno.EIO,
-                f"cannot reopen {self.path} for appending: {err}",
+                f"cannot reopen {self.path} for appending: {_reason(err)}",
             ) from err
         ds = self._ds
         if "time" not in ds.dimensions or not ds.dimensions["time"].isunlimited():
@@ -357,7 +364,7 @@ class FrameWriter:
             code = getattr(err, "errno", None) or errno.EIO
             raise OSError(
                 code,
-                f"could not append frame {k} (t = {t:g} s) to {self.path}: {err}; the "
+                f"could not append frame {k} (t = {t:g} s) to {self.path}: {_reason(err)}; the "
                 f"{k} frame(s) written before are intact",
             ) from err
         self.n_frames = k + 1
