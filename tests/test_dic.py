@@ -21,6 +21,32 @@ def reference(pattern):
     return render_speckles(pattern, SHAPE)
 
 
+# --- speckle renderer (the ground truth of every test here) -------------------------
+
+
+def test_renderer_integrates_spots_exactly():
+    from pde_granular.virtual import SpecklePattern
+
+    pat = SpecklePattern(np.array([20.3]), np.array([15.7]), np.array([1.5]), np.array([0.8]))
+    img = render_speckles(pat, (32, 40), background=0.0)
+    # total flux of a Gaussian spot A exp(-r²/2σ²) is 2π σ² A
+    assert img.sum() == pytest.approx(2 * np.pi * 1.5**2 * 0.8, rel=1e-6)
+    yy, xx = np.mgrid[0:32, 0:40]
+    assert (img * xx).sum() / img.sum() == pytest.approx(20.3, abs=1e-6)
+    assert (img * yy).sum() / img.sum() == pytest.approx(15.7, abs=1e-6)
+    # pixel integration adds 1/12 px² to the variance of the spot
+    var_x = (img * (xx - 20.3) ** 2).sum() / img.sum()
+    assert var_x == pytest.approx(1.5**2 + 1 / 12, rel=1e-5)
+    moved = render_speckles(pat, (32, 40), lambda x, y: (0.1 * x, 0 * y), background=0.0,
+                            deform_spots=True)
+    var_moved = (moved * (xx - 20.3 * 1.1) ** 2).sum() / moved.sum()
+    assert var_moved == pytest.approx((1.5 * 1.1) ** 2 + 1 / 12, rel=1e-5)
+    eight = render_speckles(pat, (32, 40), bit_depth=8, noise=0.01, seed=0)
+    assert eight.dtype == np.uint8 and eight.max() <= 255
+    with pytest.raises(ValueError, match="deform_spots"):
+        render_speckles(pat, (32, 40), (0.1, 0.0), deform_spots=True)
+
+
 # --- interpolation --------------------------------------------------------------------
 
 
@@ -220,7 +246,7 @@ def test_partly_textureless_image(pattern, reference):
         ({"subset_radius": 2.5}, ValueError, "subset_radius"),
         ({"step": 0}, ValueError, "step"),
         ({"shape": "hexagon"}, ValueError, "shape"),
-        ({"shape_order": 2}, ValueError, "shape_order"),
+        ({"shape_order": 3}, ValueError, "shape_order"),
         ({"interpolation": "linear"}, ValueError, "interpolation"),
         ({"roi": np.ones(SHAPE)}, TypeError, "roi"),
         ({"roi": np.ones((5, 5), dtype=bool)}, ValueError, "roi"),
@@ -262,3 +288,62 @@ def test_displacement_beyond_search_is_not_invented(pattern, reference):
     if ok.any():  # anything reported must be right
         np.testing.assert_allclose(res.u.values[ok], 14.0, atol=0.01)
     assert np.all(np.isnan(res.u.values[~ok]))
+
+
+# --- second-order (quadratic) shape functions ------------------------------------------
+
+
+def test_second_order_translation_and_curvature(pattern, reference):
+    for shift in (0.0, 0.4, 1.0):
+        moved = render_speckles(pattern, SHAPE, displacement=(shift, -0.5 * shift))
+        res = correlate(reference, moved, subset_radius=20, step=6, shape_order=2)
+        err = res.u.values - shift
+        assert abs(np.nanmean(err)) <= 0.002 and np.sqrt(np.nanmean(err**2)) <= 0.003
+        assert np.nanmax(np.abs(res.d2u_dx2.values)) < 1e-3
+    c = SHAPE[1] / 2
+
+    def quad(x, y):
+        return 0.01 * (x - c) + 2e-4 * (x - c) ** 2, -0.005 * (y - c)
+
+    moved = render_speckles(pattern, SHAPE, displacement=quad)
+    second = correlate(reference, moved, subset_radius=20, step=6, shape_order=2)
+    first = correlate(reference, moved, subset_radius=20, step=6, shape_order=1)
+    x = second.x.values[None, :].astype(float)
+    truth = 0.01 * (x - c) + 2e-4 * (x - c) ** 2
+    rms2 = np.sqrt(np.nanmean((second.u.values - truth) ** 2))
+    rms1 = np.sqrt(np.nanmean((first.u.values - truth) ** 2))
+    # a first-order subset reads the subset mean of the curvature term, 2e-4 <ξ²> ≈
+    # 2e-4 R²/4 = 0.02 px; the quadratic subset follows it
+    assert rms1 > 0.015 and rms2 < 0.006
+    assert float(second.d2u_dx2.mean()) == pytest.approx(4e-4, abs=2e-5)
+    assert second.d2u_dx2.attrs["units"] == "px-1"
+
+
+@pytest.mark.parametrize("radius", [10, 20])
+def test_second_order_sinusoid_resolution(radius):
+    """Quadratic subsets attenuate a sinusoid far less than affine ones.
+
+    Uniform-weight prediction: the constant term of the least-squares fit of
+    ``cos(k ξ)`` by ``1, ξ, η, ξ², ξη, η²`` over the template. With the renderer's
+    rigid spots (they move but do not stretch) the measured ratio sits about 4 %
+    below it (0.96 against 0.997 at R = 10, 0.92 against 0.958 at R = 20); with
+    ``deform_spots=True`` about 2 % above. The test allows 0.06.
+    """
+    shape_img = (80, 200)
+    pat = speckle_pattern(shape_img, seed=5)
+    ref = render_speckles(pat, shape_img)
+    amp, k = 0.5, 2 * np.pi / 60.0
+    moved = render_speckles(pat, shape_img, displacement=lambda x, y: (amp * np.sin(k * x), 0 * x))
+    res = correlate(ref, moved, subset_radius=radius, step=2, shape_order=2)
+    ox, oy = subset_template(radius)
+    basis = np.c_[np.ones(ox.size), ox, oy, ox**2, ox * oy, oy**2]
+    predicted = float(np.linalg.lstsq(basis, np.cos(k * ox), rcond=None)[0][0])
+    first_order = float(np.mean(np.cos(k * ox)))
+    x = np.broadcast_to(res.x.values[None, :], res.u.shape)
+    u = res.u.values
+    ok = np.isfinite(u)
+    assert ok.mean() > 0.9
+    coef, *_ = np.linalg.lstsq(np.c_[np.sin(k * x[ok]), np.cos(k * x[ok])], u[ok], rcond=None)
+    ratio = float(np.hypot(*coef)) / amp
+    assert ratio == pytest.approx(predicted, abs=0.06)
+    assert ratio > first_order + 0.05

@@ -89,34 +89,35 @@ def speckle_pattern(
 
 
 @nb.njit(cache=True)
-def _render(image, xs, ys, sigmas, amps):
+def _render(image, xs, ys, sigmas_x, sigmas_y, amps):
     rows, cols = image.shape
     ex = np.empty(cols + 1)
     ey = np.empty(rows + 1)
     for s in range(xs.size):
         xc = xs[s]
         yc = ys[s]
-        sg = sigmas[s]
-        reach = _TRUNCATION * sg
-        c0 = max(int(math.floor(xc - reach)), 0)
-        c1 = min(int(math.ceil(xc + reach)), cols - 1)
-        r0 = max(int(math.floor(yc - reach)), 0)
-        r1 = min(int(math.ceil(yc + reach)), rows - 1)
+        sgx = sigmas_x[s]
+        sgy = sigmas_y[s]
+        c0 = max(int(math.floor(xc - _TRUNCATION * sgx)), 0)
+        c1 = min(int(math.ceil(xc + _TRUNCATION * sgx)), cols - 1)
+        r0 = max(int(math.floor(yc - _TRUNCATION * sgy)), 0)
+        r1 = min(int(math.ceil(yc + _TRUNCATION * sgy)), rows - 1)
         if c0 > c1 or r0 > r1:
             continue
-        inv = 1.0 / (math.sqrt(2.0) * sg)
+        inv_x = 1.0 / (math.sqrt(2.0) * sgx)
+        inv_y = 1.0 / (math.sqrt(2.0) * sgy)
         # erf at the pixel edges, then differences give the per-pixel integrals
-        prev = math.erf((c0 - 0.5 - xc) * inv)
+        prev = math.erf((c0 - 0.5 - xc) * inv_x)
         for c in range(c0, c1 + 1):
-            nxt = math.erf((c + 0.5 - xc) * inv)
+            nxt = math.erf((c + 0.5 - xc) * inv_x)
             ex[c - c0] = nxt - prev
             prev = nxt
-        prev = math.erf((r0 - 0.5 - yc) * inv)
+        prev = math.erf((r0 - 0.5 - yc) * inv_y)
         for r in range(r0, r1 + 1):
-            nxt = math.erf((r + 0.5 - yc) * inv)
+            nxt = math.erf((r + 0.5 - yc) * inv_y)
             ey[r - r0] = nxt - prev
             prev = nxt
-        scale = amps[s] * 0.5 * math.pi * sg * sg
+        scale = amps[s] * 0.5 * math.pi * sgx * sgy
         for r in range(r0, r1 + 1):
             wy = scale * ey[r - r0]
             for c in range(c0, c1 + 1):
@@ -132,6 +133,7 @@ def render_speckles(
     noise: float = 0.0,
     bit_depth: int | None = None,
     seed: int | np.random.Generator | None = None,
+    deform_spots: bool = False,
 ) -> np.ndarray:
     """Render ``pattern`` with its speckles moved by ``displacement``.
 
@@ -152,6 +154,12 @@ def render_speckles(
         result is ``uint8``/``uint16`` counts. Otherwise float64 in full-scale units.
     seed : int or Generator, optional
         Noise generator.
+    deform_spots : bool
+        With a displacement *function*, also stretch each spot by the local normal
+        strains, ``σ_x (1 + ∂u/∂x)`` and ``σ_y (1 + ∂v/∂y)`` (central differences at
+        the spot centre; shear is not represented, the spots stay axis-aligned).
+        Without it the spots move but keep their shape, which biases strain-sensitive
+        measurements (e.g. higher-order shape functions) by a few per cent.
 
     Returns
     -------
@@ -160,9 +168,21 @@ def render_speckles(
     rows, cols = (int(s) for s in shape)
     xs = np.asarray(pattern.x, dtype=float)
     ys = np.asarray(pattern.y, dtype=float)
+    sig_x = np.asarray(pattern.sigma, dtype=float)
+    sig_y = sig_x
+    if deform_spots and not callable(displacement):
+        raise ValueError("`deform_spots` needs `displacement` to be a function of (x, y)")
     if displacement is not None:
         if callable(displacement):
             u, v = displacement(xs, ys)
+            if deform_spots:
+                h = 1e-3
+                dudx = (np.asarray(displacement(xs + h, ys)[0]) - np.asarray(displacement(xs - h, ys)[0])) / (2 * h)
+                dvdy = (np.asarray(displacement(xs, ys + h)[1]) - np.asarray(displacement(xs, ys - h)[1])) / (2 * h)
+                sig_x = sig_x * (1.0 + dudx)
+                sig_y = sig_y * (1.0 + dvdy)
+                if np.any(sig_x <= 0) or np.any(sig_y <= 0):
+                    raise ValueError("`displacement` compresses a spot to zero size (∂u/∂x <= -1)")
         else:
             d = np.asarray(displacement, dtype=float)
             if d.shape == (2,):
@@ -181,7 +201,8 @@ def render_speckles(
     image = np.full((rows, cols), float(background))
     _render(
         image, np.ascontiguousarray(xs), np.ascontiguousarray(ys),
-        np.ascontiguousarray(pattern.sigma, dtype=float),
+        np.ascontiguousarray(np.broadcast_to(sig_x, xs.shape), dtype=float),
+        np.ascontiguousarray(np.broadcast_to(sig_y, xs.shape), dtype=float),
         np.ascontiguousarray(pattern.amplitude, dtype=float),
     )
     if noise:

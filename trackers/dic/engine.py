@@ -27,6 +27,7 @@ import xarray as xr
 from .bspline import SplineImage, interpolation_order
 from .icgn import (
     FLAG_MEANINGS,
+    N_PARAMS,
     LOW_TEXTURE,
     NOT_REACHED,
     OK,
@@ -37,6 +38,13 @@ from .propagation import INVALID, PENDING, SOLVED, propagate
 from .seeds import choose_seed_points, integer_displacement
 
 __all__ = ["correlate", "subset_template", "subset_grid", "prepare_image"]
+
+
+#: dataset names of the warp parameters, in the layout of ``N_PARAMS``
+_PARAM_NAMES = (
+    "u", "du_dx", "du_dy", "v", "dv_dx", "dv_dy",
+    "d2u_dx2", "d2u_dxdy", "d2u_dy2", "d2v_dx2", "d2v_dxdy", "d2v_dy2",
+)
 
 
 def subset_template(radius: int, shape: str = "circle") -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +121,7 @@ def _check_pair(reference: Any, deformed: Any) -> None:
 def _guess_from_dataset(
     guess: Any, xs: np.ndarray, ys: np.ndarray
 ) -> np.ndarray:
-    """Initial warp parameters (ny, nx, 6) from a previous result on the same grid."""
+    """Initial warp parameters (ny, nx, N_PARAMS) from a previous result on the same grid."""
     if isinstance(guess, xr.Dataset):
         gx = np.asarray(guess["x"].values)
         gy = np.asarray(guess["y"].values)
@@ -125,15 +133,15 @@ def _guess_from_dataset(
                 f"coordinates in px); got x of size {gx.size}, y of size {gy.size}, "
                 f"expected {xs.size} and {ys.size}"
             )
-        out = np.zeros((ys.size, xs.size, 6))
+        out = np.zeros((ys.size, xs.size, N_PARAMS))
         out[..., 0] = guess["u"].values
         out[..., 3] = guess["v"].values
-        for j, name in ((1, "du_dx"), (2, "du_dy"), (4, "dv_dx"), (5, "dv_dy")):
-            if name in guess:
+        for j, name in enumerate(_PARAM_NAMES):
+            if name is not None and name in guess:
                 out[..., j] = guess[name].values
         return out
     u, v = guess
-    out = np.zeros((ys.size, xs.size, 6))
+    out = np.zeros((ys.size, xs.size, N_PARAMS))
     out[..., 0] = np.broadcast_to(np.asarray(u, dtype=float), (ys.size, xs.size))
     out[..., 3] = np.broadcast_to(np.asarray(v, dtype=float), (ys.size, xs.size))
     return out
@@ -178,8 +186,10 @@ def correlate(
         (``flag = outside_roi``) and outside pixels are dropped from the subsets.
     shape : {"circle", "square"}
         Subset shape.
-    shape_order : {0, 1}
-        Shape function: 0 rigid translation, 1 affine (first order).
+    shape_order : {0, 1, 2}
+        Shape function: 0 rigid translation, 1 affine (first order), 2 quadratic
+        (second order; adds ``d2u_dx2 … d2v_dy2`` [1/px], resolves shorter
+        wavelengths at about 2.5 times the cost).
     interpolation : {"bicubic", "quintic"}
         B-spline order for the deformed image.
     seeds : sequence of (x, y) [px], optional
@@ -252,9 +262,10 @@ def correlate(
             f"`subset_radius` = {radius} px needs images of at least {2 * radius + 1} px "
             f"on each side, got {rows} × {cols}"
         )
-    if shape_order not in (0, 1):
+    if shape_order not in (0, 1, 2):
         raise ValueError(
-            f"`shape_order` must be 0 (translation) or 1 (affine), got {shape_order!r}"
+            f"`shape_order` must be 0 (translation), 1 (affine) or 2 (quadratic), got "
+            f"{shape_order!r}"
         )
     if not 0 <= min_subset_fraction <= 1:
         raise ValueError(f"`min_subset_fraction` must lie in [0, 1], got {min_subset_fraction}")
@@ -313,7 +324,7 @@ def correlate(
             xs_c, ys_c = xs[::c], ys[::c]
             p_c, _, st_c, _ = _solve_grid(xs_c, ys_c, valid[::c, ::c], None, None, **solve)
             p_c[st_c != OK] = np.nan
-            guess = _guess_from_coarse(p_c.reshape(ys_c.size, xs_c.size, 6), xs, ys, c)
+            guess = _guess_from_coarse(p_c.reshape(ys_c.size, xs_c.size, N_PARAMS), xs, ys, c)
         params, zncc, status, iterations = _solve_grid(xs, ys, valid, guess, seeds, **solve)
     finally:
         nb.set_num_threads(threads_before)
@@ -345,6 +356,11 @@ def correlate(
     if shape_order == 0:
         for name in ("du_dx", "du_dy", "dv_dx", "dv_dy"):
             del data_vars[name]
+    if shape_order == 2:
+        for j in range(6, N_PARAMS):
+            name = _PARAM_NAMES[j]
+            data_vars[name] = (dims, params[:, j].reshape(shape2), {
+                "units": "px-1", "long_name": f"{name} from the quadratic subset shape function"})
     attrs = {
         "subset_radius_px": radius,
         "step_px": step,
@@ -369,7 +385,7 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
     nyg, nxg = ys.size, xs.size
     npts = nxg * nyg
     args = (*kernel_args[:6], xs, ys, *kernel_args[8:])
-    params = np.zeros((npts, 6))
+    params = np.zeros((npts, N_PARAMS))
     zncc = np.full(npts, np.nan)
     status = np.full(npts, NOT_REACHED, dtype=np.int8)
     status[~valid.ravel()] = OUTSIDE_ROI
@@ -381,7 +397,7 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
         status[valid.ravel()] = LOW_TEXTURE
         return params, zncc, status, iterations
     if guess is not None:
-        g_all = guess.reshape(npts, 6)
+        g_all = guess.reshape(npts, N_PARAMS)
         finite = np.all(np.isfinite(g_all[:, [0, 3]]), axis=1) & (state == PENDING)
         pts = np.flatnonzero(finite).astype(np.int64)
         if pts.size:
@@ -407,7 +423,7 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
         if not new:
             continue
         n_placed += len(new)
-        guesses = np.zeros((len(new), 6))
+        guesses = np.zeros((len(new), N_PARAMS))
         for i, s in enumerate(new):
             iy, ix = divmod(s, nxg)
             u, v, _ = integer_displacement(
@@ -437,12 +453,19 @@ def _guess_from_coarse(p_c: np.ndarray, xs: np.ndarray, ys: np.ndarray, c: int) 
     ix = np.arange(xs.size)
     iyc = np.clip(np.rint(iy / c).astype(int), 0, p_c.shape[0] - 1)
     ixc = np.clip(np.rint(ix / c).astype(int), 0, p_c.shape[1] - 1)
-    near = p_c[np.ix_(iyc, ixc)]  # (ny, nx, 6)
-    dx = (xs - xs[::c][ixc]).astype(float)[None, :]
-    dy = (ys - ys[::c][iyc]).astype(float)[:, None]
+    near = p_c[np.ix_(iyc, ixc)]  # (ny, nx, N_PARAMS)
+    dx = np.broadcast_to((xs - xs[::c][ixc]).astype(float)[None, :], near.shape[:2])
+    dy = np.broadcast_to((ys - ys[::c][iyc]).astype(float)[:, None], near.shape[:2])
+    # the same Taylor shift as `shift_warp`, vectorised over the grid
+    q = [near[..., j] for j in range(N_PARAMS)]
+    hx2, hy2, xy = 0.5 * dx * dx, 0.5 * dy * dy, dx * dy
     out = near.copy()
-    out[..., 0] = near[..., 0] + near[..., 1] * dx + near[..., 2] * dy
-    out[..., 3] = near[..., 3] + near[..., 4] * dx + near[..., 5] * dy
+    out[..., 0] = q[0] + q[1] * dx + q[2] * dy + q[6] * hx2 + q[7] * xy + q[8] * hy2
+    out[..., 3] = q[3] + q[4] * dx + q[5] * dy + q[9] * hx2 + q[10] * xy + q[11] * hy2
+    out[..., 1] = q[1] + q[6] * dx + q[7] * dy
+    out[..., 2] = q[2] + q[7] * dx + q[8] * dy
+    out[..., 4] = q[4] + q[9] * dx + q[10] * dy
+    out[..., 5] = q[5] + q[10] * dx + q[11] * dy
     return out
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from .bspline import PAD, eval_cubic, eval_quintic
 
-__all__ = ["FLAG_MEANINGS", "solve_subset", "solve_points"]
+__all__ = ["FLAG_MEANINGS", "N_PARAMS", "solve_subset", "solve_subset2", "solve_points"]
 
 OK = 0
 OUTSIDE_ROI = 1
@@ -375,6 +375,274 @@ def solve_subset(
     return NOT_CONVERGED, zncc, max_iterations
 
 
+#: number of warp parameters stored per point: (u, u_x, u_y, v, v_x, v_y) followed by
+#: the second-order terms (u_xx, u_xy, u_yy, v_xx, v_xy, v_yy), zero for orders 0 and 1
+N_PARAMS = 12
+
+
+@nb.njit(cache=True, fastmath=True)
+def _warp_matrix(p, M):
+    """6 × 6 matrix of the second-order warp acting on ``(ξ², ξη, η², ξ, η, 1)``.
+
+    Rows give ``(ξ'², ξ'η', η'², ξ', η', 1)`` truncated at second order, so that
+    composing and inverting warps reduces to matrix products and inverses.
+    """
+    u = p[0]
+    a = 1.0 + p[1]
+    b = p[2]
+    v = p[3]
+    c = p[4]
+    d = 1.0 + p[5]
+    uxx = p[6]
+    uxy = p[7]
+    uyy = p[8]
+    vxx = p[9]
+    vxy = p[10]
+    vyy = p[11]
+    M[0, 0] = a * a + u * uxx
+    M[0, 1] = 2.0 * a * b + 2.0 * u * uxy
+    M[0, 2] = b * b + u * uyy
+    M[0, 3] = 2.0 * u * a
+    M[0, 4] = 2.0 * u * b
+    M[0, 5] = u * u
+    M[1, 0] = a * c + 0.5 * (u * vxx + v * uxx)
+    M[1, 1] = a * d + b * c + u * vxy + v * uxy
+    M[1, 2] = b * d + 0.5 * (u * vyy + v * uyy)
+    M[1, 3] = u * c + v * a
+    M[1, 4] = u * d + v * b
+    M[1, 5] = u * v
+    M[2, 0] = c * c + v * vxx
+    M[2, 1] = 2.0 * c * d + 2.0 * v * vxy
+    M[2, 2] = d * d + v * vyy
+    M[2, 3] = 2.0 * v * c
+    M[2, 4] = 2.0 * v * d
+    M[2, 5] = v * v
+    M[3, 0] = 0.5 * uxx
+    M[3, 1] = uxy
+    M[3, 2] = 0.5 * uyy
+    M[3, 3] = a
+    M[3, 4] = b
+    M[3, 5] = u
+    M[4, 0] = 0.5 * vxx
+    M[4, 1] = vxy
+    M[4, 2] = 0.5 * vyy
+    M[4, 3] = c
+    M[4, 4] = d
+    M[4, 5] = v
+    for j in range(5):
+        M[5, j] = 0.0
+    M[5, 5] = 1.0
+
+
+@nb.njit(cache=True, fastmath=True)
+def _invert6(A, inv, work):
+    """Inverse of a 6 × 6 matrix by Gauss–Jordan elimination with partial pivoting."""
+    n = 6
+    for i in range(n):
+        for j in range(n):
+            work[i, j] = A[i, j]
+            inv[i, j] = 1.0 if i == j else 0.0
+    for col in range(n):
+        piv = col
+        best = abs(work[col, col])
+        for r in range(col + 1, n):
+            if abs(work[r, col]) > best:
+                best = abs(work[r, col])
+                piv = r
+        if not best > 1e-14:
+            return False
+        if piv != col:
+            for j in range(n):
+                work[col, j], work[piv, j] = work[piv, j], work[col, j]
+                inv[col, j], inv[piv, j] = inv[piv, j], inv[col, j]
+        scale = 1.0 / work[col, col]
+        for j in range(n):
+            work[col, j] *= scale
+            inv[col, j] *= scale
+        for r in range(n):
+            if r != col:
+                fac = work[r, col]
+                if fac != 0.0:
+                    for j in range(n):
+                        work[r, j] -= fac * work[col, j]
+                        inv[r, j] -= fac * inv[col, j]
+    return True
+
+
+@nb.njit(cache=True, fastmath=True)
+def solve_subset2(
+    ref, grad_x, grad_y, roi, coef, order, cx, cy, off_x, off_y, min_points,
+    min_variance, p, max_iterations, tolerance,
+    ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L, sums, b, dp, M1, M2, M3, M4,
+):
+    """Second-order (quadratic) shape function version of :func:`solve_subset`.
+
+    Parameters ``p`` (12,) as described at :data:`N_PARAMS`. Steepest-descent images
+    ``J = [f_x, f_x ξ, f_x η, f_y, f_y ξ, f_y η, ½ f_x ξ², f_x ξη, ½ f_x η²,
+    ½ f_y ξ², f_y ξη, ½ f_y η²]``; the update ``W(p) ∘ W(Δp)⁻¹`` is the product of
+    the 6 × 6 warp matrices (:func:`_warp_matrix`). ``M1 … M4`` are 6 × 6 work arrays,
+    ``H, L`` 12 × 12, ``sums`` (24,), ``b, dp`` (12,).
+    """
+    rows, cols = ref.shape
+    n = 0
+    rmax = 0.0
+    for k in range(off_x.size):
+        x = cx + off_x[k]
+        y = cy + off_y[k]
+        if 0 <= x < cols and 0 <= y < rows and roi[y, x]:
+            ws_f[n] = ref[y, x]
+            ws_gx[n] = grad_x[y, x]
+            ws_gy[n] = grad_y[y, x]
+            ws_dx[n] = off_x[k]
+            ws_dy[n] = off_y[k]
+            rmax = max(rmax, abs(off_x[k]), abs(off_y[k]))
+            n += 1
+    if n < min_points:
+        return TOO_FEW_POINTS, np.nan, 0
+    fmean = 0.0
+    for k in range(n):
+        fmean += ws_f[k]
+    fmean /= n
+    df2 = 0.0
+    for k in range(n):
+        ws_f[k] -= fmean
+        df2 += ws_f[k] * ws_f[k]
+    if df2 < min_variance * n:
+        return LOW_TEXTURE, np.nan, 0
+    df = math.sqrt(df2)
+    npar = N_PARAMS
+    for i in range(npar):
+        for j in range(npar):
+            H[i, j] = 0.0
+    for i in range(2 * npar):
+        sums[i] = 0.0
+    jv = b  # reuse as the per-point J vector while building H
+    for k in range(n):
+        gx = ws_gx[k]
+        gy = ws_gy[k]
+        dx = ws_dx[k]
+        dy = ws_dy[k]
+        f = ws_f[k]
+        jv[0] = gx
+        jv[1] = gx * dx
+        jv[2] = gx * dy
+        jv[3] = gy
+        jv[4] = gy * dx
+        jv[5] = gy * dy
+        jv[6] = 0.5 * gx * dx * dx
+        jv[7] = gx * dx * dy
+        jv[8] = 0.5 * gx * dy * dy
+        jv[9] = 0.5 * gy * dx * dx
+        jv[10] = gy * dx * dy
+        jv[11] = 0.5 * gy * dy * dy
+        for i in range(npar):
+            ji = jv[i]
+            sums[i] += ji * f
+            sums[npar + i] += ji
+            for j in range(i + 1):
+                H[i, j] += ji * jv[j]
+    for i in range(npar):
+        for j in range(i):
+            H[j, i] = H[i, j]
+    if not _cholesky(H, L, npar):
+        return SINGULAR, np.nan, 0
+    tol2 = tolerance * tolerance
+    r2 = rmax * rmax
+    zncc = np.nan
+    sg_j = dp  # Σ J g per iteration, overwritten by the solve afterwards
+    for it in range(1, max_iterations + 1):
+        u = p[0]
+        a11 = 1.0 + p[1]
+        a12 = p[2]
+        v = p[3]
+        a21 = p[4]
+        a22 = 1.0 + p[5]
+        huxx = 0.5 * p[6]
+        uxy = p[7]
+        huyy = 0.5 * p[8]
+        hvxx = 0.5 * p[9]
+        vxy = p[10]
+        hvyy = 0.5 * p[11]
+        sg = 0.0
+        sgg = 0.0
+        sfg = 0.0
+        for i in range(npar):
+            sg_j[i] = 0.0
+        for k in range(n):
+            dx = ws_dx[k]
+            dy = ws_dy[k]
+            xw = cx + u + a11 * dx + a12 * dy + huxx * dx * dx + uxy * dx * dy + huyy * dy * dy
+            yw = cy + v + a21 * dx + a22 * dy + hvxx * dx * dx + vxy * dx * dy + hvyy * dy * dy
+            if not (-0.5 <= xw <= cols - 0.5 and -0.5 <= yw <= rows - 0.5):
+                return LEFT_IMAGE, np.nan, it
+            if order == 3:
+                g = eval_cubic(coef, xw, yw)
+            else:
+                g = eval_quintic(coef, xw, yw)
+            sg += g
+            sgg += g * g
+            sfg += ws_f[k] * g
+            gxg = ws_gx[k] * g
+            gyg = ws_gy[k] * g
+            sg_j[0] += gxg
+            sg_j[1] += gxg * dx
+            sg_j[2] += gxg * dy
+            sg_j[3] += gyg
+            sg_j[4] += gyg * dx
+            sg_j[5] += gyg * dy
+            sg_j[6] += 0.5 * gxg * dx * dx
+            sg_j[7] += gxg * dx * dy
+            sg_j[8] += 0.5 * gxg * dy * dy
+            sg_j[9] += 0.5 * gyg * dx * dx
+            sg_j[10] += gyg * dx * dy
+            sg_j[11] += 0.5 * gyg * dy * dy
+        gmean = sg / n
+        dg2 = sgg - n * gmean * gmean
+        if not dg2 > 1e-12 * df2:
+            return LOW_TEXTURE, np.nan, it
+        dg = math.sqrt(dg2)
+        zncc = sfg / (df * dg)
+        ratio = df / dg
+        for i in range(npar):
+            b[i] = sums[i] - ratio * (sg_j[i] - gmean * sums[npar + i])
+        _cho_solve(L, b, dp, npar)
+        for i in range(npar):
+            dp[i] = -dp[i]
+        # W(p) ← W(p) ∘ W(Δp)⁻¹ as 6 × 6 matrices
+        _warp_matrix(dp, M1)
+        if not _invert6(M1, M2, M3):
+            return SINGULAR, np.nan, it
+        _warp_matrix(p, M1)
+        for i in range(6):
+            for j in range(6):
+                acc = 0.0
+                for m in range(6):
+                    acc += M1[i, m] * M2[m, j]
+                M4[i, j] = acc
+        p[0] = M4[3, 5]
+        p[1] = M4[3, 3] - 1.0
+        p[2] = M4[3, 4]
+        p[6] = 2.0 * M4[3, 0]
+        p[7] = M4[3, 1]
+        p[8] = 2.0 * M4[3, 2]
+        p[3] = M4[4, 5]
+        p[4] = M4[4, 3]
+        p[5] = M4[4, 4] - 1.0
+        p[9] = 2.0 * M4[4, 0]
+        p[10] = M4[4, 1]
+        p[11] = 2.0 * M4[4, 2]
+        step2 = dp[0] * dp[0] + dp[3] * dp[3]
+        step2 += r2 * (dp[1] * dp[1] + dp[2] * dp[2] + dp[4] * dp[4] + dp[5] * dp[5])
+        q = 0.25 * r2 * r2
+        for i in range(6, 12):
+            step2 += q * dp[i] * dp[i]
+        if step2 < tol2:
+            return OK, zncc, it
+        if not math.isfinite(step2):
+            return NOT_CONVERGED, np.nan, it
+    return NOT_CONVERGED, zncc, max_iterations
+
+
 @nb.njit(cache=True, parallel=True)
 def solve_points(
     ref, grad_x, grad_y, roi, coef, order, centres_x, centres_y, off_x, off_y,
@@ -397,28 +665,41 @@ def solve_points(
         ws_gy = np.empty(m)
         ws_dx = np.empty(m)
         ws_dy = np.empty(m)
-        H = np.zeros((6, 6))
-        L = np.zeros((6, 6))
-        sums = np.zeros(12)
-        b = np.zeros(6)
-        dp = np.zeros(6)
-        p = np.empty(6)
+        H = np.zeros((N_PARAMS, N_PARAMS))
+        L = np.zeros((N_PARAMS, N_PARAMS))
+        sums = np.zeros(2 * N_PARAMS)
+        b = np.zeros(N_PARAMS)
+        dp = np.zeros(N_PARAMS)
+        M1 = np.zeros((6, 6))
+        M2 = np.zeros((6, 6))
+        M3 = np.zeros((6, 6))
+        M4 = np.zeros((6, 6))
+        p = np.empty(N_PARAMS)
         for i in range(blk, npts, nblocks):
             idx = points[i]
             iy = idx // nxg
             ix = idx - iy * nxg
-            for j in range(6):
+            for j in range(N_PARAMS):
                 p[j] = guesses[i, j]
-            st, c, its = solve_subset(
-                ref, grad_x, grad_y, roi, coef, order, centres_x[ix], centres_y[iy],
-                off_x, off_y, min_points, min_variance, p, shape_order,
-                max_iterations, tolerance, ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L, sums,
-                b, dp,
-            )
+            if shape_order == 2:
+                st, c, its = solve_subset2(
+                    ref, grad_x, grad_y, roi, coef, order, centres_x[ix], centres_y[iy],
+                    off_x, off_y, min_points, min_variance, p, max_iterations, tolerance,
+                    ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L, sums, b, dp, M1, M2, M3, M4,
+                )
+            else:
+                for j in range(6, N_PARAMS):
+                    p[j] = 0.0
+                st, c, its = solve_subset(
+                    ref, grad_x, grad_y, roi, coef, order, centres_x[ix], centres_y[iy],
+                    off_x, off_y, min_points, min_variance, p, shape_order,
+                    max_iterations, tolerance, ws_f, ws_gx, ws_gy, ws_dx, ws_dy, H, L,
+                    sums, b, dp,
+                )
             if st == OK and not c >= min_correlation:
                 st = LOW_CORRELATION
             status[idx] = st
             zncc[idx] = c
             iterations[idx] = its
-            for j in range(6):
+            for j in range(N_PARAMS):
                 params[idx, j] = p[j]

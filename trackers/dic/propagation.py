@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .icgn import OK, solve_points
+from .icgn import N_PARAMS, OK, solve_points
 
 __all__ = ["propagate"]
 
@@ -25,6 +25,26 @@ SOLVED = 1
 IN_BATCH = 2
 FAILED = 3
 INVALID = -1
+
+
+@nb.njit(cache=True)
+def shift_warp(p, ddx, ddy, out):
+    """Warp of a neighbour ``(ddx, ddy)`` px away by Taylor expansion of ``p``.
+
+    Layout of :data:`~trackers.dic.icgn.N_PARAMS`; the second-order slots are zero
+    for first-order results, so the same formula serves both.
+    """
+    hx2 = 0.5 * ddx * ddx
+    hy2 = 0.5 * ddy * ddy
+    xy = ddx * ddy
+    out[0] = p[0] + p[1] * ddx + p[2] * ddy + p[6] * hx2 + p[7] * xy + p[8] * hy2
+    out[3] = p[3] + p[4] * ddx + p[5] * ddy + p[9] * hx2 + p[10] * xy + p[11] * hy2
+    out[1] = p[1] + p[6] * ddx + p[7] * ddy
+    out[2] = p[2] + p[7] * ddx + p[8] * ddy
+    out[4] = p[4] + p[9] * ddx + p[10] * ddy
+    out[5] = p[5] + p[10] * ddx + p[11] * ddy
+    for j in range(6, p.size):
+        out[j] = p[j]
 
 
 @nb.njit(cache=True)
@@ -109,7 +129,7 @@ def propagate(
         if state[idx] == SOLVED:
             size = _push_neighbours(idx, nxg, nyg, state, zncc, keys, cand, prov, size)
     batch = np.empty(batch_size, dtype=np.int64)
-    guesses = np.empty((batch_size, 6))
+    guesses = np.empty((batch_size, N_PARAMS))
     n_solved = 0
     step_x = centres_x[1] - centres_x[0] if nxg > 1 else 1
     step_y = centres_y[1] - centres_y[0] if nyg > 1 else 1
@@ -124,12 +144,7 @@ def propagate(
             qy = q // nxg
             ddx = (c - cy * nxg - (q - qy * nxg)) * step_x
             ddy = (cy - qy) * step_y
-            guesses[nbatch, 0] = params[q, 0] + params[q, 1] * ddx + params[q, 2] * ddy
-            guesses[nbatch, 3] = params[q, 3] + params[q, 4] * ddx + params[q, 5] * ddy
-            guesses[nbatch, 1] = params[q, 1]
-            guesses[nbatch, 2] = params[q, 2]
-            guesses[nbatch, 4] = params[q, 4]
-            guesses[nbatch, 5] = params[q, 5]
+            shift_warp(params[q], ddx, ddy, guesses[nbatch])
             batch[nbatch] = c
             nbatch += 1
         if nbatch == 0:
