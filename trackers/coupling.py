@@ -413,6 +413,7 @@ def rheology_from_datasets(
     use_laplace: bool = False,
     compaction_time: float | None = None,
     window: int = 1,
+    min_speed: float | None = None,
 ) -> xr.Dataset:
     """Bingham fits and direction correlation for every DIC frame of a run.
 
@@ -445,6 +446,11 @@ def rheology_from_datasets(
         velocities are averaged before the fit (the paper averages over 10 ms, i.e.
         ``window=10`` at 1 ms frames; an even window extends one frame further into
         the past). The displacement for ``C_dir`` stays the frame's own increment.
+    min_speed : float, optional
+        Fit only points moving faster than this [m/s], i.e. the mobilised part of the
+        region. Below the threshold the beads rest whatever ``|∇P|`` is, and such
+        points flatten the fitted line; without it (the default) every point of the
+        region enters, as in the paper.
 
     Returns
     -------
@@ -509,6 +515,8 @@ def rheology_from_datasets(
         tips[k] = tip_x, tip_y
         region = front_region(x, y, tip_x, width, fraction)
         speed = np.hypot(np.asarray(fields["vx"][k]), np.asarray(fields["vy"][k]))
+        if min_speed is not None:
+            region = region & (speed > min_speed)
         fits.append(bingham_fit(np.hypot(gx_p, gy_p)[region], speed[region], gap))
         c_map = direction_correlation(gx_p, gy_p, np.asarray(fields["u"][k]),
                                       np.asarray(fields["v"][k]), threshold)
@@ -541,7 +549,8 @@ def rheology_from_datasets(
     data["direction_correlation_points"] = ("time", c_count, {
         "units": "1", "long_name": "points with displacement above the threshold"})
     attrs = {"gap": gap, "displacement_threshold": threshold, "width_fraction": fraction,
-             "pressure_variable": name, "velocity_window_frames": window}
+             "pressure_variable": name, "velocity_window_frames": window,
+             "min_speed": -1.0 if min_speed is None else float(min_speed)}
     if compaction_time is not None:
         t_c = check_positive("compaction_time", compaction_time)
         data["t_over_tc"] = ("time", d_times / t_c, {

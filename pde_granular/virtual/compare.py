@@ -84,11 +84,12 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
             "front_frames": len(errors)}
 
 
-def _rheology_error(results: Path, dic_path: Path, truth: xr.Dataset) -> dict[str, float]:
+def _rheology_error(results: Path, dic_path: Path, truth: xr.Dataset,
+                    min_speed: float | None) -> dict[str, float]:
     from trackers.coupling import rheology_from_datasets
 
     with xr.open_dataset(results) as p, xr.open_dataset(dic_path) as d:
-        rheo = rheology_from_datasets(p, d)
+        rheo = rheology_from_datasets(p, d, min_speed=min_speed)
     index = np.rint(rheo["time"].values / float(truth["time"].values[1] - truth["time"].values[0])).astype(int)
     true_alpha = truth["mobility"].values[index]
     alpha = rheo["alpha"].values
@@ -147,7 +148,8 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
             out.update(_front_error(Path(files["compaction"]), truth, cell, threshold))
             table.append(("compaction", "max front error (m)", f"{out['front_error_max_m']:.4f}"))
         if results is not None and "dic" in files and Path(files["dic"]).exists():
-            out.update(_rheology_error(Path(results), Path(files["dic"]), truth))
+            # the paper's fit: every point of the region ahead of the tip
+            out.update(_rheology_error(Path(results), Path(files["dic"]), truth, min_speed=None))
             if "alpha_median_ratio" in out:
                 table.append(("rheology", "median α_fit / α_true", f"{out['alpha_median_ratio']:.3f}"))
             table.append(("rheology", "median fitted ∇P_c (Pa/m)", f"{out['threshold_fit_median_Pa_per_m']:.4g}"))

@@ -1,0 +1,82 @@
+"""Each example scene builds only what it needs; the parts left out cost nothing."""
+
+from pathlib import Path
+
+import pytest
+
+from pde_granular.pipeline import plan_components, run_scene
+from pde_granular.scenes import load_scene
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+
+
+def _forbid(monkeypatch, target: str, name: str):
+    import importlib
+
+    module = importlib.import_module(target)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"{target}.{name} was built although the scene does not need it")
+
+    monkeypatch.setattr(module, name, refuse)
+
+
+EXPECTED = {
+    "default": {"virtual_experiment", "segmentation", "pressure", "diffusion", "porosity_update",
+                "laplace", "profiles", "dic", "strain", "compaction_zone", "rheology", "figures"},
+    "pressure_synthetic": {"pressure", "diffusion", "porosity_update", "laplace", "profiles", "figures"},
+    "pressure_from_masks": {"pressure", "diffusion", "porosity_update", "laplace", "profiles", "figures"},
+    "dic_only": {"virtual_experiment", "dic", "strain", "compaction_zone", "figures"},
+    "paper_scale": {"virtual_experiment", "segmentation", "pressure", "diffusion", "porosity_update",
+                    "laplace", "profiles", "dic", "strain", "compaction_zone", "rheology", "figures"},
+}
+
+
+def _scene(name, **overrides):
+    path = None if name == "default" else EXAMPLES / f"{name}.toml"
+    return load_scene(path, **overrides)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_plan_lists_exactly_the_needed_components(name):
+    plan = plan_components(_scene(name))
+    assert {k for k, on in plan.items() if on} == EXPECTED[name]
+
+
+SMALL_VIRTUAL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
+                 "cell__pixel_size": 0.0025, "time__n_frames": 5, "analyses__subset_radius": 6,
+                 "analyses__subset_step": 4, "analyses__figures": False}
+
+
+@pytest.mark.parametrize("name", ["pressure_synthetic", "pressure_from_masks"])
+def test_pressure_scenes_build_no_dic_no_transport(name, tmp_path, monkeypatch):
+    _forbid(monkeypatch, "trackers.dic_tracker", "DICTracker")
+    _forbid(monkeypatch, "trackers.dic_tracker", "run_dic")
+    _forbid(monkeypatch, "pde_granular.virtual.experiment", "run_virtual_experiment")
+    _forbid(monkeypatch, "pde_granular.pdes._kernels", "make_advection_compaction_kernel")
+    overrides = {"time__n_frames": 4, "analyses__figures": False}
+    if name == "pressure_synthetic":
+        overrides.update(cell__length=0.1, cell__width=0.04)
+    result = run_scene(_scene(name, **overrides), tmp_path, progress=False)
+    assert result.results.exists() and "dic" not in result.files
+
+
+def test_dic_only_scene_builds_no_pressure(tmp_path, monkeypatch):
+    import pde_granular.pdes.pore_pressure as pp
+
+    def refuse(self, *args, **kwargs):
+        raise AssertionError("PorePressurePDE was built in a DIC-only scene")
+
+    monkeypatch.setattr(pp.PorePressurePDE, "__init__", refuse)
+    _forbid(monkeypatch, "pde_granular.references.steady", "steady_pressure")
+    _forbid(monkeypatch, "trackers.channel_mask", "ChannelMaskTracker")
+    result = run_scene(_scene("dic_only", **SMALL_VIRTUAL), tmp_path, progress=False)
+    assert result.results is None and result.files["dic"].exists()
+
+
+def test_default_scene_without_velocity_compiles_no_transport(tmp_path, monkeypatch):
+    _forbid(monkeypatch, "pde_granular.pdes._kernels", "make_advection_compaction_kernel")
+    _forbid(monkeypatch, "trackers.velocity", "VelocityTracker")
+    result = run_scene(_scene("default", **SMALL_VIRTUAL), tmp_path, progress=False)
+    assert result.files["dic"].exists() and result.results.exists()
+    assert result.measurements["truth"]["mask_iou_min"] >= 0.98
