@@ -323,14 +323,9 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
                  solver=solver, backend="numba", tracker=trackers, **options)
         result.measurements["solver"] = solver
         result.measurements["dt"] = dt
-    elif plan["dic"]:
-        # no pressure: correlate the film directly, the same work without a PDE
-        from trackers.dic_tracker import run_dic
-
-        a = scene["analyses"]
-        run_dic(frames, frame_interval, cell, output / "dic.nc", progress=progress,
-                subset_radius=a["subset_radius"], step=a["subset_step"],
-                channel_threshold=fr["threshold"])
+    elif trackers:
+        # no pressure: the same trackers, driven frame by frame without a PDE
+        _drive_trackers(trackers, n_frames, frame_interval, progress)
     timings["simulation and trackers"] = time.perf_counter() - t0
 
     if plan["figures"]:
@@ -346,6 +341,22 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
         timings["comparison with truth"] = time.perf_counter() - t0
     result.summary = _write_summary(output, scene, result)
     return result
+
+
+def _drive_trackers(trackers: list, n_frames: int, frame_interval: float, progress: bool) -> None:
+    """Call the trackers at every frame time as a py-pde run would, with no state."""
+    from tqdm.auto import tqdm
+
+    info: dict[str, Any] = {"controller": {"t_start": 0.0, "t_end": (n_frames - 1) * frame_interval}}
+    for tracker in trackers:
+        tracker.initialize(None, info)
+    try:
+        for k in tqdm(range(n_frames), disable=not progress, desc="frames", unit="frame"):
+            for tracker in trackers:
+                tracker.handle(None, k * frame_interval)
+    finally:
+        for tracker in trackers:
+            tracker.finalize(info)
 
 
 def _open(path: Path | None):

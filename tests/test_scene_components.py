@@ -62,16 +62,16 @@ def test_pressure_scenes_build_no_dic_no_transport(name, tmp_path, monkeypatch):
 
 
 def test_dic_only_scene_builds_no_pressure(tmp_path, monkeypatch):
-    import pde_granular.pdes.pore_pressure as pp
-
-    def refuse(self, *args, **kwargs):
-        raise AssertionError("PorePressurePDE was built in a DIC-only scene")
-
-    monkeypatch.setattr(pp.PorePressurePDE, "__init__", refuse)
+    # the virtual experiment simulates its own pressure to render the film; the
+    # analysis of the film must not
+    _forbid(monkeypatch, "pde_granular.pipeline", "choose_solver")
     _forbid(monkeypatch, "pde_granular.references.steady", "steady_pressure")
     _forbid(monkeypatch, "trackers.channel_mask", "ChannelMaskTracker")
+    _forbid(monkeypatch, "trackers.storage", "PressureStorageTracker")
     result = run_scene(_scene("dic_only", **SMALL_VIRTUAL), tmp_path, progress=False)
-    assert result.results is None and result.files["dic"].exists()
+    assert result.results is None
+    for name in ("dic", "strain", "compaction"):
+        assert result.files[name].exists()
 
 
 def test_default_scene_without_velocity_compiles_no_transport(tmp_path, monkeypatch):
