@@ -5,7 +5,8 @@ Two 1024 × 1024 8-bit speckle frames with 1 % noise and a known smooth motion
 
 * ``trackers.dic.correlate`` (radius-20 circular subsets on a 3 px grid, the paper's
   setting): cold start (FFT seeds + reliability-guided propagation) and warm start
-  (previous result as initial guess, the frame-to-frame case), on all cores and on one;
+  (previous result as initial guess, the frame-to-frame case), on all cores and on one,
+  and the quadratic (second-order) shape function;
 * ``skimage.registration.phase_cross_correlation`` per 41 × 41 subset with
   ``upsample_factor=100``, with its default phase normalisation and without it
   (on a random sample of the grid points: it is slow);
@@ -105,6 +106,7 @@ def main():
     # warm-up: compile (or load from cache) every kernel on a small crop
     small = correlate(ref[:150, :150], cur[:150, :150], r, step)
     correlate(ref[:150, :150], cur[:150, :150], r, step, initial_guess=small)
+    correlate(ref[:150, :150], cur[:150, :150], r, step, shape_order=2)
 
     load_before = os.getloadavg()[0]
     results = {}
@@ -113,6 +115,7 @@ def main():
     for label, kwargs, parallel in (
         ("dic_cold_parallel", {}, True),
         ("dic_cold_serial", {}, False),
+        ("dic_cold_parallel_second_order", {"shape_order": 2}, True),
     ):
         wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), 3, label)
         cold = res if cold is None else cold
