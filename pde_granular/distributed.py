@@ -33,6 +33,7 @@ import contextlib
 import itertools
 import json
 import os
+import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,7 +104,8 @@ def get_client(scheduler: Any = None, n_workers: int | None = None) -> Iterator[
         yield None
         return
     if not isinstance(scheduler, str):
-        if type(scheduler).__name__ == "Client" and hasattr(scheduler, "submit"):
+        distributed = sys.modules.get("distributed")
+        if distributed is not None and isinstance(scheduler, distributed.Client):
             yield scheduler
             return
         raise TypeError(
@@ -293,7 +295,9 @@ def correlate_sequence(
     n_workers : int, optional
         Workers of a ``"local"`` cluster.
     resume : bool
-        Continue an interrupted job in ``output`` after its last committed pair.
+        Continue an interrupted job in ``output`` after its last committed pair (a
+        finished job with the same parameters is returned as it is). Without it, an
+        unfinished job in ``output`` is an error rather than overwritten.
     bit_depth : int, optional
         Declared bit depth of integer frames (see ``FrameSource``).
     subset_radius, step, roi, channel_threshold, **correlate_kwargs
@@ -337,24 +341,16 @@ def correlate_sequence(
         "frames": os.fspath(frames) if isinstance(frames, (str, os.PathLike)) else "in memory",
     }
 
-    if resume and (output / MANIFEST_NAME).exists() and read_manifest(output).get("status") != "complete":
-        try:
-            point = resume_point(output, scene=job)
-        except ResumeError as err:
-            if "no checkpoint" not in str(err) and "nothing to resume" not in str(err):
-                raise
-            point = None
-        if point is not None:
-            writer = reopen_writers(output, point)[DIC_FILE]
-            seq.accumulator.u = point.extra["u_total_px"].copy()
-            seq.accumulator.v = point.extra["v_total_px"].copy()
-            seq.accumulator.n_increments = point.frame
-            next_pair = point.frame  # frame index k of the last committed record = pair k-1
-        else:
-            resume = False
+    point = _dic_resume_point(output, job) if resume else None
+    if point == "complete":
+        return output / DIC_FILE  # nothing left to do
+    if point is not None:
+        writer = reopen_writers(output, point)[DIC_FILE]
+        seq.accumulator.u = point.extra["u_total_px"].copy()
+        seq.accumulator.v = point.extra["v_total_px"].copy()
+        seq.accumulator.n_increments = point.frame
+        next_pair = point.frame  # record of frame k is pair k-1; continue with pair k
     else:
-        resume = False
-    if not resume:
         start_run(output, job, files=[DIC_FILE])
         writer = seq.writer(output / DIC_FILE)
         next_pair = 0
@@ -399,6 +395,21 @@ def correlate_sequence(
     writer.close()
     finish_run(output, "complete")
     return output / DIC_FILE
+
+
+def _dic_resume_point(output: Path, job: dict[str, Any]):
+    """The resume point of an unfinished DIC job in ``output``, or None to start afresh."""
+    if not (output / MANIFEST_NAME).is_file():
+        return None
+    manifest = read_manifest(output)
+    if manifest.get("status") == "complete":
+        if manifest.get("scene") != json.loads(json.dumps(job)):
+            raise ResumeError(f"{output} holds a finished DIC job with other parameters; "
+                              "choose another output directory")
+        return "complete"
+    if not (output / "checkpoint.npz").is_file():
+        return None  # stopped before its first pair was committed
+    return resume_point(output, scene=job)
 
 
 def _ordered_results(client, reader, blocks, args) -> Iterator[tuple[tuple[int, int], list]]:

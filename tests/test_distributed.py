@@ -17,7 +17,7 @@ from pde_granular.distributed import (
     open_results,
     sweep,
 )
-from pde_granular.io.checkpoint import read_manifest
+from pde_granular.io.checkpoint import ResumeError, read_manifest
 
 SHAPE = (64, 64)
 DIC = {"subset_radius": 10, "step": 4}
@@ -104,6 +104,17 @@ def test_folder_source_on_workers_and_resume(tmp_path, client):
     path = correlate_sequence(folder, job, block_size=3, scheduler=client, resume=True, **DIC)
     xr.testing.assert_identical(load(path), full)
     assert read_manifest(job)["resumed"][0]["after_frame"] == 3
+    # resuming a finished job changes nothing; starting over on an unfinished one is refused
+    mtime = path.stat().st_mtime_ns
+    assert correlate_sequence(folder, job, block_size=3, resume=True, **DIC) == path
+    assert path.stat().st_mtime_ns == mtime
+    with pytest.raises(ResumeError, match="finished DIC job with other parameters"):
+        correlate_sequence(folder, job, block_size=4, resume=True, **DIC)
+    manifest = read_manifest(job)
+    manifest["status"] = "running"  # as a killed job leaves it
+    (job / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ResumeError, match="did not finish .*resume it or choose another"):
+        correlate_sequence(folder, job, block_size=3, **DIC)
 
 
 class StopAt:
