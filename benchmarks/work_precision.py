@@ -117,6 +117,80 @@ def rigid_reference(cell, n_frames: int) -> np.ndarray:
     return out
 
 
+# an RKL2 super-time-stepping prototype, to choose the method by measurement ---------
+import numba as nb  # noqa: E402
+
+
+@nb.njit(cache=True, boundscheck=False)
+def _rkl2_stage(y1, y2, y0, l0, mask, out, mu, nu, mut, gat, tau_d, p_in, p_out, idx2, idy2):
+    """out = μ y1 + ν y2 + (1−μ−ν) y0 + μ̃ τ L(y1) + γ̃ τ L(y0), L = D∇² off the mask."""
+    nx, ny = y1.shape
+    for i in range(nx):
+        for j in range(ny):
+            c = y1[i, j]
+            if mask[i, j]:
+                out[i, j] = c
+                continue
+            left = 2.0 * p_in - c if i == 0 else y1[i - 1, j]
+            right = 2.0 * p_out - c if i == nx - 1 else y1[i + 1, j]
+            down = c if j == 0 else y1[i, j - 1]
+            up = c if j == ny - 1 else y1[i, j + 1]
+            lap = (left - 2.0 * c + right) * idx2 + (down - 2.0 * c + up) * idy2
+            out[i, j] = (mu * c + nu * y2[i, j] + (1.0 - mu - nu) * y0[i, j]
+                         + mut * tau_d * lap + gat * tau_d * l0[i, j])
+
+
+def rkl2_frames(cell, masks, substeps: int):
+    """RKL2 (Meyer, Balsara & Aslam 2014) with ``substeps`` equal steps per frame.
+
+    Stages per step from the stability bound ``(s² + s − 2)/4 ≥ τ ρ / 2``. Returns the
+    frames, wall time, 0 (compile), CPU time and the number of stencil sweeps.
+    """
+    nx, ny = cell.shape
+    dx, dy = cell.spacings
+    idx2, idy2 = 1 / dx**2, 1 / dy**2
+    rho = 4 * D * (idx2 + idy2)
+    tau = FRAME / substeps
+    s = int(np.ceil((-1 + np.sqrt(1 + 4 * (2 + 2 * rho * tau * 1.02))) / 2))
+    s = max(s, 2)
+    b = np.empty(s + 1)
+    b[:3] = 1 / 3
+    for j in range(2, s + 1):
+        b[j] = (j * j + j - 2) / (2 * j * (j + 1))
+    a = 1 - b
+    w1 = 4 / (s * s + s - 2)
+    P = np.zeros(cell.shape)
+    zeros = np.zeros(cell.shape)
+    y0, y1, y2, l0, out = (np.empty(cell.shape) for _ in range(5))
+    frames, sweeps = [], 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    for mask in masks:
+        P[mask] = P_IN
+        for _ in range(substeps):
+            y0[...] = P
+            # L(y0) through a stage with μ = 1, ν = 0, μ̃ τ = 1: out = y0 + L(y0)
+            _rkl2_stage(y0, zeros, y0, zeros, mask, l0, 1.0, 0.0, 1.0, 0.0, D, P_IN, 0.0, idx2, idy2)
+            l0 -= y0
+            l0 /= D  # ∇²y0 (zero on the mask)
+            y2[...] = y0
+            y1[...] = y0 + b[1] * w1 * tau * D * l0
+            sweeps += 1
+            for j in range(2, s + 1):
+                mu = (2 * j - 1) / j * b[j] / b[j - 1]
+                nu = -(j - 1) / j * b[j] / b[j - 2]
+                mut = mu * w1
+                gat = -a[j - 1] * mut
+                _rkl2_stage(y1, y2, y0, l0, mask, out, mu, nu, mut, gat, tau * D,
+                            P_IN, 0.0, idx2, idy2)
+                y2, y1, out = y1, out, y2
+                sweeps += 1
+            P[...] = y1
+        P[mask] = P_IN
+        frames.append(P.copy())
+    return (np.array(frames), time.perf_counter() - t0, 0.0, time.process_time() - c0,
+            {"rate_evaluations": sweeps, "stages": s})
+
+
 # runners ---------------------------------------------------------------------------
 class _Recorder(TrackerBase):
     """Copies the state at every frame end, before the next mask is applied.
@@ -137,11 +211,22 @@ class _Recorder(TrackerBase):
             self.frames.append(field.data.copy())
 
 
-def run_pypde(cell, masks, solver, dt, **kwargs):
-    """One py-pde run over len(masks) frames.
+def run_pypde(cell, masks, solver, dt, threads=1, **kwargs):
+    """One py-pde run over len(masks) frames with ``threads`` numba threads.
 
+    One thread by default: the PDE's own rate kernel is compiled with ``parallel=True``
+    on this grid, and on a machine whose two cores are shared its threads spend their
+    time waiting for each other; one thread is the fair single-core comparison.
     Returns frames, solver wall time, compile time, CPU time and the solver info.
     """
+    nb.set_num_threads(threads)
+    try:
+        return _run_pypde(cell, masks, solver, dt, **kwargs)
+    finally:
+        nb.set_num_threads(nb.config.NUMBA_NUM_THREADS)
+
+
+def _run_pypde(cell, masks, solver, dt, **kwargs):
     eq = PorePressurePDE(cell, P_IN, D)
     state = eq.initial_state()
     rec = _Recorder()
@@ -184,7 +269,8 @@ def measure(name, runner, ref, n_frames, repeats, params=""):
         wall_per_frame=statistics.median(walls) / n_frames,
         compile=statistics.median(compiles), repeats=repeats, cpu_times=cpus, wall_times=walls,
     )
-    for key in ("rate_evaluations", "degree_max", "estimated_error", "estimated_error_sum", "steps"):
+    for key in ("rate_evaluations", "degree_max", "estimated_error", "estimated_error_sum", "steps",
+                "stages"):
         if key in info:
             value = info[key]
             row[key] = float(value) if isinstance(value, (float, np.floating)) else value
@@ -208,7 +294,9 @@ def scene_rows(scene, cell, masks, ref, args):
     for tol in args.tolerances:
         plan.append(("exponential", pp("exponential", None, tolerance=tol), n, 2 * R - 1 if not quick else 1, f"tol={tol:g}"))
     plan += [
-        ("exponential (2 threads)", pp("exponential", None, tolerance=1e-6, parallel=True), n, R, "tol=1e-06"),
+        ("exponential (2 threads)", pp("exponential", None, tolerance=1e-6, parallel=True, threads=2),
+         n, R, "tol=1e-06"),
+        ("py-pde euler (2 threads)", pp("euler", 2.5e-6, threads=2), min(n, 5), 1, "dt=2.5e-06"),
         ("exponential uniformization", pp("exponential", None, tolerance=1e-6, method="uniformization"),
          min(n, 10), R, "tol=1e-06"),
         ("py-pde euler", pp("euler", 2.5e-6), min(n, 5 if quick else 20), R, "dt=2.5e-06"),
@@ -220,6 +308,8 @@ def scene_rows(scene, cell, masks, ref, args):
         ("py-pde implicit", pp("implicit", 5e-6, maxerror=1e-6 * P_IN), 1, 1, "dt=5e-06"),
         ("py-pde crank-nicolson", pp("crank-nicolson", 2.5e-6, maxerror=1e-6 * P_IN), 2, 1, "dt=2.5e-06"),
         ("py-pde scipy", pp("scipy", 1e-6), 2, 1, "RK45 default"),
+        *[("RKL2 prototype (numba)", (lambda sub: lambda k: rkl2_frames(cell, masks[:k], sub))(sub),
+           min(n, 10), 1, f"{sub} steps/frame") for sub in (1, 4, 16, 32, 64)],
         ("paper CN alpha=1/2 (scipy)", lambda k: run_cn(cell, masks[:k]), min(n, 3 if quick else 6), R,
          "dt=6.25e-06"),
     ]
@@ -300,7 +390,7 @@ def plot(rows, path):
                     and r.get("stable", True)):
                 groups.setdefault(r["method"], []).append(r)
         for method, rs in groups.items():
-            rs = sorted(rs, key=lambda r: r["cpu_per_frame"])
+            # rows are in parameter order (tolerance, step count): join them that way
             ax.loglog([1e3 * r["cpu_per_frame"] for r in rs], [max(r["error"], 1e-16) for r in rs],
                       "o-" if len(rs) > 1 else "s", label=method)
         ax.axhline(1e-4, color="0.6", lw=0.8, ls="--")
@@ -308,9 +398,10 @@ def plot(rows, path):
         ax.set_ylabel("max-norm error / p_in")
         title = "rigid medium" if scene == "rigid" else "growing fingers, new mask every frame"
         ax.set_title(f"{title}\n350 × 160 grid, D = 0.32 m²/s", fontsize=10)
-        ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(path, dpi=120)
 
 
@@ -367,13 +458,13 @@ def main(argv=None):
             wall_seconds=time.perf_counter() - t0,
             compile_seconds=t_compile, rate_evaluations=info["rate_evaluations"],
             bounded=bool(frames.min() >= 0 and frames.max() <= P_IN),
-            error_vs_tol_1e-10=float(np.abs(frames - tight_s).max() / P_IN),
+            error_vs_tight=float(np.abs(frames - tight_s).max() / P_IN),
             estimated_error_sum=float(info["estimated_error_sum"]),
         )
         print(f"  tol={tol:g}: {len(masks_s)} frames in {t_solve:.2f} s solver wall time, "
               f"{t_cpu:.2f} s CPU incl. trackers, "
               f"{second[f'tol={tol:g}']['wall_seconds']:.2f} s wall incl. compile and trackers; "
-              f"max error against tol=1e-10: {second[f'tol={tol:g}']['error_vs_tol_1e-10']:.2e} p_in",
+              f"max error against tol=1e-10: {second[f'tol={tol:g}']['error_vs_tight']:.2e} p_in",
               flush=True)
 
     summary = summarise(rows)
