@@ -327,7 +327,10 @@ def test_second_order_sinusoid_resolution(radius):
     ``cos(k ξ)`` by ``1, ξ, η, ξ², ξη, η²`` over the template. With the renderer's
     rigid spots (they move but do not stretch) the measured ratio sits about 4 %
     below it (0.96 against 0.997 at R = 10, 0.92 against 0.958 at R = 20); with
-    ``deform_spots=True`` about 2 % above. The test allows 0.06.
+    ``deform_spots=True`` about 2 % above. On the DIC Challenge images, which carry
+    the real deformation, it agrees to within the noise
+    (``test_dic_challenge.py``), so the offset belongs to the synthetic images. The
+    test allows 0.06.
     """
     shape_img = (80, 200)
     pat = speckle_pattern(shape_img, seed=5)

@@ -102,3 +102,34 @@ def test_sample14(level, reference, command):
     for x0, measured, predicted in windows:
         if predicted > 0.8:
             assert measured == pytest.approx(predicted, abs=0.08), x0
+
+
+def test_sample14_second_order_resolves_the_fast_end(reference, command):
+    """On L5 (fastest chirp) quadratic subsets keep the amplitude where affine ones
+    lose 17 %, as the quadratic least-squares transfer function predicts."""
+    deformed = tifffile.imread(DATA / "Sample14_L5_Amp0.1b.tif")
+    radius = 20
+    res = correlate(reference[ROWS], deformed[ROWS], subset_radius=radius, step=4, shape_order=2)
+    x = res.x.values
+    u = res.u.values
+    rms = [float(np.sqrt(np.nanmean((u - command[x, 1 + 2 * j]) ** 2))) for j in range(3)]
+    truth = command[:, 1 + 2 * int(np.argmin(rms))]
+    k = local_wavenumber(truth)
+    off_x, off_y = subset_template(radius)
+    basis = np.c_[np.ones(off_x.size), off_x, off_y, off_x**2, off_x * off_y, off_y**2]
+    lines = []
+    for x0 in range(256, 2048, 256):
+        m = (x >= x0) & (x < x0 + 256)
+        um = np.nanmean(u[:, m], axis=0)
+        cm = truth[x[m]]
+        measured = float(np.sum(um * cm) / np.sum(cm * cm))
+        predicted = float(np.mean([
+            np.linalg.lstsq(basis, np.cos(kk * off_x), rcond=None)[0][0] for kk in k[x[m]][::8]
+        ]))
+        first = float(np.mean([np.mean(np.cos(kk * off_x)) for kk in k[x[m]]]))
+        lines.append(f"({x0}, {measured:.3f}, {predicted:.3f}, first-order {first:.3f})")
+        assert measured == pytest.approx(predicted, abs=0.06), x0
+    err = u - truth[x]
+    print(f"\nSample14 L5, second order: RMS {np.sqrt(np.nanmean(err**2)):.5f} px, noise "
+          f"{np.nanmean(np.nanstd(err, axis=0)):.5f} px; windows: " + ", ".join(lines))
+    assert first < 0.85 < measured  # the last window: affine subsets lose, quadratic keep
