@@ -201,6 +201,7 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
         from .virtual.experiment import run_virtual_experiment
 
         v = scene["virtual"]
+        thresholds = {k: v[k] for k in ("threshold_mean", "threshold_width") if v[k] is not None}
         t0 = time.perf_counter()
         experiment = run_virtual_experiment(
             output / "virtual", p_in=scene["injection"]["p_in"], n_frames=n_frames,
@@ -208,7 +209,7 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
             pixel_size=cell.pixel_size, frame_interval=frame_interval, eta=v["eta"],
             growth_rate=v["growth_rate"], gap=cell.gap, tracer_fraction=v["tracer_fraction"],
             noise=v["noise"], blur=v["blur"], bit_depth=v["bit_depth"], seed=v["seed"],
-            progress=progress)
+            progress=progress, **thresholds)
         timings["virtual experiment"] = time.perf_counter() - t0
         result.files["truth"] = experiment.truth_path
         frames_path = experiment.frames_dir

@@ -1,0 +1,111 @@
+"""Appendix A1 measured: how much do advection, compaction and the ideal-gas form matter?
+
+The paper drops the terms ``−v·∇P − (P/φ)∇·v`` of eq:airevolution (appendix A1
+estimates them as small) and replaces the absolute pressure of eq:presseq by P0. This
+script runs the same virtual experiment at 50, 150 and 250 kPa and analyses its frames
+with
+
+* ``base``: diffusion only (the paper's model);
+* ``dic``: plus advection and compaction with the velocity measured by DIC;
+* ``truth``: plus advection and compaction with the forward model's true velocity;
+* ``nonlinear``: the ideal-gas form eq:presseq (diffusion only);
+
+and reports, against ``base``, the largest change of the pressure field (relative to
+``p_in``), the change of the mean width-averaged profile, and the change of the fitted
+Bingham slope α and threshold ∇P_c (fits with the DIC velocity of the same film).
+
+    python examples/appendix_a1.py [--frames 120] [--output a1_results]
+
+Writes ``appendix_a1.json`` and prints a Markdown table. About 5 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from pde_granular.pipeline import run_scene
+from pde_granular.scenes import load_scene
+from trackers.coupling import rheology_from_datasets
+
+PRESSURES = (50e3, 150e3, 250e3)
+
+
+def _scene(p_in: float, n_frames: int, variant: str):
+    overrides = {
+        "injection__p_in": p_in,
+        "time__n_frames": n_frames,
+        # one threshold for all pressures, low enough that 50 kPa grows a channel
+        # (with a threshold proportional to p_in the linear model is scale-free and
+        # every pressure gives the same pattern)
+        "virtual__threshold_mean": 2.5e5,
+        "virtual__threshold_width": 1.0e5,
+        "analyses__figures": False,
+        "analyses__strain": False,
+        "analyses__compaction": False,
+        "analyses__rheology": False,
+        "analyses__laplace": False,
+    }
+    if variant == "dic":
+        overrides.update(material__velocity="dic", analyses__dic=True)
+    else:
+        overrides.update(analyses__dic=False)
+    if variant == "truth":
+        overrides["material__velocity"] = "truth"
+    if variant == "nonlinear":
+        overrides["material__nonlinear"] = True
+    return load_scene(None, **overrides)
+
+
+def _fit(results: Path, dic: Path) -> tuple[float, float]:
+    with xr.open_dataset(results) as p, xr.open_dataset(dic) as d:
+        rheo = rheology_from_datasets(p, d)
+    return float(np.nanmedian(rheo["alpha"])), float(np.nanmedian(rheo["threshold_gradient"]))
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--output", default="a1_results")
+    args = parser.parse_args(argv)
+    out = Path(args.output)
+    rows = []
+    for p_in in PRESSURES:
+        runs = {}
+        for variant in ("dic", "base", "truth", "nonlinear"):
+            runs[variant] = run_scene(_scene(p_in, args.frames, variant),
+                                      out / f"{int(p_in / 1e3)}kPa_{variant}", progress=False)
+        dic_file = runs["dic"].files["dic"]
+        with xr.open_dataset(runs["base"].results) as base:
+            p_base = base["pressure"].values
+            prof_base = p_base.mean(axis=2)
+        alpha_base, thr_base = _fit(runs["base"].results, dic_file)
+        for variant in ("dic", "truth", "nonlinear"):
+            with xr.open_dataset(runs[variant].results) as ds:
+                p = ds["pressure"].values
+            alpha, thr = _fit(runs[variant].results, dic_file)
+            rows.append({
+                "p_in_kPa": p_in / 1e3,
+                "variant": variant,
+                "max_pressure_change": float(np.max(np.abs(p - p_base)) / p_in),
+                "max_profile_change": float(np.max(np.abs(p.mean(axis=2) - prof_base)) / p_in),
+                "alpha_change": alpha / alpha_base - 1,
+                "threshold_change": thr / thr_base - 1 if thr_base else float("nan"),
+                "alpha_base": alpha_base,
+                "threshold_base": thr_base,
+            })
+    (out / "appendix_a1.json").write_text(json.dumps(rows, indent=2))
+    print("| p_in (kPa) | variant | max ΔP / p_in | max ΔP_x / p_in | Δα / α | Δ∇P_c / ∇P_c |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['p_in_kPa']:.0f} | {r['variant']} | {r['max_pressure_change']:.2e} | "
+              f"{r['max_profile_change']:.2e} | {r['alpha_change']:+.2%} | {r['threshold_change']:+.2%} |")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
