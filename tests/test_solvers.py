@@ -21,6 +21,7 @@ from pde_granular.operators import laplacian_system
 from pde_granular.pdes import PorePressurePDE
 from pde_granular.solvers import (
     ExponentialSolver,
+    accumulation_bounds,
     chebyshev_coefficients,
     degree_for_tolerance,
     truncation_tails,
@@ -108,6 +109,25 @@ def test_truncated_series_error_is_bounded_by_its_tail(lam):
         assert p.min() >= -tails[m] - 1e-15 and p.max() <= 1 + 1e-15  # no amplification
 
 
+@pytest.mark.parametrize("lam", [3.0, 640.0])
+def test_accumulated_error_bound_over_many_intervals(lam):
+    """Repeating a truncated step N times: its error against exp(Nλ(x−1)/2) stays in A[m]."""
+    c = chebyshev_coefficients(lam)
+    bounds = accumulation_bounds(c, lam)
+    x = 1 - np.geomspace(1e-7, 2, 4000)  # dense near x = 1, the slow modes
+    for tol in (1e-3, 1e-6):
+        m = int(np.nonzero(bounds <= tol)[0][0])
+        step = npcheb.chebval(x, c[: m + 1]) + (1 - c[: m + 1].sum())  # weight on P
+        exact = np.exp(lam * (x - 1) / 2)
+        worst = 0.0
+        power, power_exact = np.ones_like(x), np.ones_like(x)
+        for _ in range(3000):
+            power, power_exact = power * step, power_exact * exact
+            worst = max(worst, np.abs(power - power_exact).max())
+        assert worst <= bounds[m]
+        assert worst > 1e-3 * bounds[m]  # and the bound is not vacuous
+
+
 def test_degree_grows_like_sqrt_of_stiffness():
     tails = truncation_tails(chebyshev_coefficients(640.0))
     assert np.all(np.diff(tails) <= 0) and tails[-1] == 0
@@ -134,7 +154,7 @@ def test_changing_masks_match_expm_reference(tolerance):
     err = np.abs(frames - ref).max() / P_IN
     assert err <= tolerance
     assert err > 1e-3 * tolerance  # the degree follows the tolerance, not far tighter
-    assert info["estimated_error"] <= 0.5 * tolerance
+    assert info["estimated_error"] <= info["estimated_error_accumulated"] <= 0.5 * tolerance
     assert info["estimated_error_sum"] >= info["estimated_error"]
     assert info["steps"] == 8 and info["kernel"] == "uniform-diffusion"
     assert frames.min() >= 0 and frames.max() <= P_IN

@@ -3,11 +3,17 @@
 Importing this package registers ``solver="exponential"`` (:class:`ExponentialSolver`).
 """
 
-from .chebyshev import chebyshev_coefficients, degree_for_tolerance, truncation_tails
+from .chebyshev import (
+    accumulation_bounds,
+    chebyshev_coefficients,
+    degree_for_tolerance,
+    truncation_tails,
+)
 from .exponential import ExponentialSolver
 
 __all__ = [
     "ExponentialSolver",
+    "accumulation_bounds",
     "chebyshev_coefficients",
     "degree_for_tolerance",
     "truncation_tails",

@@ -19,7 +19,12 @@ import math
 import numpy as np
 from scipy.special import ive
 
-__all__ = ["chebyshev_coefficients", "truncation_tails", "degree_for_tolerance"]
+__all__ = [
+    "chebyshev_coefficients",
+    "truncation_tails",
+    "accumulation_bounds",
+    "degree_for_tolerance",
+]
 
 # coefficients below this are dropped: far beneath any tolerance and round-off
 _NEGLIGIBLE = 1e-20
@@ -62,6 +67,29 @@ def truncation_tails(coeffs: np.ndarray) -> np.ndarray:
     """
     rev = np.cumsum(coeffs[::-1])[::-1]  # rev[m] = Σ_{k≥m}
     return np.append(rev[1:], 0.0)
+
+
+def accumulation_bounds(coeffs: np.ndarray, lam: float) -> np.ndarray:
+    """Bound ``A[m]`` of the error accumulated over any number of repeated intervals.
+
+    Stopping at degree m (with the left-out weight put on the initial state, so
+    that the steady mode is exact) changes the factor applied to an eigenmode with
+    ``x = 1 − 2u/λ`` (u = decay rate × interval) by
+    ``e(x) = Σ_{k>m} c_k (T_k(x) − 1)``, and ``|T_k(x) − 1| ≤ min(2, k²(1 − x))``.
+    Repeating the interval damps an error made in that mode by ``e^{−u}`` per
+    interval, so the sum over all intervals is at most ``|e| / (1 − e^{−u})``.
+    Splitting at u = 1 gives, for every mode,
+
+        A[m] = 2 / (1 − 1/e) · Σ_{k>m} c_k max(1, k²/λ),
+
+    times the amplitude of the mode. Slow modes (small u) matter: their per-step
+    error is small but does not decay, which is why a plain per-step tolerance lets
+    errors add up over many frames.
+    """
+    k = np.arange(len(coeffs), dtype=float)
+    weights = coeffs * np.maximum(1.0, k * k / max(lam, 1e-300))
+    rev = np.cumsum(weights[::-1])[::-1]
+    return (2.0 / (1.0 - math.exp(-1.0))) * np.append(rev[1:], 0.0)
 
 
 def degree_for_tolerance(coeffs: np.ndarray, tolerance: float) -> int:

@@ -40,18 +40,17 @@ from scipy.stats import poisson
 
 from .._validation import check_positive
 from . import _sweeps
-from .chebyshev import chebyshev_coefficients, truncation_tails
+from .chebyshev import accumulation_bounds, chebyshev_coefficients, truncation_tails
 
 __all__ = ["ExponentialSolver"]
 
 _METHODS = ("auto", "chebyshev", "uniformization")
 # iterates larger than this multiple of the value range mean the spectral bound failed
 _GROWTH_LIMIT = 4.0
-# share of the tolerance given to the truncation of each interval: the errors of
-# successive frames add up (measured: about 2.4x the per-frame estimate after 50
-# frames, saturating because the error sits in modes that decay within a few frames),
-# and the Chebyshev bound is a 2-norm statement used in the max norm
-_SAFETY = 0.2
+# share of the tolerance given to the bound of the error accumulated over a run
+# (see chebyshev.accumulation_bounds); the rest covers that the bound is a
+# mode-by-mode (2-norm) statement applied in the max norm
+_SAFETY = 0.5
 
 
 class ExponentialSolver(SolverBase):
@@ -68,12 +67,15 @@ class ExponentialSolver(SolverBase):
     pde : PorePressurePDE
         The equation; its rate must be affine in P (``nonlinear=False``).
     tolerance : float
-        Max-norm error allowed, relative to ``p_in``. Each stepper call (one frame)
-        gets a fifth of it, so that the error accumulated over a run of many frames
-        stays below it too (see ``benchmarks/README.md`` for the measurements).
-        ``solver.info["estimated_error"]`` is the largest per-call estimate,
-        ``solver.info["estimated_error_sum"]`` their sum (a strict upper bound of the
-        accumulated error, since without a compaction source the propagator of this
+        Max-norm error allowed for the whole run, relative to ``p_in``. The degree of
+        each propagator is chosen so that the error accumulated over any number of
+        repeated intervals stays below half of it
+        (:func:`~pde_granular.solvers.chebyshev.accumulation_bounds`); measured
+        errors are in ``benchmarks/README.md``. ``solver.info`` records
+        ``estimated_error`` (largest single-interval estimate),
+        ``estimated_error_accumulated`` (largest accumulated bound) and
+        ``estimated_error_sum`` (sum of the single-interval estimates: a strict but
+        pessimistic bound, since without a compaction source the propagator of this
         equation is a max-norm contraction).
     method : {"auto", "chebyshev", "uniformization"}
         Propagator, see the module description.
@@ -125,7 +127,7 @@ class ExponentialSolver(SolverBase):
         else:
             propagator = _GenericPropagator(eq)
         self.info.update(
-            dt=dt,
+            dt=None,  # no step: the controller then keeps its tight interrupt tolerances
             dt_adaptive=True,
             steps=0,
             stochastic=False,
@@ -137,12 +139,13 @@ class ExponentialSolver(SolverBase):
             degree_max=0,
             estimated_error=0.0,
             estimated_error_sum=0.0,
+            estimated_error_accumulated=0.0,
             clipped_max=0.0,
             uniformization_intervals=0,
             stiffness_max=0.0,
         )
         info = self.info
-        target = _SAFETY * self.tolerance * eq.p_in  # allowed truncation error [Pa]
+        target = _SAFETY * self.tolerance * eq.p_in  # allowed accumulated error [Pa]
         cache: dict[tuple[str, float], Any] = {}
         max_interval = self.max_step
 
@@ -153,7 +156,8 @@ class ExponentialSolver(SolverBase):
                     cache.clear()
                 if kind == "chebyshev":
                     coeffs = chebyshev_coefficients(lam)
-                    cache[key] = (coeffs, truncation_tails(coeffs))
+                    cache[key] = (coeffs, truncation_tails(coeffs),
+                                  accumulation_bounds(coeffs, lam))
                 else:
                     cache[key] = _poisson_weights(0.5 * lam)
             return cache[key]
@@ -171,9 +175,10 @@ class ExponentialSolver(SolverBase):
             backup = P.copy() if self.method == "auto" and not fast else None
             if use_cheb:
                 lam = rho * tau
-                coeffs, tails = coefficients("chebyshev", lam)
-                # ‖w_k − P‖ ≤ 2·range when the bound holds: pick m from that
-                ok = np.nonzero(tails * 2.0 * value_range <= target)[0]
+                coeffs, tails, accumulated = coefficients("chebyshev", lam)
+                # mode amplitudes are at most the value range: pick m so that the
+                # error summed over any number of such intervals meets the target
+                ok = np.nonzero(accumulated * value_range <= target)[0]
                 m = int(ok[0]) if ok.size else len(coeffs) - 1
                 spread, clipped = propagator.chebyshev(P, rho, coeffs, m, lo, hi)
                 estimate = tails[m] * max(2.0 * value_range, spread)
@@ -193,14 +198,18 @@ class ExponentialSolver(SolverBase):
                 info["rate_evaluations"] += m
                 info["degree_max"] = max(info["degree_max"], m)
                 if not grew:
-                    _record(info, estimate / eq.p_in, clipped / eq.p_in)
+                    _record(info, estimate / eq.p_in, clipped / eq.p_in,
+                            accumulated[m] * value_range / eq.p_in)
                     return
                 P[...] = backup
             # uniformisation: needs ρ ≥ 2 max|a_ii| so that X is non-negative
             rho_u = max(rho, 2.0 * propagator.max_diagonal())
             lam = rho_u * tau
             weights, k0, tails = coefficients("poisson", lam)
-            ok = np.nonzero(tails * 2.0 * value_range <= target)[0]
+            # |x^k − 1| ≤ 2 and the same split at u = 1 as for Chebyshev: the
+            # accumulated error is below 2/(1 − 1/e) · tail (k/λ < 1 for the weights)
+            accumulated = (2.0 / (1.0 - math.exp(-1.0))) * tails
+            ok = np.nonzero(accumulated * value_range <= target)[0]
             m = int(ok[0]) if ok.size else len(weights) - 1
             spread, clipped = propagator.poisson(P, rho_u, weights, k0, m, lo, hi)
             if not np.isfinite(spread) or not np.all(np.isfinite(P)):
@@ -209,7 +218,8 @@ class ExponentialSolver(SolverBase):
             info["rate_evaluations"] += m
             info["degree_max"] = max(info["degree_max"], m)
             info["uniformization_intervals"] += 1
-            _record(info, estimate / eq.p_in, clipped / eq.p_in)
+            _record(info, estimate / eq.p_in, clipped / eq.p_in,
+                    accumulated[m] * value_range / eq.p_in)
 
         def stepper(state, t_start: float, t_end: float) -> float:
             interval = float(t_end - t_start)
@@ -240,8 +250,9 @@ class ExponentialSolver(SolverBase):
 
 
 # ----------------------------------------------------------------------------------
-def _record(info: dict, estimate: float, clipped: float) -> None:
+def _record(info: dict, estimate: float, clipped: float, accumulated: float) -> None:
     info["estimated_error"] = max(info["estimated_error"], estimate)
+    info["estimated_error_accumulated"] = max(info["estimated_error_accumulated"], accumulated)
     info["estimated_error_sum"] += estimate
     info["clipped_max"] = max(info["clipped_max"], clipped)
 
