@@ -16,6 +16,10 @@ from .compaction import (
     mean_front_speed,
     zone_area,
 )
+from .dic import correlate
+from .dic_tracker import DICSequence, DICTracker, StrainTracker, run_dic
+from .displacement import LagrangianAccumulator
+from .frames import FrameSource
 from .coupling import (
     BinghamFit,
     bingham_fit,
@@ -34,32 +38,47 @@ from .patterns import (
     finger_count,
     patterns_from_dataset,
 )
+from .segmentation import channel_area, segment_channel
 from .storage import PressureStorageTracker
+from .strain import green_lagrange_strain
+from .velocity import VelocityTracker, dic_velocity_on_grid
 
 __all__ = [
     "BinghamFit",
     "ChannelMaskTracker",
     "CompactionTracker",
+    "DICSequence",
+    "DICTracker",
+    "FrameSource",
+    "LagrangianAccumulator",
+    "StrainTracker",
+    "VelocityTracker",
     "PressureAnalysisTracker",
     "PressureStorageTracker",
     "bingham_fit",
+    "channel_area",
     "box_counting_dimension",
     "channel_length",
     "channel_tip",
     "compacted_zone",
     "compaction_from_dataset",
     "compaction_time",
+    "correlate",
+    "dic_velocity_on_grid",
     "direction_correlation",
     "finger_count",
     "front_depth",
     "front_region",
     "front_speed",
+    "green_lagrange_strain",
     "interpolate_to_points",
     "masks_on_grid",
     "mean_direction_correlation",
     "mean_front_speed",
     "patterns_from_dataset",
     "rheology_from_datasets",
+    "run_dic",
+    "segment_channel",
     "transverse_velocity_profile",
     "velocity_profile_ahead",
     "zone_area",
