@@ -339,6 +339,7 @@ def correlate_sequence(
         "channel_threshold": channel_threshold,
         "correlate": {k: v for k, v in correlate_kwargs.items() if k != "parallel"},
         "frames": os.fspath(frames) if isinstance(frames, (str, os.PathLike)) else "in memory",
+        "roi": _fingerprint(roi),
     }
 
     point = _dic_resume_point(output, job) if resume else None
@@ -387,7 +388,10 @@ def correlate_sequence(
         if hasattr(err, "add_note"):
             err.add_note(f"pairs up to frame {next_pair} are committed in {output / DIC_FILE}; "
                          "run again with resume=True to continue")
-        finish_run(output, "failed", error=err)
+        try:
+            finish_run(output, "failed", error=err)
+        except OSError as note_err:  # e.g. the disk is full: keep the original error
+            err.add_note(f"the manifest could not be marked failed: {note_err}")
         raise
     finally:
         if bar is not None:
@@ -395,6 +399,18 @@ def correlate_sequence(
     writer.close()
     finish_run(output, "complete")
     return output / DIC_FILE
+
+
+def _fingerprint(roi: Any) -> str | None:
+    """A short text identifying an ROI, so a job is not resumed with another one."""
+    if roi is None:
+        return None
+    if callable(roi):
+        return f"callable {getattr(roi, '__qualname__', type(roi).__qualname__)}"
+    import hashlib
+
+    arr = np.ascontiguousarray(np.asarray(roi, dtype=bool))
+    return f"{arr.shape} sha1 {hashlib.sha1(arr.tobytes()).hexdigest()[:16]}"
 
 
 def _dic_resume_point(output: Path, job: dict[str, Any]):

@@ -101,12 +101,15 @@ def test_folder_source_on_workers_and_resume(tmp_path, client):
     assert read_manifest(job)["status"] == "failed" and read_manifest(job)["last_frame"] == 3
     with xr.open_dataset(job / DIC_FILE) as partial:
         assert partial.sizes["time"] == 3
-    path = correlate_sequence(folder, job, block_size=3, scheduler=client, resume=True, **DIC)
+    with pytest.raises(ResumeError, match=r"differences: roi\)"):
+        correlate_sequence(folder, job, block_size=3, resume=True, **DIC)  # another ROI
+    path = correlate_sequence(folder, job, block_size=3, scheduler=client, resume=True,
+                              roi=StopAt(99), **DIC)
     xr.testing.assert_identical(load(path), full)
     assert read_manifest(job)["resumed"][0]["after_frame"] == 3
     # resuming a finished job changes nothing; starting over on an unfinished one is refused
     mtime = path.stat().st_mtime_ns
-    assert correlate_sequence(folder, job, block_size=3, resume=True, **DIC) == path
+    assert correlate_sequence(folder, job, block_size=3, resume=True, roi=StopAt(99), **DIC) == path
     assert path.stat().st_mtime_ns == mtime
     with pytest.raises(ResumeError, match="finished DIC job with other parameters"):
         correlate_sequence(folder, job, block_size=4, resume=True, **DIC)

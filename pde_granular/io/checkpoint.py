@@ -456,8 +456,8 @@ def resume_point(output: str | os.PathLike, scene: Mapping[str, Any] | None = No
         if given != manifest.get("scene"):
             diff = _differences(given, manifest.get("scene", {}))
             raise ResumeError(
-                f"the scene differs from the one the run in {output} started with "
-                f"(differences: {', '.join(diff)}); resume with the same scene"
+                f"the parameters differ from those the run in {output} started with "
+                f"(differences: {', '.join(diff)}); resume with the same scene and settings"
             )
     cp = load_checkpoint(output)
     if cp.frame < int(manifest.get("last_frame", -1)):
