@@ -209,6 +209,7 @@ def test_empty_roi_is_recorded_as_flagged_frames(tmp_path):
     assert {meanings[int(f)] for f in np.unique(res["flag"].values)} == {"outside_roi"}
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @pytest.mark.xfail(strict=True, reason="correlate() with an empty ROI warns that the reference "
                    "has 'no texture', which points at the image instead of the empty ROI")
 def test_empty_roi_warning_names_the_roi():
