@@ -350,3 +350,10 @@ def test_second_order_sinusoid_resolution(radius):
     ratio = float(np.hypot(*coef)) / amp
     assert ratio == pytest.approx(predicted, abs=0.06)
     assert ratio > first_order + 0.05
+
+
+def test_empty_roi_says_so(reference):
+    with pytest.warns(RuntimeWarning, match="ROI is empty"):
+        res = correlate(reference, reference.copy(), subset_radius=10, step=10,
+                        roi=np.zeros(SHAPE, dtype=bool))
+    assert np.all(res.flag.values == 1) and np.all(np.isnan(res.u.values))

@@ -94,3 +94,16 @@ def test_multipage_tiff(tmp_path):
     src = FrameSource(path)
     assert len(src) == 4 and src.dtype == np.float32
     np.testing.assert_allclose(src[3], stack[3])
+
+
+def test_damaged_files_are_named(tmp_path):
+    for k in range(3):
+        tifffile.imwrite(tmp_path / f"f{k}.tif", np.zeros((40, 40), np.uint16))
+    data = (tmp_path / "f1.tif").read_bytes()
+    (tmp_path / "f1.tif").write_bytes(data[: len(data) // 2])  # truncated pixel data
+    src = FrameSource(tmp_path)
+    with pytest.raises(Exception, match="f1.tif"):
+        src[1]
+    (tmp_path / "f2.tif").write_bytes(b"garbage" * 50)
+    with pytest.raises(Exception, match="f2.tif"):
+        FrameSource(tmp_path)

@@ -37,8 +37,23 @@ def _frame_number(path: Path) -> int:
     return int(numbers[-1])
 
 
+def _named(path: Path, err: Exception) -> Exception:
+    """The same kind of error, with the file name appended to its message."""
+    try:
+        return type(err)(f"{err} (file {path})")
+    except Exception:  # an exception type with an unusual constructor
+        return OSError(f"{type(err).__name__}: {err} (file {path})")
+
+
 def _probe(path: Path) -> tuple[tuple[int, ...], np.dtype]:
     """Shape and dtype of an image file without reading its pixels."""
+    try:
+        return _probe_unchecked(path)
+    except Exception as err:
+        raise _named(path, err) from err
+
+
+def _probe_unchecked(path: Path) -> tuple[tuple[int, ...], np.dtype]:
     if path.suffix.lower() in (".tif", ".tiff"):
         import tifffile
 
@@ -55,6 +70,13 @@ def _probe(path: Path) -> tuple[tuple[int, ...], np.dtype]:
 
 
 def _read_file(path: Path) -> np.ndarray:
+    try:
+        return _read_file_unchecked(path)
+    except Exception as err:
+        raise _named(path, err) from err
+
+
+def _read_file_unchecked(path: Path) -> np.ndarray:
     if path.suffix.lower() in (".tif", ".tiff"):
         import tifffile
 

@@ -288,7 +288,13 @@ def correlate(
 
     global_std = float(np.std(ref.image[roi_arr])) if roi_arr.any() else 0.0
     min_variance = max((min_texture * global_std) ** 2, 1e-300)
-    if global_std == 0.0:
+    if not roi_arr.any():
+        warnings.warn(
+            "the ROI is empty (no pixel is True): every subset is flagged `outside_roi`",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    elif global_std == 0.0:
         warnings.warn(
             "the reference image has no texture (constant grey value) inside the ROI; "
             "every subset is flagged `low_texture`",
