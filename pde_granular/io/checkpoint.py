@@ -223,7 +223,8 @@ def start_run(
     try:
         output.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise OSError(err.errno, f"cannot create the output directory {output}: {err}") from err
+        reason = err.strerror or str(err)
+        raise OSError(err.errno, f"cannot create the output directory {output}: {reason}") from err
     if (output / MANIFEST_NAME).exists():
         old = read_manifest(output)
         if old.get("status") == "running":
