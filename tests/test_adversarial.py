@@ -100,26 +100,22 @@ def test_corrupt_tiff_is_refused_before_any_work(tmp_path):
     assert not (tmp_path / "job" / DIC_FILE).exists()
 
 
-@pytest.mark.xfail(strict=True, reason="FrameSource does not name the damaged file in its "
-                   "error (tifffile's message alone: 'failed to read 2048 bytes, got 896')")
 def test_frame_source_names_a_truncated_file(tmp_path):
     from trackers.frames import FrameSource
 
     folder = write_folder(tmp_path / "film", film(4, bit_depth=16))
     data = (folder / "frame_002.tif").read_bytes()
     (folder / "frame_002.tif").write_bytes(data[: len(data) // 2])
-    with pytest.raises(Exception, match="frame_002.tif"):
+    with pytest.raises(ValueError, match=r"failed to read .* \(file .*frame_002.tif\)"):
         FrameSource(folder)[2]
 
 
-@pytest.mark.xfail(strict=True, reason="FrameSource does not name the corrupt file in its "
-                   "error (tifffile's 'not a TIFF file: header=...' alone)")
 def test_frame_source_names_a_corrupt_file(tmp_path):
     from trackers.frames import FrameSource
 
     folder = write_folder(tmp_path / "film", film(4, bit_depth=8))
     (folder / "frame_002.tif").write_bytes(b"garbage" * 50)
-    with pytest.raises(Exception, match="frame_002.tif"):
+    with pytest.raises(Exception, match=r"not a TIFF file.*\(file .*frame_002.tif\)"):
         FrameSource(folder)
 
 
@@ -209,9 +205,6 @@ def test_empty_roi_is_recorded_as_flagged_frames(tmp_path):
     assert {meanings[int(f)] for f in np.unique(res["flag"].values)} == {"outside_roi"}
 
 
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(strict=True, reason="correlate() with an empty ROI warns that the reference "
-                   "has 'no texture', which points at the image instead of the empty ROI")
 def test_empty_roi_warning_names_the_roi():
     from trackers.dic import correlate
 
