@@ -7,11 +7,11 @@ finished, and the file opens with :func:`xarray.open_dataset` at any moment.
 
 Crash safety, as measured (``tests/test_netcdf_writer.py``, slow test
 ``test_sigkill_survival_statistics``): a process appending 350 × 160 records (f8 and
-i1, zlib) with a flush after each was killed with SIGKILL at random moments, 100
-times per format; all 100 NETCDF4 (HDF5) files opened with xarray and held every
-record whose append had returned, and so did all 100 files of the classic
-64-bit-data format. HDF5 is therefore kept as the default
-for its compression. What a kill *can* leave is one half-written record after the
+i1, zlib-compressed in NETCDF4) with a flush after each was killed with SIGKILL at
+random moments, 100 times per format; all 100 NETCDF4 (HDF5) files opened with
+xarray and held every record whose append had returned, and so did all 100 files of
+the classic 64-bit-data format. HDF5 is therefore kept as the default for its
+compression. What a kill *can* leave is one half-written record after the
 last flushed one; its index is recorded nowhere but in the run checkpoint
 (:mod:`pde_granular.io.checkpoint`), which is why a resumed writer is reopened with
 ``start=`` and overwrites such records instead of trusting the file's length. A
