@@ -321,38 +321,49 @@ def scene_rows(scene, cell, masks, ref, args):
 
 # main ------------------------------------------------------------------------------
 def summarise(rows):
-    """Speed-ups of the exponential solver at tolerance 1e-4 against the baselines.
+    """Speed-ups of the exponential solver against the baselines, per scene.
 
-    Ratios are given for CPU time (robust on a shared machine) and wall time.
+    Two choices of "ours": the run at ``tolerance=1e-4`` and the cheapest run whose
+    measured error is at most 1e-4 p_in. Ratios are given for CPU time (robust on a
+    shared machine) and wall time.
     """
     out = {}
     for scene in sorted({r["scene"] for r in rows}):
         ok = [r for r in rows if r["scene"] == scene and "error" in r and np.isfinite(r["error"])]
-        ours = [r for r in ok if r["method"] == "exponential" and r["params"] == "tol=0.0001"
-                and r["error"] <= 1e-4]
-        if not ours:
-            continue
-        best = ours[0]
-        entry = dict(ours=f"exponential {best['params']}", ours_error=best["error"],
-                     ours_cpu_ms_per_frame=1e3 * best["cpu_per_frame"],
-                     ours_wall_ms_per_frame=1e3 * best["wall_per_frame"])
-
-        def ratios(prefix, other):
-            entry[prefix] = f"{other['method']} {other['params']}"
-            entry[prefix + "_error"] = other["error"]
-            entry[prefix + "_speedup_cpu"] = other["cpu_per_frame"] / best["cpu_per_frame"]
-            entry[prefix + "_speedup_wall"] = other["wall_per_frame"] / best["wall_per_frame"]
-
+        exp_rows = [r for r in ok if r["method"] == "exponential" and r["error"] <= 1e-4]
+        choices = {
+            "at_tol_1e-4": [r for r in exp_rows if r["params"] == "tol=0.0001"],
+            "cheapest_below_1e-4": sorted(exp_rows, key=lambda r: r["cpu_per_frame"])[:1],
+        }
         builtin = [r for r in ok if r["method"].startswith("py-pde") and r["stable"] and r["bounded"]]
-        if builtin:
-            ratios("fastest_stable_builtin", min(builtin, key=lambda r: r["cpu_per_frame"]))
-        as_good = [r for r in builtin if r["error"] <= best["error"]]
-        if as_good:
-            ratios("fastest_builtin_at_same_or_better_error", min(as_good, key=lambda r: r["cpu_per_frame"]))
         cn = [r for r in ok if r["method"].startswith("paper CN")]
-        if cn:
-            ratios("paper_cn", cn[0])
-        out[scene] = entry
+        out[scene] = {}
+        for label, chosen in choices.items():
+            if not chosen:
+                continue
+            best = chosen[0]
+            entry = dict(ours=f"exponential {best['params']}", ours_error=best["error"],
+                         ours_cpu_ms_per_frame=1e3 * best["cpu_per_frame"],
+                         ours_wall_ms_per_frame=1e3 * best["wall_per_frame"])
+
+            def ratios(prefix, other, entry=entry, best=best):
+                entry[prefix] = f"{other['method']} {other['params']}"
+                entry[prefix + "_error"] = other["error"]
+                entry[prefix + "_speedup_cpu"] = other["cpu_per_frame"] / best["cpu_per_frame"]
+                entry[prefix + "_speedup_wall"] = other["wall_per_frame"] / best["wall_per_frame"]
+
+            if builtin:
+                ratios("fastest_stable_builtin", min(builtin, key=lambda r: r["cpu_per_frame"]))
+            as_good = [r for r in builtin if r["error"] <= best["error"]]
+            if as_good:
+                ratios("fastest_builtin_at_same_or_better_error",
+                       min(as_good, key=lambda r: r["cpu_per_frame"]))
+            below = [r for r in builtin if r["error"] <= 1e-4]
+            if below:
+                ratios("fastest_builtin_below_1e-4", min(below, key=lambda r: r["cpu_per_frame"]))
+            if cn:
+                ratios("paper_cn", cn[0])
+            out[scene][label] = entry
     return out
 
 
@@ -482,9 +493,10 @@ def main(argv=None):
     print()
     print(markdown(rows))
     print()
-    for scene, entry in summary.items():
-        print(f"{scene}: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                                       for k, v in entry.items()))
+    for scene, entries in summary.items():
+        for label, entry in entries.items():
+            print(f"{scene} [{label}]: " + ", ".join(
+                f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in entry.items()))
     print(f"total {result['total_seconds']:.0f} s")
 
 
