@@ -9,8 +9,9 @@ evaluates that propagator with a polynomial in the rate, to a tolerance the user
 * ``chebyshev``: Chebyshev expansion of the exponential on ``[−ρ, 0]`` with ``ρ`` the
   PDE's Gershgorin bound (see :mod:`pde_granular.solvers.chebyshev`). A degree
   ``m ≈ √(ρτ ln(1/ε))`` suffices; at D = 0.32 m²/s on the 2 mm grid (ρτ = 640 for a
-  1 ms frame) that is 73 sweeps for ε = 1e-4 instead of the 320 explicit-Euler steps
-  stability alone requires. Exact for the step at t = 0 and at every mask change (the
+  1 ms frame) that is 87 sweeps for a run tolerance of 1e-4 (the degree bounds the
+  error accumulated over any number of frames) instead of the 320 explicit-Euler
+  steps that stability alone requires. Exact for the step at t = 0 and at every mask change (the
   exponential of the semi-discrete system has no ringing to damp). Its error bound
   holds for a symmetric rate, i.e. pure diffusion.
 * ``uniformization``: ``exp(τA) = Σ_k Poisson(k; ρτ/2) X^k`` with
