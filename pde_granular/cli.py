@@ -21,6 +21,9 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frames", type=int, default=None, help="override the scene's number of frames")
     run.add_argument("--solver", default=None, help="override the scene's solver name")
     run.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    run.add_argument("--resume", metavar="DIR", default=None,
+                     help="continue the interrupted run in DIR from its last committed frame "
+                          "(pressure runs; the scene is read from DIR/manifest.json)")
     show = sub.add_parser("scene", help="print the embedded default scene")
     show.add_argument("--path", action="store_true", help="print its path instead")
     return parser
@@ -29,27 +32,43 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``pde-granular`` console script."""
     args = _build_parser().parse_args(argv)
-    from .scenes import SceneError, default_scene_path, load_scene
+    from .scenes import SceneError, default_scene_path, load_scene, scene_from_tables
 
     if args.command == "scene":
         path = default_scene_path()
         print(path if args.path else path.read_text())
         return 0
 
+    from .io.checkpoint import ResumeError, read_manifest
+
     overrides = {}
     if args.frames is not None:
         overrides["time__n_frames"] = args.frames
     if args.solver is not None:
         overrides["solver__name"] = args.solver
+    output = Path(args.output)
     try:
-        scene = load_scene(args.scene, **overrides)
-    except SceneError as err:
+        if args.resume is not None:
+            output = Path(args.resume)
+            if args.scene is not None or overrides:
+                raise SceneError("--resume continues the stored scene of the run; give no "
+                                 "SCENE, --frames or --solver with it")
+            scene = scene_from_tables(read_manifest(output)["scene"], output / "manifest.json")
+        else:
+            scene = load_scene(args.scene, **overrides)
+    except (SceneError, ResumeError) as err:
         print(f"pde-granular: {err}", file=sys.stderr)
         return 2
     from .pipeline import run_scene
 
-    result = run_scene(scene, Path(args.output), progress=not args.no_progress)
-    print(f"wrote {result.results}")
+    try:
+        result = run_scene(scene, output, progress=not args.no_progress,
+                           resume=args.resume is not None)
+    except ResumeError as err:
+        print(f"pde-granular: {err}", file=sys.stderr)
+        return 2
+    if result.results is not None:
+        print(f"wrote {result.results}")
     for fig in result.figures:
         print(f"wrote {fig}")
     print(f"wrote {result.summary}")

@@ -173,8 +173,23 @@ def _grid_masks_from_frames(frames, cell: HeleShawCell, n_frames: int, threshold
     return grid, image_masks
 
 
-def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> RunResult:
+def resumable(plan: dict[str, bool]) -> bool:
+    """Whether a run of this plan can continue after a stop (see :func:`run_scene`)."""
+    return plan["pressure"] and not plan["dic"] and not plan["profiles"] \
+        and not plan["virtual_experiment"]
+
+
+def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
+              resume: bool = False) -> RunResult:
     """Run a validated scene; see the module description for what is written.
+
+    Pressure runs commit every stored frame: ``results.nc`` is flushed, then the
+    state is checkpointed (``checkpoint.npz``) and the manifest (``manifest.json``:
+    scene, versions, status, last committed frame) is updated, each replaced
+    atomically. ``resume=True`` continues such a run from its last committed frame;
+    the finished file equals that of an uninterrupted run. Resuming is available for
+    pressure runs whose only per-frame file is ``results.nc`` (no DIC, no profile
+    file, frames from masks or synthetic fingers).
 
     Parameters
     ----------
@@ -184,10 +199,35 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
         Output directory (created).
     progress : bool
         Show progress bars.
+    resume : bool
+        Continue the interrupted run in ``output`` instead of starting anew.
     """
+    from .io.checkpoint import ResumeError, finish_run, reopen_writers, resume_point, start_run
+
     output = Path(output)
-    output.mkdir(parents=True, exist_ok=True)
     plan = plan_components(scene)
+    if resume and not resumable(plan):
+        raise ResumeError(
+            "only pressure runs without DIC, profile analyses or a virtual experiment can "
+            "be resumed; this scene includes "
+            + ", ".join(k for k in ("dic", "profiles", "virtual_experiment") if plan[k]))
+    point = resume_point(output, scene=scene.tables) if resume else None
+    if point is not None:
+        for writer in reopen_writers(output, point).values():
+            writer.close()
+    else:
+        start_run(output, scene.tables, files=["results.nc"] if resumable(plan) else [],
+                  n_frames=scene["time"]["n_frames"])
+    try:
+        result = _run(scene, output, plan, progress, point)
+    except BaseException as err:
+        finish_run(output, "failed", error=err)
+        raise
+    finish_run(output, "complete")
+    return result
+
+
+def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, point) -> RunResult:
     timings: dict[str, float] = {}
     cell = _cell_from_scene(scene)
     tm, fr = scene["time"], scene["frames"]
@@ -302,9 +342,11 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
                     # the velocity of the frame starting at t_k ends at t_{k+1}
                     return truth_velocity[min(k + 1, n_frames - 1)]
             trackers.append(VelocityTracker(velocity_source, eq, frame_interval))
-        trackers.append(PressureStorageTracker(result.results, eq, store_interval,
-                                               include=tuple(include), laplace=laplace,
-                                               attrs={**attrs, "solver_name": "pending"}))
+        storage = PressureStorageTracker(
+            result.results, eq, store_interval, include=tuple(include), laplace=laplace,
+            attrs={**attrs, "solver_name": "pending"},
+            resume=None if point is None else (point.records["results.nc"], point.t))
+        trackers.append(storage)
         if plan["profiles"]:
             from trackers.analysis_trackers import PressureAnalysisTracker
 
@@ -316,11 +358,23 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True) -> Run
     if eq is not None:
         solver, dt, options = choose_solver(eq, frame_interval, scene["solver"]["name"],
                                             scene["solver"]["tolerance"], scene["solver"]["dt"])
-        trackers[[type(t).__name__ for t in trackers].index("PressureStorageTracker")].attrs[
-            "solver_name"] = solver
+        storage.attrs["solver_name"] = solver
+        state, t_start = eq.initial_state(), 0.0
+        if resumable(plan):
+            from pde import ScalarField
+            from trackers.checkpoint import CheckpointTracker
+
+            if point is not None:
+                eq.set_porosity(point.porosity, update_diffusivity=False)
+                eq.set_diffusivity(point.diffusivity)
+                state, t_start = ScalarField(cell.grid, point.state), point.t
+            # last in the list: every file has flushed this frame when it commits
+            trackers.append(CheckpointTracker(
+                output, eq, store_interval, writers={"results.nc": storage},
+                skip_until=None if point is None else point.t))
         if progress:
             trackers.append("progress")
-        eq.solve(eq.initial_state(), t_range=(n_frames - 1) * frame_interval, dt=dt,
+        eq.solve(state, t_range=(t_start, (n_frames - 1) * frame_interval), dt=dt,
                  solver=solver, backend="numba", tracker=trackers, **options)
         result.measurements["solver"] = solver
         result.measurements["dt"] = dt

@@ -37,7 +37,8 @@ def test_default_scene_is_valid():
     scene = load_scene()
     assert scene.name == "default"
     assert default_scene_path().is_file()
-    assert scene["injection"]["p_in"] == 100e3
+    assert scene["injection"]["p_in"] == 200e3
+    assert scene["frames"]["source"] == "virtual"
 
 
 def test_unknown_keys_and_bad_values_are_reported_together(tmp_path):

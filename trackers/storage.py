@@ -86,6 +86,7 @@ class PressureStorageTracker(TrackerBase):
         laplace=None,
         attrs: dict | None = None,
         pressure_dtype: str = "f8",
+        resume: tuple[int, float] | None = None,
     ):
         self.frame_interval = check_positive("frame_interval", frame_interval)
         super().__init__(interrupts=self.frame_interval)
@@ -95,6 +96,9 @@ class PressureStorageTracker(TrackerBase):
         self.laplace = laplace
         self.attrs = dict(attrs or {})
         self.pressure_dtype = pressure_dtype
+        # (committed records, committed time): reopen the file after that record and
+        # skip the interrupt at the resumed run's start, which was stored before
+        self.resume = resume
         self.writer: FrameWriter | None = None
         if "laplace_pressure" in self.include and laplace is None:
             raise ValueError("`laplace_pressure` is included but no `laplace` solver was given")
@@ -126,6 +130,9 @@ class PressureStorageTracker(TrackerBase):
             **software_versions(),
             **self.attrs,
         }
+        if self.resume is not None:
+            self.writer = FrameWriter(self.path, mode="a", start=int(self.resume[0]))
+            return super().initialize(field, info)
         self.writer = FrameWriter(
             self.path,
             {
@@ -140,6 +147,8 @@ class PressureStorageTracker(TrackerBase):
     def handle(self, field, t: float) -> None:
         frame_index(t, self.frame_interval)
         assert self.writer is not None
+        if self.resume is not None and t <= self.resume[1] + 1e-9 * self.frame_interval:
+            return
         data = {}
         if "pressure" in self.include:
             data["pressure"] = field.data

@@ -15,7 +15,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Scene", "SceneError", "load_scene", "default_scene_path"]
+__all__ = ["Scene", "SceneError", "load_scene", "default_scene_path", "scene_from_tables"]
 
 # allowed keys and their defaults, per table
 _SCHEMA: dict[str, dict[str, Any]] = {
@@ -89,6 +89,11 @@ def load_scene(path: str | Path | None = None, **overrides: Any) -> Scene:
         table, _, name = key.partition("__")
         raw.setdefault(table, {})[name] = value
     return Scene(_validate(raw, path), path)
+
+
+def scene_from_tables(tables: dict[str, Any], origin: str | Path = "stored scene") -> Scene:
+    """Validate a scene given as plain tables (e.g. from a run's manifest)."""
+    return Scene(_validate(copy.deepcopy(dict(tables)), Path(origin)), None)
 
 
 def _validate(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:

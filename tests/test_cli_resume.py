@@ -1,0 +1,92 @@
+"""Kill the main job with SIGKILL, resume it from the command line, compare."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pde_granular.cli import main
+
+SCENE = """
+[scene]
+name = "resume-test"
+[cell]
+length = 0.1
+width = 0.04
+spacing = 0.002
+[material]
+update_porosity = false
+[injection]
+p_in = 100e3
+[time]
+n_frames = 150
+[frames]
+source = "synthetic"
+advance = 0.3
+[solver]
+name = "euler"
+[analyses]
+laplace = false
+profiles = false
+figures = false
+"""
+
+
+def _run_cli(args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "pde_granular.cli", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **kwargs)
+
+
+def _last_frame(out):
+    try:
+        return json.loads((out / "manifest.json").read_text()).get("last_frame", -1)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return -1
+
+
+def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(SCENE)
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    assert main(["run", str(scene), "--output", str(ref), "--no-progress"]) == 0
+
+    proc = _run_cli(["run", str(scene), "--output", str(cut), "--no-progress"])
+    deadline = time.time() + 120
+    while _last_frame(cut) < 20 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)
+    if proc.poll() is not None:
+        pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    stopped_at = _last_frame(cut)
+    assert 20 <= stopped_at < 149
+    with xr.open_dataset(cut / "results.nc") as partial:  # the partial file is readable
+        assert partial.sizes["time"] >= stopped_at + 1
+    assert json.loads((cut / "manifest.json").read_text())["status"] == "running"
+
+    assert main(["run", "--resume", str(cut), "--no-progress"]) == 0
+    with xr.open_dataset(ref / "results.nc") as a, xr.open_dataset(cut / "results.nc") as b:
+        assert a.sizes["time"] == b.sizes["time"] == 150
+        for name in ("time", "pressure", "channel_mask", "porosity", "diffusivity"):
+            np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    manifest = json.loads((cut / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["resumed"]
+
+
+def test_resume_refuses_a_complete_run(tmp_path, capsys):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(SCENE.replace("n_frames = 150", "n_frames = 3"))
+    assert main(["run", str(scene), "--output", str(tmp_path / "o"), "--no-progress"]) == 0
+    assert main(["run", "--resume", str(tmp_path / "o")]) == 2
+    assert "already complete" in capsys.readouterr().err
+
+
+def test_resume_refuses_scenes_with_dic(tmp_path, capsys):
+    assert main(["run", "--resume", str(tmp_path / "nothing")]) == 2
+    assert "manifest" in capsys.readouterr().err
