@@ -24,12 +24,16 @@ from .pdes import PorePressurePDE
 from .references.analytic import analytic_pressure_1d
 from .references.crank_nicolson import crank_nicolson_reference
 from .references.steady import jacobi_relaxation, steady_pressure
+from .solvers import ExponentialSolver
+from .virtual import VirtualExperiment, run_virtual_experiment
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ExponentialSolver",
     "HeleShawCell",
     "PorePressurePDE",
+    "VirtualExperiment",
     "analytic_pressure_1d",
     "characteristic_depth",
     "characteristic_length",
@@ -43,6 +47,7 @@ __all__ = [
     "porosity_from_channel_area",
     "pressure_gradient",
     "rigid_reference_depths",
+    "run_virtual_experiment",
     "steady_pressure",
     "width_averaged_profile",
 ]
