@@ -97,3 +97,25 @@ def test_cli_reports_bad_scene(tmp_path, capsys):
     path = _write(tmp_path, "[injection]\np_in = 0\n")
     assert main(["run", str(path), "--output", str(tmp_path / "o")]) == 2
     assert "p_in" in capsys.readouterr().err
+
+
+def _write_frames(folder, shapes):
+    import tifffile
+
+    folder.mkdir()
+    for k, shape in enumerate(shapes):
+        tifffile.imwrite(folder / f"frame_{k:03d}.tif", np.full(shape, 100, np.uint8))
+
+
+def test_frames_of_different_sizes_are_reported_before_work(tmp_path):
+    _write_frames(tmp_path / "film", [(20, 40), (20, 40), (21, 40)])
+    path = _write(tmp_path, '[frames]\nsource = "images"\npath = "film"\n[time]\nn_frames = 3\n')
+    with pytest.raises(SceneError, match="frame"):
+        load_scene(path)
+
+
+def test_time_span_beyond_the_frames_is_reported_before_work(tmp_path):
+    _write_frames(tmp_path / "film", [(20, 40)] * 3)
+    path = _write(tmp_path, '[frames]\nsource = "images"\npath = "film"\n[time]\nn_frames = 10\n')
+    with pytest.raises(SceneError, match="exceeds the 3"):
+        load_scene(path)

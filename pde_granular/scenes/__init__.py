@@ -91,6 +91,19 @@ def load_scene(path: str | Path | None = None, **overrides: Any) -> Scene:
     return Scene(_validate(raw, path), path)
 
 
+def _check_frames(folder: Path, n_frames: Any, source: str) -> list[str]:
+    """Open the film (headers only) so that size and count errors come up front."""
+    from trackers.frames import FrameSource
+
+    try:
+        frames = FrameSource(folder)
+    except (OSError, ValueError, TypeError) as err:
+        return [f"[frames] path: {err}"]
+    if isinstance(n_frames, int) and len(frames) < n_frames:
+        return [f"[time] n_frames = {n_frames} exceeds the {len(frames)} {source} in {folder}"]
+    return []
+
+
 def scene_from_tables(tables: dict[str, Any], origin: str | Path = "stored scene") -> Scene:
     """Validate a scene given as plain tables (e.g. from a run's manifest)."""
     return Scene(_validate(copy.deepcopy(dict(tables)), Path(origin)), None)
@@ -146,6 +159,8 @@ def _validate(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
         tables["frames"]["path"] = str(folder)
         if not given or not folder.exists():
             problems.append(f"[frames] path: the {source} folder {folder} does not exist")
+        else:
+            problems.extend(_check_frames(folder, tables["time"]["n_frames"], source))
     analyses = tables["analyses"]
     for key in ("subset_radius", "subset_step"):
         v = analyses[key]
