@@ -51,6 +51,24 @@ def load(path) -> xr.Dataset:
         return ds.load()
 
 
+def assert_same_results(a: xr.Dataset, b: xr.Dataset) -> None:
+    """Same variables, coordinates, attributes, NaN pattern and flags; floats equal to
+    round-off (the compiled kernels may vectorise differently for differently aligned
+    buffers in another process, which changes the last bits of a sum)."""
+    assert set(a.data_vars) == set(b.data_vars)
+    xr.testing.assert_identical(a.coords.to_dataset(), b.coords.to_dataset())
+    assert a.attrs == b.attrs
+    for name in a.data_vars:
+        x, y = a[name].values, b[name].values
+        assert a[name].attrs == b[name].attrs, name
+        if x.dtype.kind == "f":
+            np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=name)
+            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)),
+                                       err_msg=name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)
+
+
 def test_one_block_reproduces_run_dic(tmp_path):
     from trackers.dic_tracker import run_dic
 
@@ -75,7 +93,7 @@ def test_200_frames_on_two_workers_equal_serial(tmp_path, client):
     serial = load(correlate_sequence(frames, tmp_path / "serial", block_size=15, **DIC))
     dist = load(correlate_sequence(frames, tmp_path / "dask", block_size=15, scheduler=client, **DIC))
     assert serial.sizes["time"] == 199
-    xr.testing.assert_identical(serial, dist)
+    assert_same_results(serial, dist)
     assert np.isfinite(serial["u"].values).mean() > 0.9
     # cold starts at block boundaries agree with warm starts to well below the tolerance
     from trackers.dic_tracker import run_dic
@@ -105,7 +123,7 @@ def test_folder_source_on_workers_and_resume(tmp_path, client):
         correlate_sequence(folder, job, block_size=3, resume=True, **DIC)  # another ROI
     path = correlate_sequence(folder, job, block_size=3, scheduler=client, resume=True,
                               roi=StopAt(99), **DIC)
-    xr.testing.assert_identical(load(path), full)
+    assert_same_results(load(path), full)
     assert read_manifest(job)["resumed"][0]["after_frame"] == 3
     # resuming a finished job changes nothing; starting over on an unfinished one is refused
     mtime = path.stat().st_mtime_ns
