@@ -21,6 +21,9 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frames", type=int, default=None, help="override the scene's number of frames")
     run.add_argument("--solver", default=None, help="override the scene's solver name")
     run.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    run.add_argument("--scheduler", default=None,
+                     help="run the DIC on Dask: 'local' (a LocalCluster) or a scheduler "
+                          "address such as tcp://host:8786 (needs the 'distributed' extra)")
     run.add_argument("--resume", metavar="DIR", default=None,
                      help="continue the interrupted run in DIR from its last committed frame "
                           "(pressure runs; the scene is read from DIR/manifest.json)")
@@ -46,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides["time__n_frames"] = args.frames
     if args.solver is not None:
         overrides["solver__name"] = args.solver
+    if args.scheduler is not None:
+        overrides["analyses__scheduler"] = args.scheduler
     output = Path(args.output)
     try:
         if args.resume is not None:

@@ -311,10 +311,26 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         from trackers.dic_tracker import DICTracker, StrainTracker
 
         a = scene["analyses"]
-        dic = DICTracker(frames, frame_interval, cell, output / "dic.nc",
-                         subset_radius=a["subset_radius"], step=a["subset_step"],
-                         channel_threshold=fr["threshold"])
-        result.files["dic"] = output / "dic.nc"
+        if a["scheduler"]:
+            # correlate the whole film first, distributed; the trackers then replay it
+            from trackers.dic_replay import DICReplayTracker
+
+            from .distributed import correlate_sequence
+
+            t0 = time.perf_counter()
+            dic_path = correlate_sequence(
+                frames_path, output / "dic_job", frame_interval, cell,
+                block_size=a["block_size"], scheduler=a["scheduler"],
+                subset_radius=a["subset_radius"], step=a["subset_step"],
+                channel_threshold=fr["threshold"], progress=progress)
+            timings["distributed DIC"] = time.perf_counter() - t0
+            dic = DICReplayTracker(dic_path, frame_interval)
+            result.files["dic"] = Path(dic_path)
+        else:
+            dic = DICTracker(frames, frame_interval, cell, output / "dic.nc",
+                             subset_radius=a["subset_radius"], step=a["subset_step"],
+                             channel_threshold=fr["threshold"])
+            result.files["dic"] = output / "dic.nc"
         trackers.append(dic)
         if plan["strain"]:
             trackers.append(StrainTracker(dic, output / "strain.nc"))

@@ -80,3 +80,30 @@ def test_default_scene_without_velocity_compiles_no_transport(tmp_path, monkeypa
     result = run_scene(_scene("default", **SMALL_VIRTUAL), tmp_path, progress=False)
     assert result.files["dic"].exists() and result.results.exists()
     assert result.measurements["truth"]["mask_iou_min"] >= 0.98
+
+
+def test_dic_on_a_local_cluster_matches_the_serial_run(tmp_path):
+    pytest.importorskip("distributed")
+    import numpy as np
+    import xarray as xr
+
+    small = {**SMALL_VIRTUAL, "time__n_frames": 6, "analyses__block_size": 2}
+    serial = run_scene(_scene("dic_only", **small), tmp_path / "serial", progress=False)
+    dask = run_scene(_scene("dic_only", **small, analyses__scheduler="local"), tmp_path / "dask",
+                     progress=False)
+    with xr.open_dataset(serial.files["dic"]) as a, xr.open_dataset(dask.files["dic"]) as b:
+        assert a.sizes == b.sizes
+        pixel = 0.0025
+        for name in ("u", "v", "u_total", "v_total"):
+            x, y = a[name].values, b[name].values
+            both = np.isfinite(x) & np.isfinite(y)
+            assert both.sum() > 200, name
+            assert np.mean(np.isfinite(x) != np.isfinite(y)) < 0.02, name
+            # blocks start cold, the serial chain is warm-started throughout: the two
+            # agree to 1e-5 px (median), and within 1e-3 px except at 1-3 % of the points,
+            # subsets by the channel edge that settle differently from another start
+            differ = np.abs(x[both] - y[both]) > 1e-3 * pixel
+            assert differ.mean() < 0.03, name
+            assert np.median(np.abs(x[both] - y[both])) < 1e-5 * pixel, name
+    for name in ("strain", "compaction"):
+        assert dask.files[name].exists()

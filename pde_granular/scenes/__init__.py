@@ -35,7 +35,8 @@ _SCHEMA: dict[str, dict[str, Any]] = {
     "analyses": {"pressure": True, "laplace": True, "profiles": True, "dic": False,
                  "strain": False, "compaction": False, "rheology": False,
                  "patterns": False, "figures": True, "store_every": 1,
-                 "subset_radius": 20, "subset_step": 3},
+                 "subset_radius": 20, "subset_step": 3, "scheduler": "",
+                 "block_size": 20},
 }
 _SOURCES = ("synthetic", "masks", "images", "virtual")
 _VELOCITY_SOURCES = ("none", "dic", "truth")
@@ -166,6 +167,11 @@ def _validate(raw: dict[str, Any], path: Path) -> dict[str, dict[str, Any]]:
         v = analyses[key]
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             problems.append(f"[analyses] {key} must be a whole number >= 1 px, got {v!r}")
+    if not isinstance(analyses["scheduler"], str):
+        problems.append("[analyses] scheduler must be '' (serial), 'local' or a scheduler "
+                        f"address such as 'tcp://host:8786', got {analyses['scheduler']!r}")
+    if not isinstance(analyses["block_size"], int) or analyses["block_size"] < 1:
+        problems.append(f"[analyses] block_size must be a whole number >= 1, got {analyses['block_size']!r}")
     velocity = tables["material"]["velocity"]
     if velocity not in _VELOCITY_SOURCES:
         problems.append(f"[material] velocity must be one of {_VELOCITY_SOURCES}, got {velocity!r}")
