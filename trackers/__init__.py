@@ -17,6 +17,8 @@ from .compaction import (
     zone_area,
 )
 from .dic import correlate
+from .checkpoint import CheckpointTracker
+from .dic_replay import DICReplayTracker
 from .dic_tracker import DICSequence, DICTracker, StrainTracker, run_dic
 from .displacement import LagrangianAccumulator
 from .frames import FrameSource
@@ -46,7 +48,9 @@ from .velocity import VelocityTracker, dic_velocity_on_grid
 __all__ = [
     "BinghamFit",
     "ChannelMaskTracker",
+    "CheckpointTracker",
     "CompactionTracker",
+    "DICReplayTracker",
     "DICSequence",
     "DICTracker",
     "FrameSource",
