@@ -175,8 +175,7 @@ def _grid_masks_from_frames(frames, cell: HeleShawCell, n_frames: int, threshold
 
 def resumable(plan: dict[str, bool]) -> bool:
     """Whether a run of this plan can continue after a stop (see :func:`run_scene`)."""
-    return plan["pressure"] and not plan["dic"] and not plan["profiles"] \
-        and not plan["virtual_experiment"]
+    return plan["pressure"] and not plan["dic"] and not plan["virtual_experiment"]
 
 
 def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
@@ -188,8 +187,8 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     scene, versions, status, last committed frame) is updated, each replaced
     atomically. ``resume=True`` continues such a run from its last committed frame;
     the finished file equals that of an uninterrupted run. Resuming is available for
-    pressure runs whose only per-frame file is ``results.nc`` (no DIC, no profile
-    file, frames from masks or synthetic fingers).
+    pressure runs whose only per-frame file is ``results.nc`` (no DIC, frames from
+    masks or synthetic fingers); their profiles are computed from it at the end.
 
     Parameters
     ----------
@@ -208,9 +207,8 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     plan = plan_components(scene)
     if resume and not resumable(plan):
         raise ResumeError(
-            "only pressure runs without DIC, profile analyses or a virtual experiment can "
-            "be resumed; this scene includes "
-            + ", ".join(k for k in ("dic", "profiles", "virtual_experiment") if plan[k]))
+            "only pressure runs without DIC or a virtual experiment can be resumed; this "
+            "scene includes " + ", ".join(k for k in ("dic", "virtual_experiment") if plan[k]))
     point = resume_point(output, scene=scene.tables) if resume else None
     if point is not None:
         for writer in reopen_writers(output, point).values():
@@ -363,12 +361,6 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
             attrs={**attrs, "solver_name": "pending"},
             resume=None if point is None else (point.records["results.nc"], point.t))
         trackers.append(storage)
-        if plan["profiles"]:
-            from trackers.analysis_trackers import PressureAnalysisTracker
-
-            trackers.append(PressureAnalysisTracker(output / "analysis.nc", eq, laplace=laplace,
-                                                    interrupts=store_interval))
-            result.files["analysis"] = output / "analysis.nc"
 
     t0 = time.perf_counter()
     if eq is not None:
@@ -398,6 +390,20 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         # no pressure: the same trackers, driven frame by frame without a PDE
         _drive_trackers(trackers, n_frames, frame_interval, progress)
     timings["simulation and trackers"] = time.perf_counter() - t0
+    if plan["profiles"]:
+        # from the stored frames, the same numbers a profile tracker would give, and
+        # nothing to checkpoint: a resumed run recomputes them from the whole file
+        import xarray as xr
+
+        from .analysis import depth_analysis
+
+        with xr.open_dataset(result.results) as pressure:
+            analysis = depth_analysis(pressure)
+        analysis.attrs["title"] = "pressure profiles and characteristic depths"
+        analysis["time"].attrs.update(units="s", long_name="time since the start of injection")
+        analysis["x"].attrs.update(units="m", long_name="distance from the inlet along the flow")
+        result.files["analysis"] = output / "analysis.nc"
+        analysis.to_netcdf(result.files["analysis"])
 
     if plan["figures"]:
         t0 = time.perf_counter()

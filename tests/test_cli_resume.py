@@ -33,7 +33,7 @@ advance = 0.3
 name = "euler"
 [analyses]
 laplace = false
-profiles = false
+profiles = true
 figures = false
 """
 
@@ -77,6 +77,8 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
             np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
     manifest = json.loads((cut / "manifest.json").read_text())
     assert manifest["status"] == "complete" and manifest["resumed"]
+    with xr.open_dataset(ref / "analysis.nc") as a, xr.open_dataset(cut / "analysis.nc") as b:
+        xr.testing.assert_identical(a, b)
 
 
 def test_resume_refuses_a_complete_run(tmp_path, capsys):
