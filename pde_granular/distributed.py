@@ -232,21 +232,6 @@ def correlate_block(
     return out
 
 
-def _si_record(seq, res, dt: float) -> dict[str, np.ndarray]:
-    """The stored variables of one pair, as :class:`DICSequence` writes them."""
-    ps = seq.pixel_size
-    return {
-        "u": res.u.values * ps,
-        "v": res.v.values * ps,
-        "u_total": seq.accumulator.u * ps,
-        "v_total": seq.accumulator.v * ps,
-        "vx": res.u.values * ps / dt,
-        "vy": res.v.values * ps / dt,
-        "correlation": res.correlation.values,
-        "converged": res.converged.values.astype(np.int8),
-    }
-
-
 def _blocks(first_pair: int, n_frames: int, block_size: int) -> list[tuple[int, int]]:
     """Blocks ``(k0, k1)`` of frames; pair ``k`` (frames k → k+1) is in block k // size."""
     start = (first_pair // block_size) * block_size
@@ -374,7 +359,7 @@ def correlate_sequence(
                     k = pair + 1
                     seq.accumulator.add_result(res)
                     t = k * seq.frame_interval
-                    writer.append(t, **_si_record(seq, res, seq.frame_interval))
+                    writer.append(t, **seq.si_fields(res, seq.frame_interval))
                     manifest = commit_frame(
                         output, k, t, np.stack([seq.accumulator.u, seq.accumulator.v]),
                         records={DIC_FILE: writer}, manifest=manifest, allow_nonfinite=True,

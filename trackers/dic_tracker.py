@@ -146,16 +146,7 @@ class DICSequence:
         dt = (k - self._ref_index) * self.frame_interval
         ps = self.pixel_size
         dims = ("y", "x")
-        data = {
-            "u": res.u.values * ps,
-            "v": res.v.values * ps,
-            "u_total": self.accumulator.u * ps,
-            "v_total": self.accumulator.v * ps,
-            "vx": res.u.values * ps / dt,
-            "vy": res.v.values * ps / dt,
-            "correlation": res.correlation.values,
-            "converged": res.converged.values.astype(np.int8),
-        }
+        data = self.si_fields(res, dt)
         variables = {
             name: (dims, data[name], {"units": units, "long_name": long_name})
             for name, (units, long_name) in _DIC_VARIABLES.items()
@@ -177,6 +168,24 @@ class DICSequence:
         self._ref = current
         self._ref_index = int(k)
         return self.last_result
+
+    def si_fields(self, res: xr.Dataset, dt: float) -> dict[str, np.ndarray]:
+        """The stored variables of one correlated pair in SI units (m, m/s).
+
+        ``res`` is the pixel result of :func:`~trackers.dic.correlate`, ``dt`` the
+        time between its two frames [s]; the totals are the accumulator's.
+        """
+        ps = self.pixel_size
+        return {
+            "u": res.u.values * ps,
+            "v": res.v.values * ps,
+            "u_total": self.accumulator.u * ps,
+            "v_total": self.accumulator.v * ps,
+            "vx": res.u.values * ps / dt,
+            "vy": res.v.values * ps / dt,
+            "correlation": res.correlation.values,
+            "converged": res.converged.values.astype(np.int8),
+        }
 
     def writer(self, path: str | os.PathLike, **attrs: Any) -> FrameWriter:
         """A :class:`FrameWriter` with this sequence's grid and DIC variables."""
