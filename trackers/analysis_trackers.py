@@ -55,7 +55,7 @@ from pde_granular.io.netcdf import FrameWriter, VariableSpec
 from .compaction import (
     CLOSING_RADIUS,
     DISPLACEMENT_THRESHOLD,
-    check_metres,
+    check_total_displacement,
     compacted_zone,
     compaction_time,
     front_depth,
@@ -161,13 +161,7 @@ class CompactionTracker(TrackerBase):
         if result is None or result is self._last_seen:
             return
         self._last_seen = result
-        for name in ("u_total", "v_total"):
-            if name not in result:
-                raise KeyError(
-                    f"the DIC result has no `{name}` (total displacement, m); found "
-                    f"{sorted(result.data_vars)}"
-                )
-        check_metres(result)
+        check_total_displacement(result)
         x = np.asarray(result["x"], dtype=float)
         y = np.asarray(result["y"], dtype=float)
         if self.x is None:

@@ -33,6 +33,7 @@ __all__ = [
     "compaction_time",
     "compaction_from_dataset",
     "check_metres",
+    "check_total_displacement",
 ]
 
 #: paper's displacement threshold: one tenth of a 0.7 mm pixel [m]
@@ -263,6 +264,17 @@ def _spacing(coord: np.ndarray, name: str) -> float:
     return float(steps.mean())
 
 
+def check_total_displacement(ds) -> None:
+    """Raise unless ``ds`` holds ``u_total`` and ``v_total`` on coordinates in metres."""
+    for name in ("u_total", "v_total"):
+        if name not in ds:
+            raise KeyError(
+                f"the DIC result has no `{name}` (total displacement, m); found "
+                f"{sorted(ds.data_vars)}"
+            )
+    check_metres(ds)
+
+
 def compaction_from_dataset(
     dic_ds: xr.Dataset,
     threshold: float = DISPLACEMENT_THRESHOLD,
@@ -290,13 +302,7 @@ def compaction_from_dataset(
         ``zone_area`` (time) m2, ``front_speed`` (time) m s-1 and the attribute
         ``compaction_time`` [s] (NaN if the outlet was not reached).
     """
-    for name in ("u_total", "v_total"):
-        if name not in dic_ds:
-            raise KeyError(
-                f"the DIC dataset has no `{name}` (total displacement, m); found "
-                f"{sorted(dic_ds.data_vars)}"
-            )
-    check_metres(dic_ds)
+    check_total_displacement(dic_ds)
     x = np.asarray(dic_ds["x"], dtype=float)
     y = np.asarray(dic_ds["y"], dtype=float)
     dx, dy = _spacing(x, "x"), _spacing(y, "y")
