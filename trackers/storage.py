@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import os
-from importlib.metadata import PackageNotFoundError, version
 
 import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 
 from pde_granular._validation import check_positive
+from pde_granular.io.checkpoint import package_versions
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 
 from ._base import frame_index
@@ -17,14 +17,8 @@ __all__ = ["PressureStorageTracker", "pressure_file_schema", "software_versions"
 
 
 def software_versions() -> dict[str, str]:
-    """Versions of the packages that shape the numbers, for the file's attributes."""
-    out = {}
-    for pkg in ("pde-granular", "py-pde", "numba", "numpy", "scipy", "scikit-image", "xarray"):
-        try:
-            out[f"version_{pkg.replace('-', '_')}"] = version(pkg)
-        except PackageNotFoundError:
-            out[f"version_{pkg.replace('-', '_')}"] = "not installed"
-    return out
+    """Versions of the packages that shape the numbers, as ``version_<name>`` attributes."""
+    return {f"version_{pkg.replace('-', '_')}": v for pkg, v in package_versions().items()}
 
 
 def pressure_file_schema(include: tuple[str, ...]) -> dict[str, VariableSpec]:
