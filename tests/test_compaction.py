@@ -123,11 +123,40 @@ def test_compaction_from_dataset_matches_frame_by_frame():
         coords={"time": times, "y": y, "x": x},
     )
     out = compaction_from_dataset(ds, closing_radius=0.005)
-    expected = [np.nan] + [x[20 * k - 1] for k in range(1, 6)]
+    # the magnitude falls from 1e-4 to 0 between two points: the threshold (70 µm)
+    # is crossed 0.3 of a step past the last moved point; the last frame fills the view
+    step = x[1] - x[0]
+    expected = [np.nan] + [x[20 * k - 1] + 0.3 * step for k in range(1, 5)] + [x[-1]]
     np.testing.assert_allclose(out["front_depth"], expected)
-    np.testing.assert_allclose(out["front_speed"][2:-1], 20 * (x[1] - x[0]) / 1e-3)
+    # (the last frame is stopped by the edge of the view)
+    np.testing.assert_allclose(out["front_speed"][2:-2], 20 * (x[1] - x[0]) / 1e-3)
     assert out.attrs["compaction_time"] == pytest.approx(5e-3)
     assert out["zone_area"].attrs["units"] == "m2"
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.17, 0.5, 0.93])
+def test_front_depth_between_grid_points(offset):
+    # a ramp |u| = a (x_f - x) ahead of the zone: the threshold contour is a straight
+    # line at x_f - threshold / a, wherever it falls between the grid points
+    step = 3 * PIXEL
+    x = (np.arange(60) + offset) * step
+    y = np.arange(20) * step
+    x_f = 0.071
+    slope = 0.02
+    mag = np.broadcast_to(np.clip(slope * (x_f - x), 0, None), (y.size, x.size))
+    zone = mag > THRESHOLD
+    true_front = x_f - THRESHOLD / slope
+    assert front_depth(zone, x, mag, THRESHOLD) == pytest.approx(true_front, abs=1e-12)
+    # on the column centres alone the front is off by up to one step
+    assert 0 <= true_front - front_depth(zone, x) < step
+
+
+def test_front_depth_magnitude_needs_threshold_and_shape():
+    zone = np.ones((3, 4), bool)
+    with pytest.raises(ValueError, match="threshold"):
+        front_depth(zone, np.arange(4.0), np.ones((3, 4)))
+    with pytest.raises(ValueError, match="shape"):
+        front_depth(zone, np.arange(4.0), np.ones((3, 5)), 0.5)
 
 
 # --- CompactionTracker ---------------------------------------------------------------
@@ -168,12 +197,15 @@ def test_compaction_tracker_in_a_pypde_run(tmp_path):
     eq.solve(state, t_range=30e-3, dt=1e-4, solver="euler", backend="numpy",
              tracker=[dic, tracker])
     ds = xr.open_dataset(path)
-    # front = 10 m/s * t, resolved to the DIC point spacing
+    # front = 10 m/s * t on the DIC points; the step from 1e-4 to 0 crosses the
+    # threshold 0.3 of a point spacing past the last moved point
     x = dic.x
+    step = x[1] - x[0]
     for t, f in zip(ds["time"].values, ds["front_depth"].values):
         inside = x[x < 10.0 * t]
         if inside.size:
-            assert f == pytest.approx(inside.max())
+            past = 0.3 * step if inside.size < x.size else 0.0
+            assert f == pytest.approx(inside.max() + past)
         else:
             assert np.isnan(f)
     speed = ds["front_speed"].values

@@ -174,7 +174,7 @@ class CompactionTracker(TrackerBase):
         mag = np.hypot(result["u_total"].transpose("y", "x").values,
                        result["v_total"].transpose("y", "x").values)
         zone = compacted_zone(mag, self.threshold, self.closing_radius / dx)
-        front = front_depth(zone, x)
+        front = front_depth(zone, x, mag, self.threshold)
         area = zone_area(zone, (dx, dy))
         self.times.append(float(t))
         self.fronts.append(front)

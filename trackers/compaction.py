@@ -111,7 +111,7 @@ def compacted_zone(
     return labels == int(np.argmax(sizes))
 
 
-def front_depth(zone, x_coords) -> float:
+def front_depth(zone, x_coords, magnitude=None, threshold: float | None = None) -> float:
     """Depth of the most advanced point of a zone along the flow [m].
 
     Parameters
@@ -120,20 +120,52 @@ def front_depth(zone, x_coords) -> float:
         Binary image, e.g. from :func:`compacted_zone`.
     x_coords : array_like, shape (cols,)
         x of the column centres [m], x = 0 at the inlet.
+    magnitude : array_like, shape (rows, cols), optional
+        The displacement magnitude the zone was thresholded from. When given, the
+        front is placed between grid points: in every row, where the displacement
+        falls through ``threshold`` between the zone's last point and the next one,
+        the crossing is interpolated linearly. Without it the front sits on the
+        column centres, i.e. it is quantised to the grid step.
+    threshold : float, optional
+        The threshold of :func:`compacted_zone`; required with ``magnitude``.
 
     Returns
     -------
     float
-        Largest ``x`` of a column containing the zone [m]; NaN for an empty zone.
+        Largest ``x`` of the zone [m]; NaN for an empty zone.
+
+    Notes
+    -----
+    The interpolation is the usual sub-grid edge localisation: with a grid step of
+    3 px on a 2 mm cell the column centres alone leave the front uncertain by half a
+    step, comparable with the 1 cm closing radius. Points the closing added below the
+    threshold are not interpolated (they sit on their column centre).
     """
     zone = np.asarray(zone, dtype=bool)
     if zone.ndim != 2:
         raise ValueError(f"`zone` must be a 2-D image [y, x], got shape {zone.shape}")
     x = _as_coords("x_coords", x_coords, zone.shape[1])
-    cols = np.flatnonzero(zone.any(axis=0))
-    if cols.size == 0:
+    rows = np.flatnonzero(zone.any(axis=1))
+    if rows.size == 0:
         return float("nan")
-    return float(np.max(x[cols]))
+    # last zone column of every row that has one
+    last = zone.shape[1] - 1 - np.argmax(zone[rows, ::-1], axis=1)
+    depth = x[last]
+    if magnitude is None:
+        return float(np.max(depth))
+    if threshold is None:
+        raise ValueError("front_depth: `threshold` is required with `magnitude`")
+    threshold = check_positive("threshold", threshold)
+    mag = _as_image("magnitude", magnitude)
+    if mag.shape != zone.shape:
+        raise ValueError(f"`magnitude` has shape {mag.shape}, the zone {zone.shape}")
+    inner = last < zone.shape[1] - 1
+    r, c = rows[inner], last[inner]
+    m0, m1 = mag[r, c], mag[r, c + 1]
+    crossing = np.isfinite(m0) & np.isfinite(m1) & (m0 > threshold) & (m1 <= threshold)
+    frac = np.where(crossing, (m0 - threshold) / np.where(crossing, m0 - m1, 1.0), 0.0)
+    depth[inner] = x[c] + frac * (x[c + 1] - x[c])
+    return float(np.max(depth))
 
 
 def zone_area(zone, spacing) -> float:
@@ -314,9 +346,10 @@ def compaction_from_dataset(
     fronts = np.full(times.size, np.nan)
     areas = np.zeros(times.size)
     for k in range(times.size):
-        zone = compacted_zone(np.hypot(u[k], v[k]), threshold, radius_px)
+        magnitude = np.hypot(u[k], v[k])
+        zone = compacted_zone(magnitude, threshold, radius_px)
         zones[k] = zone
-        fronts[k] = front_depth(zone, x)
+        fronts[k] = front_depth(zone, x, magnitude, threshold)
         areas[k] = zone_area(zone, (dx, dy))
     outlet = float(x[-1]) if outlet_x is None else outlet_x
     t_c = compaction_time(fronts, times, outlet, tolerance=0.5 * dx)

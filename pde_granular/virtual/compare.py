@@ -76,8 +76,9 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
         magnitude = np.hypot(truth["total_displacement_x"].values[k],
                              truth["total_displacement_y"].values[k])
         # truth on the grid [x, y]; the zone functions take images [y, x]
-        zone = compacted_zone(np.nan_to_num(magnitude.T), threshold, 0.01 / dx)
-        true_front = front_depth(zone, cell.x) if zone.any() else np.nan
+        magnitude = np.nan_to_num(magnitude.T)
+        zone = compacted_zone(magnitude, threshold, 0.01 / dx)
+        true_front = front_depth(zone, cell.x, magnitude, threshold) if zone.any() else np.nan
         if np.isfinite(front) and np.isfinite(true_front):
             errors.append(abs(front - true_front))
     return {"front_error_max_m": float(np.max(errors)) if errors else float("nan"),
