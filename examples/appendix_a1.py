@@ -44,6 +44,10 @@ def _scene(p_in: float, n_frames: int, variant: str):
         # every pressure gives the same pattern)
         "virtual__threshold_mean": 2.5e5,
         "virtual__threshold_width": 1.0e5,
+        # the camera the README table was measured with (the default scene's camera is
+        # finer, for the compaction front, at about three times the cost per run)
+        "cell__pixel_size": 2.5e-3,
+        "analyses__subset_step": 3,
         "analyses__figures": False,
         "analyses__strain": False,
         "analyses__compaction": False,
