@@ -237,6 +237,39 @@ def test_partly_textureless_image(pattern, reference):
     assert np.isfinite(res.u.values[:, right]).all()
 
 
+def test_seeding_stops_after_failed_seeds(pattern, reference, monkeypatch):
+    # the right half of the deformed image is unrelated noise: every seed placed
+    # there fails, the left half (shifted speckles) is found all the same
+    import trackers.dic.engine as engine
+
+    rng = np.random.default_rng(7)
+    moved = render_speckles(pattern, SHAPE, displacement=(0.3, 0.0))
+    moved[:, 60:] = rng.uniform(0.2, 0.8, (SHAPE[0], SHAPE[1] - 60))
+    placed = []
+    original = engine.integer_displacement
+
+    def counting(*args):
+        placed.append(args[2:4])
+        return original(*args)
+
+    monkeypatch.setattr(engine, "integer_displacement", counting)
+    counts, results = {}, {}
+    for limit in (1, 32):
+        placed.clear()
+        results[limit] = correlate(reference, moved, subset_radius=10, step=5, n_seeds=1,
+                                   seeds=[(20, 50)], max_failed_seeds=limit)
+        counts[limit] = len(placed)
+    # one seed on the left, then one failed seed on the right ends the search
+    assert counts[1] == 2
+    assert counts[32] > counts[1]
+    for res in results.values():
+        left = res.x.values + 10 < 60
+        np.testing.assert_allclose(res.u.values[:, left], 0.3, atol=0.01)
+        right = res.x.values - 10 > 60
+        assert np.all(np.isnan(res.u.values[:, right]))
+    assert np.array_equal(np.isfinite(results[1].u.values), np.isfinite(results[32].u.values))
+
+
 @pytest.mark.parametrize(
     "kwargs,exc,match",
     [

@@ -162,6 +162,7 @@ def correlate(
     search_radius: int = 40,
     n_seeds: int = 4,
     max_seeds: int = 32,
+    max_failed_seeds: int = 2,
     max_iterations: int = 30,
     tolerance: float = 1e-3,
     min_correlation: float = 0.8,
@@ -204,6 +205,13 @@ def correlate(
     n_seeds, max_seeds : int
         Seeds placed at the start, and the most seeds placed in total (new seeds go
         into regions the propagation could not reach).
+    max_failed_seeds : int
+        Stop seeding after this many seeds in a row failed; the points left are
+        flagged ``not_reached``. In a warm-started film the unreached points are
+        those that failed in the previous pair (mostly subsets cut by the opening
+        channel). On the default scene's 119 pairs, seeding them up to 32 times per
+        pair took 30 % of the correlation time (40 s against 27 s) and recovered
+        12 of 1.41 million points.
     max_iterations : int
         Gauss–Newton iterations per subset.
     tolerance : float
@@ -316,6 +324,7 @@ def correlate(
     solve = dict(
         kernel_args=kernel_args, ref=ref, cur=cur, radius=radius,
         search_radius=int(search_radius), n_seeds=int(n_seeds), max_seeds=int(max_seeds),
+        max_failed_seeds=int(max_failed_seeds),
         batch_size=int(batch_size), n_threads=n_threads, textured=global_std > 0.0,
     )
     try:
@@ -382,7 +391,8 @@ def correlate(
 
 
 def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
-                search_radius, n_seeds, max_seeds, batch_size, n_threads, textured):
+                search_radius, n_seeds, max_seeds, max_failed_seeds, batch_size, n_threads,
+                textured):
     """Solve every valid point of the grid ``xs × ys``; flat result arrays.
 
     ``guess`` (ny, nx, 6) warm-starts all points with a finite guess in parallel;
@@ -416,7 +426,8 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
                   batch_size, max_attempts, n_threads)
     seed_list = _seed_indices(seeds, xs, ys, valid, n_seeds)
     n_placed = 0
-    while n_placed < max_seeds:
+    failed_in_a_row = 0
+    while n_placed < max_seeds and failed_in_a_row < max_failed_seeds:
         pending = (state == PENDING) & (attempts == 0)
         if not pending.any():
             break
@@ -442,6 +453,7 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
         attempts[pts] += 1
         ok = status[pts] == OK
         state[pts[ok]] = SOLVED
+        failed_in_a_row = 0 if ok.any() else failed_in_a_row + 1
         # a failed seed is not retried from the FFT guess; propagation may still
         # reach it from a neighbour
         propagate(*args, state, attempts, params, zncc, status, iterations,
