@@ -405,6 +405,8 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         result.files["analysis"] = output / "analysis.nc"
         analysis.to_netcdf(result.files["analysis"])
 
+    if plan["rheology"]:
+        result.files["rheology"] = _write_rheology(result, output, cell)
     if plan["figures"]:
         t0 = time.perf_counter()
         result.figures = _draw_figures(result, output)
@@ -418,6 +420,24 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         timings["comparison with truth"] = time.perf_counter() - t0
     result.summary = _write_summary(output, scene, result)
     return result
+
+
+def _write_rheology(result: RunResult, output: Path, cell: HeleShawCell) -> Path:
+    """Bingham fits of every DIC frame (the paper's and the mobilised one), stored."""
+    import math
+
+    from trackers.coupling import rheology_dataset
+
+    compaction = _open(result.files.get("compaction"))
+    t_c = math.nan if compaction is None else float(compaction.attrs.get("compaction_time", math.nan))
+    if compaction is not None:
+        compaction.close()
+    with _open(result.results) as pressure, _open(result.files["dic"]) as dic:
+        rheo = rheology_dataset(pressure, dic, threshold=cell.pixel_size / 10,
+                                compaction_time=t_c if math.isfinite(t_c) else None)
+    path = output / "rheology.nc"
+    rheo.to_netcdf(path)
+    return path
 
 
 def _drive_trackers(trackers: list, n_frames: int, frame_interval: float, progress: bool) -> None:
@@ -457,10 +477,15 @@ def _draw_figures(result: RunResult, output: Path) -> list[Path]:
         dic = xr.merge([dic, strain[["volumetric_rate", "shear_rate"]]], join="left",
                        combine_attrs="override")
     analysis = _open(result.files.get("compaction"))
+    rheology = _open(result.files.get("rheology"))
+    if rheology is not None:
+        # the stored fits, not a second computation inside the figures
+        analysis = rheology if analysis is None else xr.merge(
+            [analysis, rheology], join="outer", compat="override", combine_attrs="override")
     try:
         return list(save_all_figures(pressure, dic, analysis, outdir=output).values())
     finally:
-        for ds in (pressure, dic, strain, analysis):
+        for ds in (pressure, dic, strain, analysis, rheology):
             if ds is not None:
                 ds.close()
 

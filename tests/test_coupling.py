@@ -10,7 +10,9 @@ from trackers.coupling import (
     front_region,
     interpolate_to_points,
     mean_direction_correlation,
+    rheology_dataset,
     rheology_from_datasets,
+    speed_noise_floor,
     transverse_velocity_profile,
     velocity_profile_ahead,
 )
@@ -116,7 +118,7 @@ def test_velocity_profiles_ahead_of_the_tip():
     np.testing.assert_allclose(prof_y, 0.1 * off, atol=1e-15)
 
 
-def make_pair(times_dic=None, dic_in_px=False, noise=0.0):
+def make_pair(times_dic=None, dic_in_px=False, noise=0.0, grad_c=1e4):
     """Pressure P = p_in (1 - x/L)^2 (|grad P| varies along x) and a DIC run that
     moves along -grad P with |v| = alpha (|grad P| - grad_c) ahead of the tip."""
     L, W, h = 0.2, 0.08, 2e-3
@@ -140,7 +142,7 @@ def make_pair(times_dic=None, dic_in_px=False, noise=0.0):
     x = np.arange(10e-3, L - 10e-3, dx)
     y = np.arange(10e-3, W - 10e-3, dx)
     grad = 2 * p_in * (1 - x / L) / L  # |dP/dx|, positive
-    alpha, grad_c = 1e-6, 1e4
+    alpha = 1e-6
     speed = np.clip(alpha * (grad - grad_c), 0, None) * np.ones((y.size, 1))
     vx = np.broadcast_to(speed, (times.size, y.size, x.size)).copy()
     rng = np.random.default_rng(1)
@@ -193,3 +195,48 @@ def test_velocity_window_averages_frames_before_the_fit():
     assert avg.attrs["velocity_window_frames"] == 2
     with pytest.raises(ValueError, match="window"):
         rheology_from_datasets(pds, dds, window=0)
+
+
+def _with_totals(dds, dt=1e-3):
+    """Add the total displacements a DIC run would have accumulated [m]."""
+    return dds.assign(u_total=(dds["vx"] * dt).cumsum("time"), v_total=(dds["vy"] * dt).cumsum("time"))
+
+
+def test_speed_noise_floor_from_resting_points():
+    rng = np.random.default_rng(3)
+    shape = (4, 60, 80)
+    sigma = 0.01
+    vx = sigma * rng.normal(size=shape)
+    vy = sigma * rng.normal(size=shape)
+    moving = np.zeros(shape, bool)
+    moving[:, :, :30] = True
+    vx[moving] += 0.5  # the compacted zone: fast, and excluded by its total displacement
+    # a few resting points with wild values (failed subsets at the zone edge)
+    wild = rng.random(shape) < 0.02
+    vx[wild & ~moving] = 1.0
+    dds = xr.Dataset({"vx": (("time", "y", "x"), vx), "vy": (("time", "y", "x"), vy)})
+    dds = _with_totals(dds)
+    assert speed_noise_floor(dds) == pytest.approx(sigma, rel=0.05)
+    with pytest.raises(ValueError, match="too few"):
+        speed_noise_floor(dds.isel(x=slice(0, 30)))
+    with pytest.raises(KeyError, match="u_total"):
+        speed_noise_floor(dds.drop_vars("u_total"))
+
+
+def test_mobilised_fit_leaves_out_the_resting_points():
+    # half of the region ahead of the tip is below the threshold: there the DIC reads
+    # noise only, which pulls the paper's line; the mobilised fit does not see it
+    pds, dds, alpha, grad_c, _ = make_pair(noise=0.01, grad_c=5e5)
+    vy = 0.01 * np.random.default_rng(2).normal(size=dds["vy"].shape)
+    dds = _with_totals(dds.assign(vy=(dds["vy"].dims, vy), v=(dds["v"].dims, vy * 1e-3)))
+    out = rheology_dataset(pds, dds)
+    assert out.attrs["min_speed_mobilised"] == pytest.approx(5 * 0.01, rel=0.1)
+    np.testing.assert_allclose(out["alpha_mobilised"], alpha, rtol=0.03)
+    np.testing.assert_allclose(out["threshold_gradient_mobilised"], grad_c, rtol=0.03)
+    paper_bias = np.abs(out["alpha"].values / alpha - 1)
+    assert np.all(paper_bias > 0.1)
+    assert np.all(out["fit_points_mobilised"] < out["fit_points"])
+    for name in out.data_vars:
+        assert "units" in out[name].attrs
+    with pytest.raises(ValueError, match="min_speed"):
+        rheology_from_datasets(pds, dds, min_speed="fast")

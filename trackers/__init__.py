@@ -29,7 +29,9 @@ from .coupling import (
     front_region,
     interpolate_to_points,
     mean_direction_correlation,
+    rheology_dataset,
     rheology_from_datasets,
+    speed_noise_floor,
     transverse_velocity_profile,
     velocity_profile_ahead,
 )
@@ -81,6 +83,8 @@ __all__ = [
     "mean_front_speed",
     "patterns_from_dataset",
     "rheology_from_datasets",
+    "rheology_dataset",
+    "speed_noise_floor",
     "run_dic",
     "segment_channel",
     "transverse_velocity_profile",

@@ -40,8 +40,14 @@ __all__ = [
     "transverse_velocity_profile",
     "match_frames",
     "check_same_domain",
+    "speed_noise_floor",
     "rheology_from_datasets",
+    "rheology_dataset",
 ]
+
+#: a resting point's speed exceeds this many noise standard deviations with
+#: probability exp(-k²/2) = 4e-6 (Rayleigh tail of two Gaussian components)
+NOISE_FLOOR_FACTOR = 5.0
 
 #: paper's noise level of the displacement: one tenth of a 0.7 mm pixel [m]
 DISPLACEMENT_THRESHOLD = 70e-6
@@ -403,6 +409,44 @@ def check_same_domain(pressure_ds: xr.Dataset, image_ds: xr.Dataset) -> None:
         )
 
 
+def speed_noise_floor(dic_ds: xr.Dataset, threshold: float = DISPLACEMENT_THRESHOLD) -> float:
+    """Standard deviation of the DIC velocity noise, from the points at rest [m/s].
+
+    Points whose total displacement stays below ``threshold`` have not moved (the
+    compacted zone of appendix A2 is their complement), so their velocity is noise.
+    The estimate is the normalised median absolute deviation of ``vx`` and ``vy``
+    pooled over those points and all frames, which ignores the few points at the
+    edge of the zone that do move.
+
+    Parameters
+    ----------
+    dic_ds : xarray.Dataset
+        DIC file with ``vx``, ``vy`` [m/s] and ``u_total``, ``v_total`` [m].
+    threshold : float
+        Total displacement below which a point is at rest [m] (paper: 70 µm).
+
+    Returns
+    -------
+    float
+        Noise standard deviation of one velocity component [m/s].
+    """
+    threshold = check_positive("threshold", threshold)
+    missing = [v for v in ("vx", "vy", "u_total", "v_total") if v not in dic_ds]
+    if missing:
+        raise KeyError(f"speed_noise_floor needs {missing} in the DIC data; found {sorted(dic_ds.data_vars)}")
+    rest = np.hypot(dic_ds["u_total"].values, dic_ds["v_total"].values) < threshold
+    vx, vy = dic_ds["vx"].values, dic_ds["vy"].values
+    rest &= np.isfinite(vx) & np.isfinite(vy)
+    if rest.sum() < 100:
+        raise ValueError(
+            f"only {int(rest.sum())} DIC points stay below the displacement threshold "
+            f"{threshold:g} m, too few to estimate the velocity noise; pass a "
+            "`min_speed` in m/s instead"
+        )
+    values = np.concatenate([vx[rest], vy[rest]])
+    return float(1.4826 * np.median(np.abs(values - np.median(values))))
+
+
 def rheology_from_datasets(
     pressure_ds: xr.Dataset,
     dic_ds: xr.Dataset,
@@ -413,7 +457,7 @@ def rheology_from_datasets(
     use_laplace: bool = False,
     compaction_time: float | None = None,
     window: int = 1,
-    min_speed: float | None = None,
+    min_speed: float | str | None = None,
 ) -> xr.Dataset:
     """Bingham fits and direction correlation for every DIC frame of a run.
 
@@ -446,11 +490,13 @@ def rheology_from_datasets(
         velocities are averaged before the fit (the paper averages over 10 ms, i.e.
         ``window=10`` at 1 ms frames; an even window extends one frame further into
         the past). The displacement for ``C_dir`` stays the frame's own increment.
-    min_speed : float, optional
+    min_speed : float or "noise", optional
         Fit only points moving faster than this [m/s], i.e. the mobilised part of the
         region. Below the threshold the beads rest whatever ``|∇P|`` is, and such
         points flatten the fitted line; without it (the default) every point of the
-        region enters, as in the paper.
+        region enters, as in the paper. ``"noise"`` takes five times the velocity
+        noise of the points at rest (:func:`speed_noise_floor`), above which a
+        resting point is found with probability 4e-6.
 
     Returns
     -------
@@ -462,6 +508,10 @@ def rheology_from_datasets(
         ``direction_correlation_mean`` (1), ``direction_correlation_points`` (1) and,
         with ``compaction_time``, ``t_over_tc`` (1).
     """
+    if isinstance(min_speed, str):
+        if min_speed != "noise":
+            raise ValueError(f"`min_speed` must be a speed in m/s, 'noise' or None, got {min_speed!r}")
+        min_speed = NOISE_FLOOR_FACTOR * speed_noise_floor(dic_ds, threshold)
     name = "laplace_pressure" if use_laplace else "pressure"
     if name not in pressure_ds:
         raise KeyError(f"the pressure dataset has no `{name}`; found {sorted(pressure_ds.data_vars)}")
@@ -557,3 +607,40 @@ def rheology_from_datasets(
             "units": "1", "long_name": "time over compaction time"})
         attrs["compaction_time"] = t_c
     return xr.Dataset(data, coords={"time": ("time", d_times, {"units": "s"})}, attrs=attrs)
+
+
+#: variables of the mobilised-only fit kept next to the paper's fit
+_MOBILISED = ("alpha", "alpha_error", "threshold_gradient", "threshold_gradient_error",
+              "bingham_viscosity", "fit_points")
+
+
+def rheology_dataset(
+    pressure_ds: xr.Dataset,
+    dic_ds: xr.Dataset,
+    *,
+    threshold: float = DISPLACEMENT_THRESHOLD,
+    compaction_time: float | None = None,
+    **kwargs,
+) -> xr.Dataset:
+    """The paper's Bingham fit and the fit over the mobilised points, in one dataset.
+
+    The variables of :func:`rheology_from_datasets` (every point of the region ahead
+    of the tip, as in the paper) plus ``alpha_mobilised``,
+    ``threshold_gradient_mobilised``, … of the same fit restricted to points faster
+    than five times the velocity noise (``min_speed="noise"``); the speed used is
+    the attribute ``min_speed_mobilised`` [m/s]. Keyword arguments go to both fits.
+    """
+    paper = rheology_from_datasets(pressure_ds, dic_ds, threshold=threshold,
+                                   compaction_time=compaction_time, **kwargs)
+    mobilised = rheology_from_datasets(pressure_ds, dic_ds, threshold=threshold,
+                                       compaction_time=compaction_time, min_speed="noise",
+                                       **kwargs)
+    out = paper.copy()
+    for name in _MOBILISED:
+        var = mobilised[name].copy()
+        var.attrs["long_name"] = var.attrs["long_name"] + " (mobilised points only)"
+        out[f"{name}_mobilised"] = var
+    out.attrs["min_speed_mobilised"] = mobilised.attrs["min_speed"]
+    out.attrs["min_speed_mobilised_units"] = "m s-1"
+    out.attrs["title"] = "Bingham rheology of the packing ahead of the channel tip"
+    return out

@@ -85,23 +85,22 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
             "front_frames": len(errors)}
 
 
-def _rheology_error(results: Path, dic_path: Path, truth: xr.Dataset,
-                    min_speed: float | None) -> dict[str, float]:
-    from trackers.coupling import rheology_from_datasets
-
-    with xr.open_dataset(results) as p, xr.open_dataset(dic_path) as d:
-        rheo = rheology_from_datasets(p, d, min_speed=min_speed)
-    index = np.rint(rheo["time"].values / float(truth["time"].values[1] - truth["time"].values[0])).astype(int)
+def _rheology_error(rheology_path: Path, truth: xr.Dataset) -> dict[str, float]:
+    with xr.open_dataset(rheology_path) as rheo:
+        times = rheo["time"].values
+        fits = {suffix: (rheo[f"alpha{suffix}"].values, rheo[f"threshold_gradient{suffix}"].values)
+                for suffix in ("", "_mobilised") if f"alpha{suffix}" in rheo}
+    index = np.rint(times / float(truth["time"].values[1] - truth["time"].values[0])).astype(int)
     true_alpha = truth["mobility"].values[index]
-    alpha = rheo["alpha"].values
-    ok = np.isfinite(alpha) & np.isfinite(true_alpha) & (true_alpha > 0)
-    out = {"alpha_frames": int(ok.sum())}
-    if ok.any():
-        out["alpha_median_ratio"] = float(np.median(alpha[ok] / true_alpha[ok]))
-    threshold = rheo["threshold_gradient"].values
-    okt = np.isfinite(threshold)
-    out["threshold_fit_median_Pa_per_m"] = float(np.median(threshold[okt])) if okt.any() else float("nan")
-    out["threshold_true_mean_Pa_per_m"] = float(np.nanmean(truth["threshold_gradient"].values))
+    out = {"threshold_true_mean_Pa_per_m": float(np.nanmean(truth["threshold_gradient"].values))}
+    for suffix, (alpha, threshold) in fits.items():
+        ok = np.isfinite(alpha) & np.isfinite(true_alpha) & (true_alpha > 0)
+        out[f"alpha_frames{suffix}"] = int(ok.sum())
+        if ok.any():
+            out[f"alpha_median_ratio{suffix}"] = float(np.median(alpha[ok] / true_alpha[ok]))
+        okt = np.isfinite(threshold)
+        out[f"threshold_fit_median_Pa_per_m{suffix}"] = (
+            float(np.median(threshold[okt])) if okt.any() else float("nan"))
     return out
 
 
@@ -114,7 +113,7 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
     experiment : VirtualExperiment
         The forward run (its ``truth.nc`` is read).
     files : dict
-        Output files of the analysis run (keys ``dic``, ``compaction``).
+        Output files of the analysis run (keys ``dic``, ``compaction``, ``rheology``).
     results : Path or None
         The pressure file of the run.
     image_masks : array of bool, optional
@@ -148,12 +147,16 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
                 threshold = float(comp.attrs.get("displacement_threshold", pixel_size / 10))
             out.update(_front_error(Path(files["compaction"]), truth, cell, threshold))
             table.append(("compaction", "max front error (m)", f"{out['front_error_max_m']:.4f}"))
-        if results is not None and "dic" in files and Path(files["dic"]).exists():
-            # the paper's fit: every point of the region ahead of the tip
-            out.update(_rheology_error(Path(results), Path(files["dic"]), truth, min_speed=None))
-            if "alpha_median_ratio" in out:
-                table.append(("rheology", "median α_fit / α_true", f"{out['alpha_median_ratio']:.3f}"))
-            table.append(("rheology", "median fitted ∇P_c (Pa/m)", f"{out['threshold_fit_median_Pa_per_m']:.4g}"))
+        if "rheology" in files and Path(files["rheology"]).exists():
+            out.update(_rheology_error(Path(files["rheology"]), truth))
+            for suffix, which in (("", "paper's fit, all points ahead of the tip"),
+                                  ("_mobilised", "fit over the mobilised points")):
+                if f"alpha_median_ratio{suffix}" in out:
+                    table.append(("rheology", f"median α_fit / α_true ({which})",
+                                  f"{out[f'alpha_median_ratio{suffix}']:.3f}"))
+                if f"threshold_fit_median_Pa_per_m{suffix}" in out:
+                    table.append(("rheology", f"median fitted ∇P_c, Pa/m ({which})",
+                                  f"{out[f'threshold_fit_median_Pa_per_m{suffix}']:.4g}"))
             table.append(("rheology", "mean true ∇P_c (Pa/m)", f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
     out["table"] = table
     return out
