@@ -16,6 +16,8 @@ Files written into the output directory:
     DIC and strain fields (dims ``time, y, x``), see :mod:`trackers.dic_tracker`.
 ``analysis.nc``, ``compaction.nc``
     width-averaged profiles and characteristic depths; compaction zone and front.
+``rheology.nc``
+    Bingham fits per DIC frame, see :func:`trackers.coupling.rheology_dataset`.
 ``*.png``
     the paper's figures that the stored variables allow (:mod:`pde_granular.figures`).
 ``summary.md``

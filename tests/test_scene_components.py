@@ -68,10 +68,12 @@ def test_dic_only_scene_builds_no_pressure(tmp_path, monkeypatch):
     _forbid(monkeypatch, "pde_granular.references.steady", "steady_pressure")
     _forbid(monkeypatch, "trackers.channel_mask", "ChannelMaskTracker")
     _forbid(monkeypatch, "trackers.storage", "PressureStorageTracker")
+    _forbid(monkeypatch, "trackers.coupling", "rheology_dataset")
     result = run_scene(_scene("dic_only", **SMALL_VIRTUAL), tmp_path, progress=False)
     assert result.results is None
     for name in ("dic", "strain", "compaction"):
         assert result.files[name].exists()
+    assert "rheology" not in result.files
 
 
 def test_default_scene_without_velocity_compiles_no_transport(tmp_path, monkeypatch):
@@ -80,6 +82,12 @@ def test_default_scene_without_velocity_compiles_no_transport(tmp_path, monkeypa
     result = run_scene(_scene("default", **SMALL_VIRTUAL), tmp_path, progress=False)
     assert result.files["dic"].exists() and result.results.exists()
     assert result.measurements["truth"]["mask_iou_min"] >= 0.98
+    import xarray as xr
+
+    with xr.open_dataset(result.files["rheology"]) as rheo:
+        assert {"alpha", "threshold_gradient", "alpha_mobilised"} <= set(rheo.data_vars)
+        assert all("units" in rheo[name].attrs for name in rheo.data_vars)
+        assert rheo.attrs["min_speed_mobilised"] > 0
 
 
 def test_dic_on_a_local_cluster_matches_the_serial_run(tmp_path):
