@@ -430,11 +430,13 @@ def _write_rheology(result: RunResult, output: Path, cell: HeleShawCell) -> Path
 
     from trackers.coupling import rheology_dataset
 
-    compaction = _open(result.files.get("compaction"))
-    t_c = math.nan if compaction is None else float(compaction.attrs.get("compaction_time", math.nan))
-    if compaction is not None:
-        compaction.close()
-    with _open(result.results) as pressure, _open(result.files["dic"]) as dic:
+    import xarray as xr
+
+    t_c = math.nan
+    if "compaction" in result.files:
+        with xr.open_dataset(result.files["compaction"]) as compaction:
+            t_c = float(compaction.attrs.get("compaction_time", math.nan))
+    with xr.open_dataset(result.results) as pressure, xr.open_dataset(result.files["dic"]) as dic:
         rheo = rheology_dataset(pressure, dic, threshold=cell.pixel_size / 10,
                                 compaction_time=t_c if math.isfinite(t_c) else None)
     path = output / "rheology.nc"
@@ -478,16 +480,16 @@ def _draw_figures(result: RunResult, output: Path) -> list[Path]:
     if dic is not None and strain is not None:
         dic = xr.merge([dic, strain[["volumetric_rate", "shear_rate"]]], join="left",
                        combine_attrs="override")
-    analysis = _open(result.files.get("compaction"))
+    compaction = _open(result.files.get("compaction"))
     rheology = _open(result.files.get("rheology"))
-    if rheology is not None:
-        # the stored fits, not a second computation inside the figures
-        analysis = rheology if analysis is None else xr.merge(
-            [analysis, rheology], join="outer", compat="override", combine_attrs="override")
+    # the stored fits, not a second computation inside the figures
+    analysis = xr.merge([ds for ds in (compaction, rheology) if ds is not None], join="outer",
+                        compat="override", combine_attrs="override") \
+        if compaction is not None or rheology is not None else None
     try:
         return list(save_all_figures(pressure, dic, analysis, outdir=output).values())
     finally:
-        for ds in (pressure, dic, strain, analysis, rheology):
+        for ds in (pressure, dic, strain, compaction, rheology):
             if ds is not None:
                 ds.close()
 

@@ -6,8 +6,9 @@ magnitude is thresholded (default 1/10 px = 70 µm at 0.7 mm/px), the binary ima
 is closed morphologically with a disk (every pixel within the radius of a white
 pixel becomes white, then every pixel within the radius of a black pixel becomes
 black; paper: 1 cm) and only the largest connected cluster is kept. Its most
-advanced point along the flow direction x is the *compaction front*; the first time
-the front reaches the outlet is the compaction time ``t_c``.
+advanced point along the flow direction x is the *compaction front* (placed between
+grid points where the displacement crosses the threshold, see :func:`front_depth`);
+the first time the front reaches the outlet is the compaction time ``t_c``.
 
 Images are indexed ``[row, col] = [y, x]``; x is the flow direction (columns) with
 x = 0 at the inlet. All lengths are metres, times seconds.
@@ -136,10 +137,11 @@ def front_depth(zone, x_coords, magnitude=None, threshold: float | None = None) 
 
     Notes
     -----
-    The interpolation is the usual sub-grid edge localisation: with a grid step of
-    3 px on a 2 mm cell the column centres alone leave the front uncertain by half a
-    step, comparable with the 1 cm closing radius. Points the closing added below the
-    threshold are not interpolated (they sit on their column centre).
+    The interpolation is the usual sub-grid edge localisation. On the column centres
+    alone the front moves in steps of the DIC grid (4 mm in the default scene, 2.1 mm
+    at the paper's 3 px of 0.7 mm), a sizeable part of a 1 cm accuracy. Points the
+    closing added below the threshold are not interpolated (they sit on their column
+    centre).
     """
     zone = np.asarray(zone, dtype=bool)
     if zone.ndim != 2:
