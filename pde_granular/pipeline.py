@@ -175,9 +175,33 @@ def _grid_masks_from_frames(frames, cell: HeleShawCell, n_frames: int, threshold
     return grid, image_masks
 
 
-def resumable(plan: dict[str, bool]) -> bool:
-    """Whether a run of this plan can continue after a stop (see :func:`run_scene`)."""
-    return plan["pressure"] and not plan["dic"] and not plan["virtual_experiment"]
+def resume_blockers(scene: Scene, plan: dict[str, bool]) -> list[str]:
+    """What in a scene keeps its run from being continued after a stop (empty: none)."""
+    out = []
+    if not plan["pressure"]:
+        out.append("there is no pressure simulation to checkpoint (a DIC-only scene)")
+    if plan["dic"] and scene["analyses"]["scheduler"]:
+        out.append("the DIC is distributed (its job in dic_job/ resumes by itself)")
+    if plan["dic"] and scene["material"]["velocity"] == "dic":
+        out.append("the pressure is advected with the in-loop DIC velocity")
+    return out
+
+
+def resumable(scene: Scene, plan: dict[str, bool]) -> bool:
+    """Whether a run of this scene can continue after a stop (see :func:`run_scene`)."""
+    return not resume_blockers(scene, plan)
+
+
+def _frame_files(plan: dict[str, bool]) -> list[str]:
+    """The NetCDF files a run appends to frame by frame (and commits per frame)."""
+    files = ["results.nc"] if plan["pressure"] else []
+    if plan["dic"]:
+        files.append("dic.nc")
+    if plan["strain"]:
+        files.append("strain.nc")
+    if plan["compaction_zone"]:
+        files.append("compaction.nc")
+    return files
 
 
 def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
@@ -188,9 +212,14 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     state is checkpointed (``checkpoint.npz``) and the manifest (``manifest.json``:
     scene, versions, status, last committed frame) is updated, each replaced
     atomically. ``resume=True`` continues such a run from its last committed frame;
-    the finished file equals that of an uninterrupted run. Resuming is available for
-    pressure runs whose only per-frame file is ``results.nc`` (no DIC, frames from
-    masks or synthetic fingers); their profiles are computed from it at the end.
+    the finished files equal those of an uninterrupted run. With in-loop DIC the
+    checkpoint also holds the total displacements and the warm start, ``dic.nc``,
+    ``strain.nc`` and ``compaction.nc`` are committed with ``results.nc``, and a
+    finished virtual experiment is reopened rather than run again; profiles and fits
+    are computed from the files at the end. Not resumable (:func:`resume_blockers`
+    says why): DIC-only scenes, distributed DIC (its own job resumes), and pressure
+    advected with the in-loop DIC velocity. A run stopped before its first committed
+    frame starts over.
 
     Parameters
     ----------
@@ -203,20 +232,24 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     resume : bool
         Continue the interrupted run in ``output`` instead of starting anew.
     """
-    from .io.checkpoint import ResumeError, finish_run, reopen_writers, resume_point, start_run
+    from .io.checkpoint import (
+        CHECKPOINT_NAME, MANIFEST_NAME, ResumeError, finish_run, reopen_writers, resume_point,
+        start_run)
 
     output = Path(output)
     plan = plan_components(scene)
-    if resume and not resumable(plan):
-        raise ResumeError(
-            "only pressure runs without DIC or a virtual experiment can be resumed; this "
-            "scene includes " + ", ".join(k for k in ("dic", "virtual_experiment") if plan[k]))
+    if resume and resume_blockers(scene, plan):
+        raise ResumeError("this run cannot be resumed: " + "; ".join(resume_blockers(scene, plan)))
+    if resume and (output / MANIFEST_NAME).is_file() and not (output / CHECKPOINT_NAME).is_file():
+        # stopped before its first committed frame: nothing to continue, start over
+        finish_run(output, "failed", error="stopped before the first frame was committed")
+        resume = False
     point = resume_point(output, scene=scene.tables) if resume else None
     if point is not None:
         for writer in reopen_writers(output, point).values():
             writer.close()
     else:
-        start_run(output, scene.tables, files=["results.nc"] if resumable(plan) else [],
+        start_run(output, scene.tables, files=_frame_files(plan) if resumable(scene, plan) else [],
                   n_frames=scene["time"]["n_frames"])
     try:
         result = _run(scene, output, plan, progress, point)
@@ -238,18 +271,25 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
     experiment = None
     frames = None
     if plan["virtual_experiment"]:
-        from .virtual.experiment import run_virtual_experiment
+        from .virtual.experiment import load_virtual_experiment, run_virtual_experiment
 
         v = scene["virtual"]
         thresholds = {k: v[k] for k in ("threshold_mean", "threshold_width") if v[k] is not None}
         t0 = time.perf_counter()
-        experiment = run_virtual_experiment(
-            output / "virtual", p_in=scene["injection"]["p_in"], n_frames=n_frames,
-            length=cell.length, width=cell.width, spacing=cell.spacings[0],
-            pixel_size=cell.pixel_size, frame_interval=frame_interval, eta=v["eta"],
-            growth_rate=v["growth_rate"], gap=cell.gap, tracer_fraction=v["tracer_fraction"],
-            noise=v["noise"], blur=v["blur"], bit_depth=v["bit_depth"], seed=v["seed"],
-            progress=progress, **thresholds)
+        if point is not None:
+            # the scene equals the stored one, so a finished forward run is this one
+            try:
+                experiment = load_virtual_experiment(output / "virtual")
+            except (OSError, ValueError, KeyError):
+                experiment = None
+        if experiment is None:
+            experiment = run_virtual_experiment(
+                output / "virtual", p_in=scene["injection"]["p_in"], n_frames=n_frames,
+                length=cell.length, width=cell.width, spacing=cell.spacings[0],
+                pixel_size=cell.pixel_size, frame_interval=frame_interval, eta=v["eta"],
+                growth_rate=v["growth_rate"], gap=cell.gap, tracer_fraction=v["tracer_fraction"],
+                noise=v["noise"], blur=v["blur"], bit_depth=v["bit_depth"], seed=v["seed"],
+                progress=progress, **thresholds)
         timings["virtual experiment"] = time.perf_counter() - t0
         result.files["truth"] = experiment.truth_path
         frames_path = experiment.frames_dir
@@ -270,6 +310,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                 f"spans {expected} px")
 
     trackers: list[Any] = []
+    frame_writers: dict[str, Any] = {}  # file name -> tracker appending to it per frame
     eq = None
     laplace = None
     image_masks = None
@@ -332,17 +373,26 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                              channel_threshold=fr["threshold"])
             result.files["dic"] = output / "dic.nc"
         trackers.append(dic)
+        frame_writers["dic.nc"] = dic
         if plan["strain"]:
-            trackers.append(StrainTracker(dic, output / "strain.nc"))
+            frame_writers["strain.nc"] = StrainTracker(dic, output / "strain.nc")
+            trackers.append(frame_writers["strain.nc"])
             result.files["strain"] = output / "strain.nc"
         if plan["compaction_zone"]:
             from trackers.analysis_trackers import CompactionTracker
 
             # the paper's threshold is a tenth of a pixel (70 µm at 0.7 mm/px)
-            trackers.append(CompactionTracker(dic, output / "compaction.nc",
-                                              threshold=cell.pixel_size / 10,
-                                              outlet_x=cell.length, interrupts=frame_interval))
+            frame_writers["compaction.nc"] = CompactionTracker(
+                dic, output / "compaction.nc", threshold=cell.pixel_size / 10,
+                outlet_x=cell.length, interrupts=frame_interval)
+            trackers.append(frame_writers["compaction.nc"])
             result.files["compaction"] = output / "compaction.nc"
+        if point is not None:
+            dic.resume({k: v for k, v in point.extra.items() if k.startswith("dic_")},
+                       point.records["dic.nc"])
+            for name in ("strain.nc", "compaction.nc"):
+                if name in frame_writers:
+                    frame_writers[name].resume(point.records[name])
     if eq is not None:
         if plan["advection"] or plan["compaction_source"]:
             from trackers.velocity import VelocityTracker, dic_velocity_on_grid
@@ -363,6 +413,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
             attrs={**attrs, "solver_name": "pending"},
             resume=None if point is None else (point.records["results.nc"], point.t))
         trackers.append(storage)
+        frame_writers["results.nc"] = storage
 
     t0 = time.perf_counter()
     if eq is not None:
@@ -370,7 +421,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                                             scene["solver"]["tolerance"], scene["solver"]["dt"])
         storage.attrs["solver_name"] = solver
         state, t_start = eq.initial_state(), 0.0
-        if resumable(plan):
+        if resumable(scene, plan):
             from pde import ScalarField
             from trackers.checkpoint import CheckpointTracker
 
@@ -380,12 +431,18 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                 state, t_start = ScalarField(cell.grid, point.state), point.t
             # last in the list: every file has flushed this frame when it commits
             trackers.append(CheckpointTracker(
-                output, eq, store_interval, writers={"results.nc": storage},
+                output, eq, store_interval, writers=frame_writers,
+                extra=dic.state if plan["dic"] else None,
                 skip_until=None if point is None else point.t))
         if progress:
             trackers.append("progress")
         eq.solve(state, t_range=(t_start, (n_frames - 1) * frame_interval), dt=dt,
                  solver=solver, backend="numba", tracker=trackers, **options)
+        stop = eq.diagnostics.get("controller", {})
+        if stop.get("stop_reason") == "User interrupted simulation":
+            # py-pde ends its loop quietly on Ctrl-C; the run is not complete
+            raise KeyboardInterrupt(
+                f"simulation interrupted at t = {eq.diagnostics.get('last_tracker_time')} s")
         result.measurements["solver"] = solver
         result.measurements["dt"] = dt
     elif trackers:

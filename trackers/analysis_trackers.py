@@ -136,6 +136,23 @@ class CompactionTracker(TrackerBase):
         self._last_seen: Any = None
         self.compaction_time = math.nan
 
+    def resume(self, records: int) -> None:
+        """Continue the file of an interrupted run after its first ``records`` frames.
+
+        The committed fronts and areas are read back, so that the front speed and
+        ``t_c`` written at the end cover the whole run; later records (written after
+        the last commit) are overwritten.
+        """
+        if self.path is None:
+            raise ValueError("CompactionTracker.resume needs the `path` of the file to continue")
+        with xr.open_dataset(self.path) as ds:
+            part = ds.isel(time=slice(0, int(records)))
+            self.times = [float(t) for t in part["time"].values]
+            self.fronts = [float(f) for f in part["front_depth"].values]
+            self.areas = [float(a) for a in part["zone_area"].values]
+            self.x, self.y = ds["x"].values.copy(), ds["y"].values.copy()
+        self.writer = FrameWriter(self.path, mode="a", start=int(records))
+
     def _open(self, x: np.ndarray, y: np.ndarray) -> None:
         variables = {
             "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),

@@ -25,6 +25,7 @@ from pde_granular.io.netcdf import FrameWriter, VariableSpec
 
 from ._base import check_frame_interval_fits, frame_index
 from .dic import SplineImage, correlate, subset_grid
+from .dic.engine import _PARAM_NAMES
 from .displacement import LagrangianAccumulator
 from .frames import FrameSource
 from .segmentation import segment_channel
@@ -107,6 +108,7 @@ class DICSequence:
         self._first: np.ndarray | None = None
         self._ref: SplineImage | None = None
         self._ref_index: int | None = None
+        self._first_index: int | None = None
         self._previous: xr.Dataset | None = None
         self.accumulator = LagrangianAccumulator(self.xs_px, self.ys_px)
         self.last_result: xr.Dataset | None = None
@@ -124,6 +126,7 @@ class DICSequence:
         self._first = image
         self._ref = SplineImage(image, self.correlate_kwargs.get("interpolation", "bicubic"))
         self._ref_index = int(k)
+        self._first_index = int(k)
 
     def advance(self, k: int, time: float | None = None) -> xr.Dataset:
         """Correlate the current reference with frame ``k`` and update the totals.
@@ -168,6 +171,56 @@ class DICSequence:
         self._ref = current
         self._ref_index = int(k)
         return self.last_result
+
+    @property
+    def reference_frame(self) -> int:
+        """Index of the current reference frame (-1 before the start)."""
+        return -1 if self._ref_index is None else self._ref_index
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything needed to continue the film after the current reference frame.
+
+        The running totals, the warm start (the last pair's warp parameters, px) and
+        the indices of the first and the current reference frame, as plain arrays
+        for a run checkpoint; :meth:`restore` takes them back.
+        """
+        if self._ref_index is None or self._first_index is None:
+            raise ValueError("the sequence has not started: there is no state to save")
+        out = {
+            "dic_total_u": self.accumulator.u.copy(),
+            "dic_total_v": self.accumulator.v.copy(),
+            "dic_increments": np.int64(self.accumulator.n_increments),
+            "dic_first_frame": np.int64(self._first_index),
+            "dic_reference_frame": np.int64(self._ref_index),
+        }
+        if self._previous is not None:
+            for name in _PARAM_NAMES:
+                if name is not None and name in self._previous:
+                    out[f"dic_previous_{name}"] = self._previous[name].values.copy()
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from a :meth:`state` saved by an earlier run on the same film."""
+        try:
+            u, v = np.asarray(state["dic_total_u"]), np.asarray(state["dic_total_v"])
+            first, ref = int(state["dic_first_frame"]), int(state["dic_reference_frame"])
+        except KeyError as err:
+            raise ValueError(f"the DIC state lacks {err}; it was not saved by DICSequence.state") from None
+        if u.shape != self.accumulator.u.shape:
+            raise ValueError(
+                f"the saved totals are on a {u.shape} grid, this sequence has "
+                f"{self.accumulator.u.shape}: different film, subset radius or step"
+            )
+        self.start(first)
+        self._ref_index = ref
+        self._ref = SplineImage(self.frames[ref], self._ref.order)
+        self.accumulator.u, self.accumulator.v = u.astype(float), v.astype(float)
+        self.accumulator.n_increments = int(state.get("dic_increments", 0))
+        previous = {name: (("y", "x"), np.asarray(state[f"dic_previous_{name}"]))
+                    for name in _PARAM_NAMES if name is not None and f"dic_previous_{name}" in state}
+        self._previous = xr.Dataset(previous, coords={"y": self.ys_px, "x": self.xs_px}) \
+            if previous else None
+        self.last_result = None
 
     def si_fields(self, res: xr.Dataset, dt: float) -> dict[str, np.ndarray]:
         """The stored variables of one correlated pair in SI units (m, m/s).
@@ -269,6 +322,27 @@ class DICTracker(TrackerBase):
     def last_result(self) -> xr.Dataset | None:
         return None if self.sequence is None else self.sequence.last_result
 
+    @property
+    def writer(self) -> FrameWriter | None:
+        """The open output file (None before the run or without ``output``)."""
+        return self._writer
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The sequence state for a run checkpoint (see :meth:`DICSequence.state`)."""
+        assert self.sequence is not None
+        return self.sequence.state() if self._started else {}
+
+    def resume(self, state: dict[str, np.ndarray], records: int) -> None:
+        """Continue an interrupted run: restore ``state`` and append to the output
+        after its first ``records`` frames. Frames up to the restored reference frame
+        are skipped."""
+        if self.sequence is None:
+            raise ValueError("DICTracker.resume needs the film (`frames`)")
+        self.sequence.restore(state)
+        self._started = True
+        if self.output is not None:
+            self._writer = FrameWriter(self.output, mode="a", start=int(records))
+
     def initialize(self, field, info=None) -> float:
         if self.sequence is None:
             raise ValueError(
@@ -287,6 +361,8 @@ class DICTracker(TrackerBase):
             self.sequence.start(k)
             self._started = True
             return
+        if k <= self.sequence.reference_frame:
+            return  # correlated before a resume
         if k >= len(self.sequence.frames):
             if not self._warned_end:
                 self._logger.warning("the film ends at frame %d; t = %g s has no frame",
@@ -340,6 +416,17 @@ class StrainTracker(TrackerBase):
         self.last_result: xr.Dataset | None = None
         self._writer: FrameWriter | None = None
         self._last_time: float | None = None
+
+    @property
+    def writer(self) -> FrameWriter | None:
+        """The open output file (None before the run or without ``output``)."""
+        return self._writer
+
+    def resume(self, records: int) -> None:
+        """Append to the output of an interrupted run after its first ``records`` frames."""
+        if self.output is None:
+            raise ValueError("StrainTracker.resume needs the `output` file to continue")
+        self._writer = FrameWriter(self.output, mode="a", start=int(records))
 
     def initialize(self, field, info=None) -> float:
         if self.dic_tracker is None or self.dic_tracker.sequence is None:

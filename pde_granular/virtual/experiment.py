@@ -76,7 +76,7 @@ from .render import (
     write_tiff,
 )
 
-__all__ = ["VirtualExperiment", "run_virtual_experiment", "PressureStepper"]
+__all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment", "PressureStepper"]
 
 # safety factor on the explicit Euler limit dt < 2/ρ
 _EULER_SAFETY = 0.9
@@ -582,4 +582,63 @@ def run_virtual_experiment(
         mobility=mobility, porosity=porosity, diffusivity=diffusivity,
         channel_area=area, threshold=threshold, pattern=pattern,
         tracer_displacement=tracer_disp, frames=frames, parameters=parameters,
+    )
+
+
+def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
+    """Reopen a finished virtual experiment from its ``truth.nc`` and frames.
+
+    A resumed run uses it instead of running the forward model again. The rendered
+    frames are not loaded (``frames`` is None) and the speckle ``pattern`` is not
+    restored (the truth file keeps the tracer positions only).
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        No truth file, or one that holds fewer frames than its run was asked for, or
+        frames missing from ``frames/`` (the forward run did not finish).
+    """
+    import xarray as xr
+
+    output_dir = Path(output_dir)
+    truth_path = output_dir / "truth.nc"
+    frames_dir = output_dir / "frames"
+    if not truth_path.is_file():
+        raise FileNotFoundError(f"{truth_path} does not exist; run the virtual experiment first")
+    with xr.open_dataset(truth_path) as ds:
+        attrs = dict(ds.attrs)
+        n_frames = int(attrs["n_frames"])
+        if ds.sizes["time"] != n_frames or "max_solid_fraction" not in attrs:
+            raise ValueError(
+                f"{truth_path} holds {ds.sizes['time']} of {n_frames} frames: the virtual "
+                "experiment did not finish"
+            )
+        data = {name: ds[name].values for name in ds.data_vars}
+        times = ds["time"].values
+    frame_paths = sorted(frames_dir.glob("frame_*.tif"))
+    if len(frame_paths) != n_frames:
+        raise ValueError(f"{frames_dir} holds {len(frame_paths)} of {n_frames} frames")
+    parameters = {k: attrs[k] for k in (
+        "p_in", "n_frames", "length", "width", "spacing", "image_rows", "image_cols",
+        "pixel_size_x", "pixel_size_y", "frame_interval", "eta", "growth_rate",
+        "threshold_mean", "threshold_width", "solid_fraction0", "gap", "tracer_fraction",
+        "noise", "blur", "bit_depth", "seed", "pressure_method", "open_fraction")}
+    cell = HeleShawCell(length=float(attrs["length"]), width=float(attrs["width"]),
+                        spacing=float(attrs["spacing"]), gap=float(attrs["gap"]),
+                        pixel_size=float(attrs["pixel_size_x"]))
+    geometry = ImageGeometry(cell, (int(attrs["image_rows"]), int(attrs["image_cols"])))
+    return VirtualExperiment(
+        output_dir=output_dir, frames_dir=frames_dir, truth_path=truth_path,
+        frame_paths=frame_paths, cell=cell, geometry=geometry, times=times,
+        channel_masks=data["channel_mask"].astype(bool),
+        channel_masks_image=data["channel_mask_image"].astype(bool),
+        pressure=data["pressure"],
+        velocity=np.stack([data["velocity_x"], data["velocity_y"]], axis=1),
+        displacement=np.stack([data["total_displacement_x"], data["total_displacement_y"]], axis=1),
+        solid_fraction=data["solid_fraction"], mobility=data["mobility"],
+        porosity=data["porosity"], diffusivity=data["diffusivity"],
+        channel_area=data["channel_area"], threshold=data["threshold_gradient"],
+        tracer_displacement=np.stack([data["tracer_displacement_x"],
+                                      data["tracer_displacement_y"]], axis=-1),
+        parameters=parameters,
     )

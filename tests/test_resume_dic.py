@@ -1,0 +1,103 @@
+"""A run with a virtual experiment and in-loop DIC, stopped and resumed, equals the
+uninterrupted run: pressure, DIC, strain and compaction files, and the summary."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pde_granular.io.checkpoint import ResumeError, read_manifest
+from pde_granular.pipeline import plan_components, resume_blockers, run_scene
+from pde_granular.scenes import load_scene
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+SMALL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
+         "cell__pixel_size": 0.0025, "time__n_frames": 12, "analyses__subset_radius": 8,
+         "analyses__subset_step": 3, "analyses__figures": False}
+
+
+def _stop_at_commit(monkeypatch, frame):
+    """Interrupt the run at `frame` after its records were appended, before the commit
+    (the worst moment: the files hold a record the checkpoint does not know)."""
+    import trackers.checkpoint as ckpt
+
+    original = ckpt.commit_frame
+
+    def commit(output, k, *args, **kwargs):
+        if k == frame:
+            raise KeyboardInterrupt(f"stopped at frame {k}")
+        return original(output, k, *args, **kwargs)
+
+    monkeypatch.setattr(ckpt, "commit_frame", commit)
+
+
+def test_stopped_virtual_dic_run_resumes_to_the_uninterrupted_files(tmp_path, monkeypatch):
+    scene = load_scene(None, **SMALL)
+    ref = run_scene(scene, tmp_path / "ref", progress=False)
+
+    cut = tmp_path / "cut"
+    with monkeypatch.context() as m:
+        _stop_at_commit(m, 7)
+        with pytest.raises(KeyboardInterrupt):
+            run_scene(scene, cut, progress=False)
+    manifest = read_manifest(cut)
+    assert manifest["status"] == "failed" and manifest["last_frame"] == 6
+    with xr.open_dataset(cut / "dic.nc") as partial:  # frame 7 appended, not committed
+        assert partial.sizes["time"] == 7
+
+    # the forward run is reopened, not redone
+    import pde_granular.virtual.experiment as experiment
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the finished virtual experiment was run again")
+
+    with monkeypatch.context() as m:
+        m.setattr(experiment, "run_virtual_experiment", refuse)
+        resumed = run_scene(scene, cut, progress=False, resume=True)
+
+    for name, variables in (("results.nc", ("pressure", "channel_mask", "porosity")),
+                            ("dic.nc", ("u", "v", "u_total", "v_total", "vx", "correlation")),
+                            ("strain.nc", ("exx", "eyy", "exy", "volumetric_rate")),
+                            ("compaction.nc", ("front_depth", "zone_area", "front_speed",
+                                               "compacted_zone"))):
+        with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
+            assert a.sizes == b.sizes, name
+            np.testing.assert_array_equal(a["time"].values, b["time"].values)
+            for var in variables:
+                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-12,
+                                           atol=1e-15, err_msg=f"{name}:{var}")
+    with xr.open_dataset(ref.output / "compaction.nc") as a, \
+            xr.open_dataset(cut / "compaction.nc") as b:
+        assert a.attrs["mean_front_speed"] == pytest.approx(b.attrs["mean_front_speed"], rel=1e-12)
+    truth_ref, truth_cut = ref.measurements["truth"], resumed.measurements["truth"]
+    for key in ("mask_iou_min", "pressure_error", "dic_rms_px", "front_error_max_m"):
+        assert truth_cut[key] == pytest.approx(truth_ref[key], rel=1e-9, abs=1e-15), key
+    manifest = read_manifest(cut)
+    assert manifest["status"] == "complete" and manifest["resumed"][0]["after_frame"] == 6
+
+
+def test_run_stopped_before_its_first_commit_starts_over(tmp_path, monkeypatch):
+    scene = load_scene(None, **{**SMALL, "time__n_frames": 4})
+    with monkeypatch.context() as m:
+        _stop_at_commit(m, 0)
+        with pytest.raises(KeyboardInterrupt):
+            run_scene(scene, tmp_path, progress=False)
+    result = run_scene(scene, tmp_path, progress=False, resume=True)
+    assert read_manifest(tmp_path)["status"] == "complete"
+    with xr.open_dataset(result.files["dic"]) as dic:
+        assert dic.sizes["time"] == 3
+
+
+def test_scenes_that_cannot_resume_say_why(tmp_path):
+    default = load_scene(None, **SMALL)
+    assert resume_blockers(default, plan_components(default)) == []
+    dic_only = load_scene(EXAMPLES / "dic_only.toml")
+    assert "no pressure simulation" in resume_blockers(dic_only, plan_components(dic_only))[0]
+    advected = load_scene(None, **SMALL, material__velocity="dic")
+    blockers = resume_blockers(advected, plan_components(advected))
+    assert blockers and "DIC velocity" in blockers[0]
+    run_dir = tmp_path / "run"
+    run_scene(load_scene(None, **{**SMALL, "time__n_frames": 3}), run_dir, progress=False)
+    with pytest.raises(ResumeError, match="cannot be resumed: the pressure is advected"):
+        run_scene(advected, run_dir, progress=False, resume=True)
