@@ -92,3 +92,50 @@ def test_resume_refuses_a_complete_run(tmp_path, capsys):
 def test_resume_refuses_scenes_with_dic(tmp_path, capsys):
     assert main(["run", "--resume", str(tmp_path / "nothing")]) == 2
     assert "manifest" in capsys.readouterr().err
+
+
+VIRTUAL_SCENE = """
+[scene]
+name = "resume-virtual"
+[cell]
+length = 0.2
+width = 0.1
+spacing = 0.005
+pixel_size = 0.0025
+[time]
+n_frames = 60
+[frames]
+source = "virtual"
+[analyses]
+dic = true
+strain = true
+compaction = true
+rheology = true
+subset_radius = 8
+subset_step = 3
+figures = false
+"""
+
+
+def test_sigkill_of_a_virtual_dic_run_then_resume_equals_uninterrupted(tmp_path):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(VIRTUAL_SCENE)
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    assert main(["run", str(scene), "--output", str(ref), "--no-progress"]) == 0
+
+    proc = _run_cli(["run", str(scene), "--output", str(cut), "--no-progress"])
+    deadline = time.time() + 180
+    while _last_frame(cut) < 10 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)
+    if proc.poll() is not None:
+        pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 10 <= _last_frame(cut) < 59
+
+    assert main(["run", "--resume", str(cut), "--no-progress"]) == 0
+    for name in ("results.nc", "dic.nc", "strain.nc", "compaction.nc", "rheology.nc"):
+        with xr.open_dataset(ref / name) as a, xr.open_dataset(cut / name) as b:
+            xr.testing.assert_equal(a, b)
+    assert (ref / "summary.md").read_text().split("## Components")[0].split("## Error")[1] == \
+        (cut / "summary.md").read_text().split("## Components")[0].split("## Error")[1]
