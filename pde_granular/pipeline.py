@@ -175,8 +175,12 @@ def _grid_masks_from_frames(frames, cell: HeleShawCell, n_frames: int, threshold
     return grid, image_masks
 
 
-def resume_blockers(scene: Scene, plan: dict[str, bool]) -> list[str]:
-    """What in a scene keeps its run from being continued after a stop (empty: none)."""
+def checkpoint_blockers(scene: Scene, plan: dict[str, bool]) -> list[str]:
+    """Why a run of this scene is not checkpointed frame by frame (empty: it is).
+
+    Such a run still resumes (:func:`run_scene`), by starting over with what it
+    finished before the stop: the virtual experiment and the distributed DIC pairs.
+    """
     out = []
     if not plan["pressure"]:
         out.append("there is no pressure simulation to checkpoint (a DIC-only scene)")
@@ -185,11 +189,6 @@ def resume_blockers(scene: Scene, plan: dict[str, bool]) -> list[str]:
     if plan["dic"] and scene["material"]["velocity"] == "dic":
         out.append("the pressure is advected with the in-loop DIC velocity")
     return out
-
-
-def resumable(scene: Scene, plan: dict[str, bool]) -> bool:
-    """Whether a run of this scene can continue after a stop (see :func:`run_scene`)."""
-    return not resume_blockers(scene, plan)
 
 
 def _frame_files(plan: dict[str, bool]) -> list[str]:
@@ -216,10 +215,11 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     checkpoint also holds the total displacements and the warm start, ``dic.nc``,
     ``strain.nc`` and ``compaction.nc`` are committed with ``results.nc``, and a
     finished virtual experiment is reopened rather than run again; profiles and fits
-    are computed from the files at the end. Not resumable (:func:`resume_blockers`
-    says why): DIC-only scenes, distributed DIC (its own job resumes), and pressure
-    advected with the in-loop DIC velocity. A run stopped before its first committed
-    frame starts over.
+    are computed from the files at the end. Runs that are not checkpointed per frame
+    (:func:`checkpoint_blockers` says why: DIC-only scenes, distributed DIC, pressure
+    advected with the in-loop DIC velocity) and runs stopped before their first
+    commit resume by starting over, reusing a finished virtual experiment and the
+    committed pairs of a distributed DIC job.
 
     Parameters
     ----------
@@ -233,26 +233,27 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
         Continue the interrupted run in ``output`` instead of starting anew.
     """
     from .io.checkpoint import (
-        CHECKPOINT_NAME, MANIFEST_NAME, ResumeError, finish_run, reopen_writers, resume_point,
-        start_run)
+        CHECKPOINT_NAME, check_resumable, finish_run, reopen_writers, resume_point, start_run)
 
     output = Path(output)
     plan = plan_components(scene)
-    if resume and resume_blockers(scene, plan):
-        raise ResumeError("this run cannot be resumed: " + "; ".join(resume_blockers(scene, plan)))
-    if resume and (output / MANIFEST_NAME).is_file() and not (output / CHECKPOINT_NAME).is_file():
-        # stopped before its first committed frame: nothing to continue, start over
-        finish_run(output, "failed", error="stopped before the first frame was committed")
-        resume = False
-    point = resume_point(output, scene=scene.tables) if resume else None
+    checkpointed = not checkpoint_blockers(scene, plan)
+    point = None
+    if resume:
+        check_resumable(output, scene.tables)
+        if checkpointed and (output / CHECKPOINT_NAME).is_file():
+            point = resume_point(output, scene=scene.tables)
+        else:
+            # nothing to continue frame by frame: start over, reusing finished stages
+            finish_run(output, "failed", error="restarted: no committed frame to continue")
     if point is not None:
         for writer in reopen_writers(output, point).values():
             writer.close()
     else:
-        start_run(output, scene.tables, files=_frame_files(plan) if resumable(scene, plan) else [],
-                  n_frames=scene["time"]["n_frames"])
+        start_run(output, scene.tables, files=_frame_files(plan) if checkpointed else [],
+                  n_frames=scene["time"]["n_frames"], restarted=bool(resume))
     try:
-        result = _run(scene, output, plan, progress, point)
+        result = _run(scene, output, plan, progress, point, reuse=resume)
     except BaseException as err:
         finish_run(output, "failed", error=err)
         raise
@@ -260,7 +261,9 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     return result
 
 
-def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, point) -> RunResult:
+def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, point,
+         reuse: bool = False) -> RunResult:
+    """One run; ``point`` continues a checkpoint, ``reuse`` reopens finished stages."""
     timings: dict[str, float] = {}
     cell = _cell_from_scene(scene)
     tm, fr = scene["time"], scene["frames"]
@@ -276,7 +279,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         v = scene["virtual"]
         thresholds = {k: v[k] for k in ("threshold_mean", "threshold_width") if v[k] is not None}
         t0 = time.perf_counter()
-        if point is not None:
+        if reuse:
             # the scene equals the stored one, so a finished forward run is this one
             try:
                 experiment = load_virtual_experiment(output / "virtual")
@@ -363,7 +366,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                 frames_path, output / "dic_job", frame_interval, cell,
                 block_size=a["block_size"], scheduler=a["scheduler"],
                 subset_radius=a["subset_radius"], step=a["subset_step"],
-                channel_threshold=fr["threshold"], progress=progress)
+                channel_threshold=fr["threshold"], progress=progress, resume=reuse)
             timings["distributed DIC"] = time.perf_counter() - t0
             dic = DICReplayTracker(dic_path, frame_interval)
             result.files["dic"] = Path(dic_path)
@@ -421,7 +424,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                                             scene["solver"]["tolerance"], scene["solver"]["dt"])
         storage.attrs["solver_name"] = solver
         state, t_start = eq.initial_state(), 0.0
-        if resumable(scene, plan):
+        if not checkpoint_blockers(scene, plan):
             from pde import ScalarField
             from trackers.checkpoint import CheckpointTracker
 

@@ -8,7 +8,7 @@ import pytest
 import xarray as xr
 
 from pde_granular.io.checkpoint import ResumeError, read_manifest
-from pde_granular.pipeline import plan_components, resume_blockers, run_scene
+from pde_granular.pipeline import checkpoint_blockers, plan_components, run_scene
 from pde_granular.scenes import load_scene
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
@@ -89,15 +89,57 @@ def test_run_stopped_before_its_first_commit_starts_over(tmp_path, monkeypatch):
         assert dic.sizes["time"] == 3
 
 
-def test_scenes_that_cannot_resume_say_why(tmp_path):
-    default = load_scene(None, **SMALL)
-    assert resume_blockers(default, plan_components(default)) == []
-    dic_only = load_scene(EXAMPLES / "dic_only.toml")
-    assert "no pressure simulation" in resume_blockers(dic_only, plan_components(dic_only))[0]
-    advected = load_scene(None, **SMALL, material__velocity="dic")
-    blockers = resume_blockers(advected, plan_components(advected))
-    assert blockers and "DIC velocity" in blockers[0]
-    run_dir = tmp_path / "run"
-    run_scene(load_scene(None, **{**SMALL, "time__n_frames": 3}), run_dir, progress=False)
-    with pytest.raises(ResumeError, match="cannot be resumed: the pressure is advected"):
-        run_scene(advected, run_dir, progress=False, resume=True)
+def _stop_compaction_at(monkeypatch, t_stop):
+    from trackers.analysis_trackers import CompactionTracker
+
+    original = CompactionTracker.handle
+
+    def handle(self, field, t):
+        if t >= t_stop:
+            raise KeyboardInterrupt(f"stopped at t = {t}")
+        return original(self, field, t)
+
+    monkeypatch.setattr(CompactionTracker, "handle", handle)
+
+
+@pytest.mark.parametrize("kind", ["advected with the DIC velocity", "DIC only"])
+def test_runs_without_checkpoints_resume_by_starting_over(kind, tmp_path, monkeypatch):
+    if kind == "DIC only":
+        scene = load_scene(EXAMPLES / "dic_only.toml", **SMALL)
+    else:
+        scene = load_scene(None, **SMALL, material__velocity="dic")
+    plan = plan_components(scene)
+    assert checkpoint_blockers(scene, plan)
+    ref = run_scene(scene, tmp_path / "ref", progress=False)
+    cut = tmp_path / "cut"
+    with monkeypatch.context() as m:
+        _stop_compaction_at(m, 5e-3)
+        with pytest.raises(KeyboardInterrupt):
+            run_scene(scene, cut, progress=False)
+    assert read_manifest(cut)["status"] == "failed"
+    assert not (cut / "checkpoint.npz").exists()
+
+    import pde_granular.virtual.experiment as experiment
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the finished virtual experiment was run again")
+
+    with monkeypatch.context() as m:
+        m.setattr(experiment, "run_virtual_experiment", refuse)
+        run_scene(scene, cut, progress=False, resume=True)
+    manifest = read_manifest(cut)
+    assert manifest["status"] == "complete" and manifest["restarted"]
+    for name in ("dic.nc", "compaction.nc") + (("results.nc",) if plan["pressure"] else ()):
+        with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
+            xr.testing.assert_equal(a, b)
+
+
+def test_resume_refuses_a_changed_scene(tmp_path, monkeypatch):
+    scene = load_scene(None, **{**SMALL, "time__n_frames": 6})
+    with monkeypatch.context() as m:
+        _stop_at_commit(m, 3)
+        with pytest.raises(KeyboardInterrupt):
+            run_scene(scene, tmp_path, progress=False)
+    other = load_scene(None, **{**SMALL, "time__n_frames": 6, "virtual__seed": 1})
+    with pytest.raises(ResumeError, match=r"differences: virtual.seed"):
+        run_scene(other, tmp_path, progress=False, resume=True)

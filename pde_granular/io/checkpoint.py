@@ -54,6 +54,7 @@ __all__ = [
     "commit_frame",
     "finish_run",
     "load_checkpoint",
+    "check_resumable",
     "resume_point",
     "reopen_writers",
     "committed_records",
@@ -431,6 +432,30 @@ def committed_records(output: str | os.PathLike) -> dict[str, int]:
     return {name: 0 for name in read_manifest(output).get("files", {})}
 
 
+def check_resumable(output: str | os.PathLike, scene: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The manifest of a run that may be continued with ``scene``.
+
+    Raises
+    ------
+    ResumeError
+        No manifest, the run is already complete, or its scene differs from ``scene``
+        (resuming with other parameters would splice two experiments into one file).
+    """
+    output = Path(output)
+    manifest = read_manifest(output)
+    if manifest.get("status") == "complete":
+        raise ResumeError(f"the run in {output} is already complete; nothing to resume")
+    if scene is not None:
+        given = json.loads(json.dumps(dict(scene), default=_json_default))
+        if given != manifest.get("scene"):
+            diff = _differences(given, manifest.get("scene", {}))
+            raise ResumeError(
+                f"the parameters differ from those the run in {output} started with "
+                f"(differences: {', '.join(diff)}); resume with the same scene and settings"
+            )
+    return manifest
+
+
 def resume_point(output: str | os.PathLike, scene: Mapping[str, Any] | None = None) -> ResumePoint:
     """Where an interrupted run in ``output`` continues.
 
@@ -449,17 +474,7 @@ def resume_point(output: str | os.PathLike, scene: Mapping[str, Any] | None = No
         or a NetCDF file holds fewer records than were committed.
     """
     output = Path(output)
-    manifest = read_manifest(output)
-    if manifest.get("status") == "complete":
-        raise ResumeError(f"the run in {output} is already complete; nothing to resume")
-    if scene is not None:
-        given = json.loads(json.dumps(dict(scene), default=_json_default))
-        if given != manifest.get("scene"):
-            diff = _differences(given, manifest.get("scene", {}))
-            raise ResumeError(
-                f"the parameters differ from those the run in {output} started with "
-                f"(differences: {', '.join(diff)}); resume with the same scene and settings"
-            )
+    manifest = check_resumable(output, scene)
     cp = load_checkpoint(output)
     if cp.frame < int(manifest.get("last_frame", -1)):
         raise ResumeError(
