@@ -26,7 +26,9 @@ def _build_parser() -> argparse.ArgumentParser:
                           "address such as tcp://host:8786 (needs the 'distributed' extra)")
     run.add_argument("--resume", metavar="DIR", default=None,
                      help="continue the interrupted run in DIR from its last committed frame "
-                          "(pressure runs; the scene is read from DIR/manifest.json)")
+                          "(runs without per-frame checkpoints start over, reusing a finished "
+                          "virtual experiment and DIC job; the scene is read from "
+                          "DIR/manifest.json)")
     show = sub.add_parser("scene", help="print the embedded default scene")
     show.add_argument("--path", action="store_true", help="print its path instead")
     return parser
