@@ -468,10 +468,10 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         analysis.to_netcdf(result.files["analysis"])
 
     if plan["rheology"]:
-        result.files["rheology"] = _write_rheology(result, output, cell)
+        result.files["rheology"] = _write_rheology(result, output, cell, frame_interval)
     if plan["figures"]:
         t0 = time.perf_counter()
-        result.figures = _draw_figures(result, output)
+        result.figures = _draw_figures(result, output, frame_interval)
         timings["figures"] = time.perf_counter() - t0
     if experiment is not None:
         from .virtual.compare import compare_with_truth
@@ -484,7 +484,8 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
     return result
 
 
-def _write_rheology(result: RunResult, output: Path, cell: HeleShawCell) -> Path:
+def _write_rheology(result: RunResult, output: Path, cell: HeleShawCell,
+                    frame_interval: float) -> Path:
     """Bingham fits of every DIC frame (the paper's and the mobilised one), stored."""
     import math
 
@@ -497,11 +498,20 @@ def _write_rheology(result: RunResult, output: Path, cell: HeleShawCell) -> Path
         with xr.open_dataset(result.files["compaction"]) as compaction:
             t_c = float(compaction.attrs.get("compaction_time", math.nan))
     with xr.open_dataset(result.results) as pressure, xr.open_dataset(result.files["dic"]) as dic:
-        rheo = rheology_dataset(pressure, dic, threshold=cell.pixel_size / 10,
+        rheo = rheology_dataset(pressure, _at_stored_frames(dic, pressure, frame_interval),
+                                threshold=cell.pixel_size / 10,
                                 compaction_time=t_c if math.isfinite(t_c) else None)
     path = output / "rheology.nc"
     rheo.to_netcdf(path)
     return path
+
+
+def _at_stored_frames(dic, pressure, frame_interval: float):
+    """The DIC frames at which the pressure was stored (all of them unless
+    ``store_every > 1``): fits and figures need ∇P at the DIC frame."""
+    frames = np.rint(dic["time"].values / frame_interval)
+    stored = np.isin(frames, np.rint(pressure["time"].values / frame_interval))
+    return dic if stored.all() else dic.isel(time=np.flatnonzero(stored))
 
 
 def _drive_trackers(trackers: list, n_frames: int, frame_interval: float, progress: bool) -> None:
@@ -526,7 +536,7 @@ def _open(path: Path | None):
     return None if path is None or not Path(path).exists() else xr.open_dataset(path)
 
 
-def _draw_figures(result: RunResult, output: Path) -> list[Path]:
+def _draw_figures(result: RunResult, output: Path, frame_interval: float) -> list[Path]:
     """The paper's figures that the stored variables allow (see pde_granular.figures)."""
     import xarray as xr
 
@@ -535,11 +545,14 @@ def _draw_figures(result: RunResult, output: Path) -> list[Path]:
     if result.results is None:
         return []
     pressure = _open(result.results)
-    dic = _open(result.files.get("dic"))
+    dic_file = _open(result.files.get("dic"))
     strain = _open(result.files.get("strain"))
+    dic = dic_file
     if dic is not None and strain is not None:
         dic = xr.merge([dic, strain[["volumetric_rate", "shear_rate"]]], join="left",
                        combine_attrs="override")
+    if dic is not None:
+        dic = _at_stored_frames(dic, pressure, frame_interval)
     compaction = _open(result.files.get("compaction"))
     rheology = _open(result.files.get("rheology"))
     # the stored fits, not a second computation inside the figures
@@ -549,7 +562,7 @@ def _draw_figures(result: RunResult, output: Path) -> list[Path]:
     try:
         return list(save_all_figures(pressure, dic, analysis, outdir=output).values())
     finally:
-        for ds in (pressure, dic, strain, compaction, rheology):
+        for ds in (pressure, dic_file, strain, compaction, rheology):
             if ds is not None:
                 ds.close()
 

@@ -115,3 +115,20 @@ def test_dic_on_a_local_cluster_matches_the_serial_run(tmp_path):
             assert np.median(np.abs(x[both] - y[both])) < 1e-5 * pixel, name
     for name in ("strain", "compaction"):
         assert dask.files[name].exists()
+
+
+def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
+    import numpy as np
+    import xarray as xr
+
+    scene = _scene("default", **{**SMALL_VIRTUAL, "time__n_frames": 9, "analyses__store_every": 2,
+                                 "analyses__figures": True})
+    result = run_scene(scene, tmp_path, progress=False)
+    with xr.open_dataset(result.results) as p, xr.open_dataset(result.files["rheology"]) as r, \
+            xr.open_dataset(result.files["dic"]) as d:
+        assert d.sizes["time"] == 8  # DIC at every frame
+        # fits only where the pressure was stored (frames 2, 4, 6, 8)
+        np.testing.assert_allclose(r["time"].values, p["time"].values[1:])
+    assert len(result.figures) == 8  # the figures, too, pair DIC with stored pressures
+    # the truth comparison matches the stored records by time, not by record number
+    assert result.measurements["truth"]["pressure_error"] < 1e-3

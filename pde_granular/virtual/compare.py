@@ -33,8 +33,10 @@ def _mask_scores(image_masks, truth_masks) -> dict[str, float]:
 
 
 def _pressure_error(results: Path, truth: xr.Dataset, p_in: float) -> float:
+    # records are matched by time: a run may store every n-th frame only
+    interval = float(truth["time"].values[1] - truth["time"].values[0])
     with xr.open_dataset(results) as ds:
-        index = np.rint(ds["time"].values / float(ds.attrs["frame_interval"])).astype(int)
+        index = np.rint(ds["time"].values / interval).astype(int)
         got = ds["pressure"].values
     expected = truth["pressure"].values[index]
     return float(np.nanmax(np.abs(got - expected)) / p_in)
