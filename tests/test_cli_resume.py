@@ -50,21 +50,26 @@ def _last_frame(out):
         return -1
 
 
+def _kill_after_frame(scene, output, frame, timeout):
+    """Start the main job, SIGKILL it once `frame` is committed; the last committed frame."""
+    proc = _run_cli(["run", str(scene), "--output", str(output), "--no-progress"])
+    deadline = time.time() + timeout
+    while _last_frame(output) < frame and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)
+    if proc.poll() is not None:
+        pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    return _last_frame(output)
+
+
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     scene = tmp_path / "scene.toml"
     scene.write_text(SCENE)
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     assert main(["run", str(scene), "--output", str(ref), "--no-progress"]) == 0
 
-    proc = _run_cli(["run", str(scene), "--output", str(cut), "--no-progress"])
-    deadline = time.time() + 120
-    while _last_frame(cut) < 20 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.005)
-    if proc.poll() is not None:
-        pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    stopped_at = _last_frame(cut)
+    stopped_at = _kill_after_frame(scene, cut, 20, timeout=120)
     assert 20 <= stopped_at < 149
     with xr.open_dataset(cut / "results.nc") as partial:  # the partial file is readable
         assert partial.sizes["time"] >= stopped_at + 1
@@ -123,15 +128,7 @@ def test_sigkill_of_a_virtual_dic_run_then_resume_equals_uninterrupted(tmp_path)
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     assert main(["run", str(scene), "--output", str(ref), "--no-progress"]) == 0
 
-    proc = _run_cli(["run", str(scene), "--output", str(cut), "--no-progress"])
-    deadline = time.time() + 180
-    while _last_frame(cut) < 10 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.005)
-    if proc.poll() is not None:
-        pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert 10 <= _last_frame(cut) < 59
+    assert 10 <= _kill_after_frame(scene, cut, 10, timeout=180) < 59
 
     assert main(["run", "--resume", str(cut), "--no-progress"]) == 0
     for name in ("results.nc", "dic.nc", "strain.nc", "compaction.nc", "rheology.nc"):
