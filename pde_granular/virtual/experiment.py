@@ -295,7 +295,7 @@ def run_virtual_experiment(
     width: float = 0.32,
     spacing: float = 5e-3,
     image_shape: tuple[int, int] | None = None,
-    pixel_size: float | None = 2.5e-3,
+    pixel_size: float | None = 0.7e-3,
     frame_interval: float = 1e-3,
     eta: float = 2.0,
     growth_rate: float = 4.0,
@@ -332,8 +332,9 @@ def run_virtual_experiment(
     image_shape : (rows, cols), optional
         Frame size; the image spans the packing. Default: from ``pixel_size``.
     pixel_size : float, optional
-        Camera scale [m/px] used when ``image_shape`` is not given (paper: 0.7 mm; the
-        default 2.5 mm gives 128 × 280 px frames). With both given they must agree.
+        Camera scale [m/px] used when ``image_shape`` is not given; default the
+        paper's 0.7 mm, i.e. 457 × 1000 px frames of the 0.70 × 0.32 m packing (the
+        frames span the packing). With both given they must agree.
     frame_interval : float
         Time between frames [s] (paper: 1 ms).
     eta : float
