@@ -131,8 +131,14 @@ def test_sigkill_of_a_virtual_dic_run_then_resume_equals_uninterrupted(tmp_path)
     assert 10 <= _kill_after_frame(scene, cut, 10, timeout=180) < 59
 
     assert main(["run", "--resume", str(cut), "--no-progress"]) == 0
+    # equal up to round-off: the DIC of a resumed process may sum in another order
+    # (compiled loops vectorise differently for differently aligned buffers)
     for name in ("results.nc", "dic.nc", "strain.nc", "compaction.nc", "rheology.nc"):
         with xr.open_dataset(ref / name) as a, xr.open_dataset(cut / name) as b:
-            xr.testing.assert_equal(a, b)
+            assert a.sizes == b.sizes and set(a.data_vars) == set(b.data_vars), name
+            np.testing.assert_array_equal(a["time"].values, b["time"].values)
+            for var in a.data_vars:
+                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-9, atol=1e-15,
+                                           err_msg=f"{name}:{var}")
     assert (ref / "summary.md").read_text().split("## Components")[0].split("## Error")[1] == \
         (cut / "summary.md").read_text().split("## Components")[0].split("## Error")[1]

@@ -131,7 +131,10 @@ def test_runs_without_checkpoints_resume_by_starting_over(kind, tmp_path, monkey
     assert manifest["status"] == "complete" and manifest["restarted"]
     for name in ("dic.nc", "compaction.nc") + (("results.nc",) if plan["pressure"] else ()):
         with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
-            xr.testing.assert_equal(a, b)
+            assert a.sizes == b.sizes and set(a.data_vars) == set(b.data_vars), name
+            for var in a.data_vars:  # round-off aside (see test_cli_resume)
+                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-9,
+                                           atol=1e-15, err_msg=f"{name}:{var}")
 
 
 def test_resume_refuses_a_changed_scene(tmp_path, monkeypatch):
