@@ -434,7 +434,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                 state, t_start = ScalarField(cell.grid, point.state), point.t
             # last in the list: every file has flushed this frame when it commits
             trackers.append(CheckpointTracker(
-                output, eq, store_interval, writers=frame_writers,
+                output, eq, frame_interval, interrupts=store_interval, writers=frame_writers,
                 extra=dic.state if plan["dic"] else None,
                 skip_until=None if point is None else point.t))
         if progress:

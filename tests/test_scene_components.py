@@ -132,3 +132,7 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
     assert len(result.figures) == 8  # the figures, too, pair DIC with stored pressures
     # the truth comparison matches the stored records by time, not by record number
     assert result.measurements["truth"]["pressure_error"] < 1e-3
+    # the manifest counts film frames, committed at the stored ones
+    from pde_granular.io.checkpoint import read_manifest
+
+    assert read_manifest(tmp_path)["last_frame"] == 8

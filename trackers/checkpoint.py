@@ -39,6 +39,10 @@ class CheckpointTracker(TrackerBase):
     skip_until : float, optional
         Frames at or before this time are not committed again (a resumed run fires
         its trackers at its start time, which was committed before the stop).
+    interrupts : float, optional
+        Time between commits [s]; default ``frame_interval``. A run that stores every
+        n-th frame commits at those, while the committed frame index stays that of
+        the film (``t / frame_interval``).
     """
 
     name = "checkpoint"
@@ -46,9 +50,10 @@ class CheckpointTracker(TrackerBase):
     def __init__(self, output: str | os.PathLike = ".", pde=None, frame_interval: float = 1e-3,
                  *, writers: Mapping[str, Any] | None = None,
                  extra: Callable[[], dict[str, Any]] | None = None,
-                 skip_until: float | None = None):
+                 skip_until: float | None = None, interrupts: float | None = None):
         self.frame_interval = check_positive("frame_interval", frame_interval)
-        super().__init__(interrupts=self.frame_interval)
+        super().__init__(interrupts=self.frame_interval if interrupts is None
+                         else check_positive("interrupts", interrupts))
         self.output = output
         self.pde = pde
         self.writers = dict(writers or {})
