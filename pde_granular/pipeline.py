@@ -385,9 +385,10 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
             from trackers.analysis_trackers import CompactionTracker
 
             # the paper's threshold is a tenth of a pixel (70 µm at 0.7 mm/px)
+            # t_c: the front reaches the last DIC column (subsets cannot reach the wall)
             frame_writers["compaction.nc"] = CompactionTracker(
                 dic, output / "compaction.nc", threshold=cell.pixel_size / 10,
-                outlet_x=cell.length, interrupts=frame_interval)
+                interrupts=frame_interval)
             trackers.append(frame_writers["compaction.nc"])
             result.files["compaction"] = output / "compaction.nc"
         if point is not None:

@@ -32,3 +32,4 @@ def test_small_virtual_experiment_meets_every_target(tmp_path):
 def test_default_scene_meets_every_target(tmp_path):
     result = run_scene(load_scene(None), tmp_path, progress=False)
     _check_targets(result.measurements["truth"])
+

@@ -70,6 +70,9 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
     with xr.open_dataset(compaction_path) as comp:
         times = comp["time"].values
         fronts = comp["front_depth"].values
+        # the DIC sees no further than its last subset centre: a true front beyond it
+        # counts as reaching it
+        view_end = float(comp["x"].values[-1])
     interval = float(truth["time"].values[1] - truth["time"].values[0])
     index = np.rint(times / interval).astype(int)
     dx = cell.spacings[0]
@@ -80,7 +83,8 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
         # truth on the grid [x, y]; the zone functions take images [y, x]
         magnitude = np.nan_to_num(magnitude.T)
         zone = compacted_zone(magnitude, threshold, 0.01 / dx)
-        true_front = front_depth(zone, cell.x, magnitude, threshold) if zone.any() else np.nan
+        true_front = min(front_depth(zone, cell.x, magnitude, threshold), view_end) \
+            if zone.any() else np.nan
         if np.isfinite(front) and np.isfinite(true_front):
             errors.append(abs(front - true_front))
     return {"front_error_max_m": float(np.max(errors)) if errors else float("nan"),
