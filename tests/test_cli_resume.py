@@ -138,7 +138,9 @@ def test_sigkill_of_a_virtual_dic_run_then_resume_equals_uninterrupted(tmp_path)
             assert a.sizes == b.sizes and set(a.data_vars) == set(b.data_vars), name
             np.testing.assert_array_equal(a["time"].values, b["time"].values)
             for var in a.data_vars:
-                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-9, atol=1e-15,
+                expected = a[var].values.astype(float)
+                scale = np.nanmax(np.abs(expected)) if np.isfinite(expected).any() else 0.0
+                np.testing.assert_allclose(b[var].values, expected, rtol=0, atol=1e-9 * scale,
                                            err_msg=f"{name}:{var}")
     assert (ref / "summary.md").read_text().split("## Components")[0].split("## Error")[1] == \
         (cut / "summary.md").read_text().split("## Components")[0].split("## Error")[1]

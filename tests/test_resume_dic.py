@@ -64,9 +64,11 @@ def test_stopped_virtual_dic_run_resumes_to_the_uninterrupted_files(tmp_path, mo
         with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
             assert a.sizes == b.sizes, name
             np.testing.assert_array_equal(a["time"].values, b["time"].values)
-            for var in variables:
-                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-12,
-                                           atol=1e-15, err_msg=f"{name}:{var}")
+            for var in variables:  # round-off relative to the field's scale
+                expected = a[var].values.astype(float)
+                scale = np.nanmax(np.abs(expected)) if np.isfinite(expected).any() else 0.0
+                np.testing.assert_allclose(b[var].values, expected, rtol=0, atol=1e-12 * scale,
+                                           err_msg=f"{name}:{var}")
     with xr.open_dataset(ref.output / "compaction.nc") as a, \
             xr.open_dataset(cut / "compaction.nc") as b:
         assert a.attrs["mean_front_speed"] == pytest.approx(b.attrs["mean_front_speed"], rel=1e-12)
@@ -133,8 +135,10 @@ def test_runs_without_checkpoints_resume_by_starting_over(kind, tmp_path, monkey
         with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
             assert a.sizes == b.sizes and set(a.data_vars) == set(b.data_vars), name
             for var in a.data_vars:  # round-off aside (see test_cli_resume)
-                np.testing.assert_allclose(b[var].values, a[var].values, rtol=1e-9,
-                                           atol=1e-15, err_msg=f"{name}:{var}")
+                expected = a[var].values.astype(float)
+                scale = np.nanmax(np.abs(expected)) if np.isfinite(expected).any() else 0.0
+                np.testing.assert_allclose(b[var].values, expected, rtol=0, atol=1e-9 * scale,
+                                           err_msg=f"{name}:{var}")
 
 
 def test_resume_refuses_a_changed_scene(tmp_path, monkeypatch):
