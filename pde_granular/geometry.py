@@ -149,9 +149,14 @@ class HeleShawCell:
 
         The image is assumed to span exactly the packing, ``width × length``; its own
         resolution may differ from ``pixel_size`` (the scale is taken from the image
-        shape). A grid cell becomes channel when at least ``fraction`` of its area is
-        channel in the image (area-weighted, so it works both for images finer and
-        coarser than the grid).
+        shape). A grid cell becomes channel when at least ``fraction`` of it is channel
+        in the image. For an image at least as fine as the grid, "of it" means of the
+        pixels whose centres lie in the cell (each pixel belongs to one cell, a
+        majority vote); for a coarser image, of its area (area-weighted). Both agree
+        when a cell holds a whole number of pixels; at a fractional number the
+        centre rule inverts the way masks are drawn (:func:`channel_mask_image` of
+        the virtual experiment: a pixel shows the cell its centre lies in), where
+        area weights can flip a one-cell island of packing inside the channel.
 
         Parameters
         ----------
@@ -174,11 +179,26 @@ class HeleShawCell:
             )
         nx, ny = self.shape
         rows, cols = img.shape
-        # fraction of every grid cell covered by each pixel, separable in x and y
-        wx = _overlap_matrix(cols, nx)  # (nx, cols)
-        wy = _overlap_matrix(rows, ny)  # (ny, rows)
+        if cols >= nx and rows >= ny:
+            # every cell holds at least one pixel centre: vote over those pixels
+            wx = _centre_matrix(cols, nx)
+            wy = _centre_matrix(rows, ny)
+        else:
+            # fraction of every grid cell covered by each pixel, separable in x and y
+            wx = _overlap_matrix(cols, nx)  # (nx, cols)
+            wy = _overlap_matrix(rows, ny)  # (ny, rows)
         covered = wx @ img.astype(float).T @ wy.T  # (nx, ny)
         return covered >= fraction - 1e-12
+
+
+def _centre_matrix(n_src: int, n_dst: int) -> np.ndarray:
+    """Weights ``W[i, k] = 1/n_i`` for the ``n_i`` source bins whose centres lie in
+    destination bin ``i`` (both partitions uniform on the unit interval; needs
+    ``n_src >= n_dst``, so that every destination bin holds a centre). Rows sum to one."""
+    owner = np.minimum(((np.arange(n_src) + 0.5) * n_dst / n_src).astype(int), n_dst - 1)
+    w = np.zeros((n_dst, n_src))
+    w[owner, np.arange(n_src)] = 1.0
+    return w / w.sum(axis=1, keepdims=True)
 
 
 def _overlap_matrix(n_src: int, n_dst: int) -> np.ndarray:

@@ -41,6 +41,29 @@ def test_mask_from_image_by_area_fraction():
     assert not mask[3:].any()
 
 
+@pytest.mark.parametrize("pixel_size", [0.7e-3, 1e-3, 1.9e-3])
+def test_drawn_masks_map_back_exactly_at_fractional_pixels_per_cell(pixel_size):
+    # the paper's 2 mm grid filmed at 0.7 mm/px holds 2.86 px per cell: one-cell
+    # islands must survive grid -> pixels (centre rule) -> grid
+    from pde_granular.virtual.render import ImageGeometry, channel_mask_image
+
+    cell = HeleShawCell(length=0.2, width=0.1, spacing=2e-3, pixel_size=pixel_size)
+    geometry = ImageGeometry(cell)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        mask = rng.random(cell.shape) < 0.5  # many isolated cells and holes
+        image = channel_mask_image(mask, geometry)
+        np.testing.assert_array_equal(cell.mask_from_image(image), mask)
+
+
+def test_mask_from_coarse_image_by_area_fraction():
+    cell = HeleShawCell(length=0.1, width=0.04, spacing=5e-3)  # 20 x 8 cells
+    img = np.zeros((4, 10), dtype=bool)  # 1 cm pixels: each covers 2 x 2 cells
+    img[:, :3] = True
+    mask = cell.mask_from_image(img)
+    assert mask[:6].all() and not mask[6:].any()
+
+
 def test_mask_from_image_rejects_non_boolean():
     cell = HeleShawCell(length=0.1, width=0.04, spacing=1e-2)
     with pytest.raises(TypeError, match="boolean"):
