@@ -269,15 +269,22 @@ def _time_axis(t: np.ndarray, t_c: float) -> tuple[np.ndarray, str]:
     return t, "t (s)  [compaction front never reached the outlet: no $t_c$]"
 
 
+def _fitted_series(pressure_ds, dic_ds, analysis_ds, figure: str, name: str):
+    """A fitted quantity over time for Figs. frontC/D: its values (frames without a fit
+    dropped), their standard errors (or None), the time axis, its label and t_c."""
+    if _analysis_var(analysis_ds, name) is None:
+        _require_dic(dic_ds, figure, ["vx", "vy"])
+    rheo = _rheology(pressure_ds, dic_ds, analysis_ds, figure, name)
+    values = rheo[name].dropna("time", how="all")
+    err = rheo[f"{name}_error"].sel(time=values["time"]).values if f"{name}_error" in rheo else None
+    t_c = _compaction_time(dic_ds, analysis_ds if analysis_ds is not None else rheo)
+    tt, label = _time_axis(values["time"].values, t_c)
+    return values, err, tt, label, t_c
+
+
 def figure_alpha(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> Figure:
     """Fig. frontC: fitted α of |v| = α|∇P| + c against t/t_c, with the paper's fits."""
-    if _analysis_var(analysis_ds, "alpha") is None:
-        _require_dic(dic_ds, "Fig. frontC", ["vx", "vy"])
-    rheo = _rheology(pressure_ds, dic_ds, analysis_ds, "Fig. frontC", "alpha")
-    a = rheo["alpha"].dropna("time", how="all")
-    err = rheo["alpha_error"].sel(time=a["time"]).values if "alpha_error" in rheo else None
-    t_c = _compaction_time(dic_ds, analysis_ds if analysis_ds is not None else rheo)
-    tt, label = _time_axis(a["time"].values, t_c)
+    a, err, tt, label, t_c = _fitted_series(pressure_ds, dic_ds, analysis_ds, "Fig. frontC", "alpha")
     fig = Figure(figsize=(6, 4), constrained_layout=True)
     ax = fig.add_subplot()
     ax.errorbar(tt, a.values * CM2_PER_KPA_S, yerr=None if err is None else err * CM2_PER_KPA_S,
@@ -296,14 +303,8 @@ def figure_alpha(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> Figu
 
 def figure_threshold(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> Figure:
     """Fig. frontD: threshold gradient ∇P_c = −c/α against t/t_c (eq:thresh)."""
-    if _analysis_var(analysis_ds, "threshold_gradient") is None:
-        _require_dic(dic_ds, "Fig. frontD", ["vx", "vy"])
-    rheo = _rheology(pressure_ds, dic_ds, analysis_ds, "Fig. frontD", "threshold_gradient")
-    g = rheo["threshold_gradient"].dropna("time", how="all")
-    err = (rheo["threshold_gradient_error"].sel(time=g["time"]).values
-           if "threshold_gradient_error" in rheo else None)
-    t_c = _compaction_time(dic_ds, analysis_ds if analysis_ds is not None else rheo)
-    tt, label = _time_axis(g["time"].values, t_c)
+    g, err, tt, label, t_c = _fitted_series(pressure_ds, dic_ds, analysis_ds, "Fig. frontD",
+                                            "threshold_gradient")
     fig = Figure(figsize=(6, 4), constrained_layout=True)
     ax = fig.add_subplot()
     ax.errorbar(tt, g.values * KPA_PER_CM, yerr=None if err is None else err * KPA_PER_CM,
