@@ -72,7 +72,7 @@ def main() -> None:
 
     import distributed
 
-    from pde_granular.distributed import correlate_sequence
+    from pde_granular.app.distributed import correlate_sequence
 
     dic = {"subset_radius": args.subset_radius, "step": args.step, "block_size": args.block}
     frames = render_film(args.size, args.frames)

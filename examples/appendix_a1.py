@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from pde_granular.pipeline import run_scene
-from pde_granular.scenes import load_scene
+from pde_granular.app.pipeline import run_scene
+from pde_granular.app.scenes import load_scene
 from trackers.coupling import rheology_from_datasets
 
 PRESSURES = (50e3, 150e3, 250e3)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pde import CartesianGrid
 
-from ._validation import check_positive
+from .validation import check_positive
 
 __all__ = ["HeleShawCell"]
 

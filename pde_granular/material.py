@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import check_open_unit_interval, check_positive
+from .validation import check_open_unit_interval, check_positive
 
 __all__ = [
     "GRAIN_DIAMETER",

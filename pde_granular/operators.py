@@ -54,7 +54,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ._validation import check_bool_array, check_finite_nonnegative_array
+from .validation import check_bool_array, check_finite_nonnegative_array
 from .geometry import HeleShawCell
 
 __all__ = ["laplacian_system", "apply_laplacian", "face_diffusivities"]

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pde_granular.distributed import DIC_FILE, FrameError, correlate_sequence
+from pde_granular.app.distributed import DIC_FILE, FrameError, correlate_sequence
 from pde_granular.io.checkpoint import read_manifest, start_run
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 
@@ -290,8 +290,8 @@ def test_disk_full_mid_run_keeps_committed_frames_and_resumes(tmp_path, monkeypa
 
 
 def test_disk_full_in_the_pipeline_keeps_earlier_frames(tmp_path, monkeypatch):
-    from pde_granular.pipeline import run_scene
-    from pde_granular.scenes import load_scene
+    from pde_granular.app.pipeline import run_scene
+    from pde_granular.app.scenes import load_scene
 
     original = FrameWriter._write_record
     calls = {"n": 0}
@@ -372,7 +372,7 @@ def test_sigint_to_the_command_line_leaves_a_readable_file(tmp_path):
     scene = tmp_path / "scene.toml"
     scene.write_text(SMALL_SCENE.replace("n_frames = 6", "n_frames = 400")
                      .replace("length = 0.1", "length = 0.2"))
-    proc = subprocess.Popen([sys.executable, "-m", "pde_granular.cli", "run", str(scene),
+    proc = subprocess.Popen([sys.executable, "-m", "pde_granular.app.cli", "run", str(scene),
                              "--output", str(out), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pde_granular.cli import main
+from pde_granular.app.cli import main
 
 SCENE = """
 [scene]
@@ -39,7 +39,7 @@ figures = false
 
 
 def _run_cli(args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "pde_granular.cli", *args],
+    return subprocess.Popen([sys.executable, "-m", "pde_granular.app.cli", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **kwargs)
 
 

@@ -9,14 +9,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pde_granular.distributed import (
-    DIC_FILE,
-    SWEEP_FILE,
-    correlate_sequence,
-    get_client,
-    open_results,
-    sweep,
-)
+from pde_granular.app.client import get_client
+from pde_granular.app.distributed import DIC_FILE, correlate_sequence
+from pde_granular.app.results import open_results
+from pde_granular.app.sweep import SWEEP_FILE, sweep
 from pde_granular.io.checkpoint import ResumeError, read_manifest
 
 SHAPE = (64, 64)

@@ -7,8 +7,8 @@ on the true masks, compaction front within 1 cm of the true one.
 
 import pytest
 
-from pde_granular.pipeline import run_scene
-from pde_granular.scenes import load_scene
+from pde_granular.app.pipeline import run_scene
+from pde_granular.app.scenes import load_scene
 
 
 def _check_targets(truth: dict) -> None:

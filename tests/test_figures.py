@@ -6,7 +6,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 from pde_granular import analytic_pressure_1d
-from pde_granular.figures import (
+from pde_granular.app.figures import (
     FIGURES,
     figure_alpha,
     figure_compaction_front,

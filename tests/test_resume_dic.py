@@ -8,8 +8,8 @@ import pytest
 import xarray as xr
 
 from pde_granular.io.checkpoint import ResumeError, read_manifest
-from pde_granular.pipeline import checkpoint_blockers, plan_components, run_scene
-from pde_granular.scenes import load_scene
+from pde_granular.app.pipeline import checkpoint_blockers, plan_components, run_scene
+from pde_granular.app.scenes import load_scene
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 SMALL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from pde_granular.pipeline import plan_components, run_scene
-from pde_granular.scenes import load_scene
+from pde_granular.app.pipeline import plan_components, run_scene
+from pde_granular.app.scenes import load_scene
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 
@@ -64,7 +64,7 @@ def test_pressure_scenes_build_no_dic_no_transport(name, tmp_path, monkeypatch):
 def test_dic_only_scene_builds_no_pressure(tmp_path, monkeypatch):
     # the virtual experiment simulates its own pressure to render the film; the
     # analysis of the film must not
-    _forbid(monkeypatch, "pde_granular.pipeline", "choose_solver")
+    _forbid(monkeypatch, "pde_granular.app.pipeline", "choose_solver")
     _forbid(monkeypatch, "pde_granular.references.steady", "steady_pressure")
     _forbid(monkeypatch, "trackers.channel_mask", "ChannelMaskTracker")
     _forbid(monkeypatch, "trackers.storage", "PressureStorageTracker")

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pde_granular.cli import main
-from pde_granular.scenes import SceneError, default_scene_path, load_scene
+from pde_granular.app.cli import main
+from pde_granular.app.scenes import SceneError, default_scene_path, load_scene
 
 
 def _write(tmp_path, text, name="scene.toml"):

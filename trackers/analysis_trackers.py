@@ -35,7 +35,7 @@ variable               dims        units  meaning
 =====================  ==========  =====  ===========================================
 
 with the global attribute ``p_in`` [Pa]. These names are what
-:mod:`pde_granular.figures` reads from an analysis dataset.
+:mod:`pde_granular.app.figures` reads from an analysis dataset.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import numpy as np
 import xarray as xr
 from pde.trackers.base import InfoDict, TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.analysis.profiles import characteristic_depth, width_averaged_profile
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 

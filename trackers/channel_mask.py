@@ -7,7 +7,7 @@ from typing import Any, Sequence
 import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.material import INITIAL_SOLID_FRACTION, porosity_from_channel_area
 
 from ._base import check_frame_interval_fits, frame_index

@@ -7,7 +7,7 @@ from typing import Any, Callable, Mapping
 
 from pde.trackers.base import InfoDict, TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.io.checkpoint import commit_frame, read_manifest
 
 from ._base import frame_index

@@ -23,7 +23,7 @@ import xarray as xr
 from skimage.measure import label
 from skimage.morphology import isotropic_dilation, isotropic_erosion
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 __all__ = [
     "compacted_zone",

@@ -24,7 +24,7 @@ import numpy as np
 import xarray as xr
 from scipy.interpolate import RegularGridInterpolator
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.analysis.profiles import pressure_gradient
 
 from .patterns import channel_tip

@@ -1,7 +1,7 @@
 """Replay a stored DIC file frame by frame, as if the correlation ran in the loop.
 
 When the correlation of a film was done beforehand (for instance distributed over a
-Dask cluster by :func:`pde_granular.distributed.correlate_sequence`), the trackers
+Dask cluster by :func:`pde_granular.app.distributed.correlate_sequence`), the trackers
 that consume DIC results — strains, the compaction zone, the velocity fed to the
 pressure equation — read them from the file through this tracker, which offers the
 same ``last_result`` as :class:`~trackers.dic_tracker.DICTracker`.
@@ -16,7 +16,7 @@ import numpy as np
 import xarray as xr
 from pde.trackers.base import InfoDict, TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 from ._base import frame_index
 

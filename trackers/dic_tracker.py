@@ -19,7 +19,7 @@ import numpy as np
 import xarray as xr
 from pde.trackers.base import TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 

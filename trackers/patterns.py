@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from skimage.measure import label
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 __all__ = [
     "ChannelTip",

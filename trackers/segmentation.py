@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 __all__ = ["segment_channel", "channel_area"]
 

@@ -7,7 +7,7 @@ import os
 import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 from pde_granular.io.checkpoint import package_versions
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 

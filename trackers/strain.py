@@ -19,7 +19,7 @@ import numpy as np
 import xarray as xr
 from scipy import ndimage
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 __all__ = ["displacement_gradient", "green_lagrange_strain"]
 

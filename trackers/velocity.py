@@ -14,7 +14,7 @@ import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 from scipy.interpolate import RegularGridInterpolator
 
-from pde_granular._validation import check_positive
+from pde_granular.validation import check_positive
 
 from ._base import frame_index
 

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import xarray as xr
 
-from .._validation import check_positive
+from ..validation import check_positive
 from ..references.analytic import analytic_pressure_1d
 
 __all__ = [

@@ -17,7 +17,7 @@ import numpy as np
 from pde import ScalarField
 from pde.pdes.base import PDEBase
 
-from .._validation import (
+from ..validation import (
     check_bool_array,
     check_finite_nonnegative_array,
     check_open_unit_interval,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import erfc
 
-from .._validation import check_positive
+from ..validation import check_positive
 
 __all__ = ["analytic_pressure_1d"]
 

@@ -59,7 +59,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .._validation import check_positive
+from ..validation import check_positive
 from ..geometry import HeleShawCell
 from ..operators import laplacian_system
 

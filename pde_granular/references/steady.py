@@ -25,7 +25,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
-from .._validation import check_bool_array, check_positive
+from ..validation import check_bool_array, check_positive
 from ..geometry import HeleShawCell
 from ..operators import laplacian_system
 

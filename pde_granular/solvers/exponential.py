@@ -39,7 +39,7 @@ import numpy as np
 from pde.solvers.base import SolverBase
 from scipy.stats import poisson
 
-from .._validation import check_positive
+from ..validation import check_positive
 from . import _sweeps
 from .chebyshev import accumulation_bounds, chebyshev_coefficients, truncation_tails
 

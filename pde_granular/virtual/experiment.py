@@ -53,7 +53,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from .._validation import check_positive
+from ..validation import check_positive
 from ..geometry import HeleShawCell
 from ..io.netcdf import FrameWriter, VariableSpec
 from ..material import INITIAL_SOLID_FRACTION, porosity_from_channel_area

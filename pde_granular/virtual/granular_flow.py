@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from .._validation import check_bool_array, check_positive
+from ..validation import check_bool_array, check_positive
 from ..analysis.profiles import pressure_gradient
 from ..geometry import HeleShawCell
 

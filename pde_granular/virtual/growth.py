@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import check_bool_array, check_positive
+from ..validation import check_bool_array, check_positive
 from ..analysis.profiles import gradient_magnitude
 
 __all__ = [

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from .._validation import check_positive
+from ..validation import check_positive
 from ..geometry import HeleShawCell
 from .speckle import SpecklePattern, render_speckles, speckle_pattern
 

@@ -19,7 +19,7 @@ Files written into the output directory:
 ``rheology.nc``
     Bingham fits per DIC frame, see :func:`trackers.coupling.rheology_dataset`.
 ``*.png``
-    the paper's figures that the stored variables allow (:mod:`pde_granular.figures`).
+    the paper's figures that the stored variables allow (:mod:`pde_granular.app.figures`).
 ``summary.md``
     what was measured, and for a virtual experiment the error of each stage.
 """
@@ -34,10 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import HeleShawCell
+from ..geometry import HeleShawCell
 from .scenes import Scene
 
-__all__ = ["RunResult", "run_scene", "choose_solver", "plan_components", "LaplaceCache"]
+__all__ = ["RunResult", "run_scene", "choose_solver", "plan_components", "LaplaceCache",
+           "usable_solvers"]
 
 # fastest first; the first one that is registered with py-pde is used by "auto"
 _PREFERRED_SOLVERS = ("exponential",)
@@ -87,6 +88,19 @@ def plan_components(scene: Scene) -> dict[str, bool]:
     }
 
 
+# registered with py-pde but of no use here: stochastic and MPI-only stepping
+_UNSUITABLE_SOLVERS = ("milstein", "explicit_mpi")
+
+
+def usable_solvers() -> list[str]:
+    """py-pde's registered solvers by their short names (this package's included),
+    less those that do not apply to this deterministic, single-process problem."""
+    from pde.solvers import registered_solvers
+
+    return sorted(name for name in registered_solvers()
+                  if not name[0].isupper() and name not in _UNSUITABLE_SOLVERS)
+
+
 def choose_solver(eq, frame_interval: float, name: str = "auto",
                   tolerance: float = 1e-4, dt: float | None = None) -> tuple[str, float | None, dict]:
     """Pick a py-pde solver, its step and options for one frame interval.
@@ -96,9 +110,7 @@ def choose_solver(eq, frame_interval: float, name: str = "auto",
     Euler at 90 % of its stability limit, with a step that divides the frame
     interval exactly.
     """
-    from pde.solvers.base import SolverBase
-
-    registered = SolverBase._subclasses
+    registered = usable_solvers()
     if name == "auto":
         name = next((s for s in _PREFERRED_SOLVERS if s in registered
                      and not (eq.nonlinear and s in _LINEAR_ONLY)), "euler")
@@ -106,8 +118,7 @@ def choose_solver(eq, frame_interval: float, name: str = "auto",
         raise ValueError(f"solver {name!r} needs a rate affine in P; the nonlinear (ideal-gas) "
                          "form needs another solver, e.g. 'euler'")
     if name not in registered:
-        known = sorted(k for k in registered if not k.endswith("Solver"))
-        raise ValueError(f"unknown solver {name!r}; registered: {known}")
+        raise ValueError(f"unknown solver {name!r}; choose one of {sorted(registered)}")
     options: dict[str, Any] = {}
     if name in _PREFERRED_SOLVERS:
         # these integrate each interval between interrupts exactly; with no step
@@ -135,7 +146,7 @@ class LaplaceCache:
         self.solves = 0
 
     def __call__(self, mask) -> np.ndarray:
-        from .references.steady import steady_pressure
+        from ..references.steady import steady_pressure
 
         mask = np.zeros(self.cell.shape, bool) if mask is None else np.asarray(mask, bool)
         key = np.packbits(mask).tobytes()
@@ -224,7 +235,7 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     Parameters
     ----------
     scene : Scene
-        From :func:`pde_granular.scenes.load_scene`.
+        From :func:`pde_granular.app.scenes.load_scene`.
     output : path
         Output directory (created).
     progress : bool
@@ -232,7 +243,7 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     resume : bool
         Continue the interrupted run in ``output`` instead of starting anew.
     """
-    from .io.checkpoint import (
+    from ..io.checkpoint import (
         CHECKPOINT_NAME, check_resumable, finish_run, reopen_writers, resume_point, start_run)
 
     output = Path(output)
@@ -274,7 +285,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
     experiment = None
     frames = None
     if plan["virtual_experiment"]:
-        from .virtual.experiment import load_virtual_experiment, run_virtual_experiment
+        from ..virtual.experiment import load_virtual_experiment, run_virtual_experiment
 
         v = scene["virtual"]
         thresholds = {k: v[k] for k in ("threshold_mean", "threshold_width") if v[k] is not None}
@@ -321,11 +332,11 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         from trackers.channel_mask import ChannelMaskTracker
         from trackers.storage import PressureStorageTracker
 
-        from .pdes import PorePressurePDE
+        from ..pdes import PorePressurePDE
 
         t0 = time.perf_counter()
         if fr["source"] == "synthetic":
-            from .virtual.fingers import growing_finger_masks
+            from ..virtual.fingers import growing_finger_masks
 
             masks = growing_finger_masks(cell.shape, n_frames, advance=fr["advance"], seed=fr["seed"])
         elif fr["source"] == "masks":
@@ -458,7 +469,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         # nothing to checkpoint: a resumed run recomputes them from the whole file
         import xarray as xr
 
-        from .analysis import depth_analysis
+        from ..analysis import depth_analysis
 
         with xr.open_dataset(result.results) as pressure:
             analysis = depth_analysis(pressure)
@@ -475,7 +486,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         result.figures = _draw_figures(result, output, frame_interval)
         timings["figures"] = time.perf_counter() - t0
     if experiment is not None:
-        from .virtual.compare import compare_with_truth
+        from .compare import compare_with_truth
 
         t0 = time.perf_counter()
         result.measurements["truth"] = compare_with_truth(experiment, result.files, result.results,
@@ -538,7 +549,7 @@ def _open(path: Path | None):
 
 
 def _draw_figures(result: RunResult, output: Path, frame_interval: float) -> list[Path]:
-    """The paper's figures that the stored variables allow (see pde_granular.figures)."""
+    """The paper's figures that the stored variables allow (see pde_granular.app.figures)."""
     import xarray as xr
 
     from .figures import save_all_figures

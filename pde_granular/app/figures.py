@@ -33,7 +33,7 @@ import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
 
-from .analysis.profiles import (
+from ..analysis.profiles import (
     depth_analysis,
     gradient_magnitude,
     rigid_reference_depths,

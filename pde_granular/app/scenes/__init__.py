@@ -70,7 +70,7 @@ class Scene:
 
 def default_scene_path() -> Path:
     """Path of the embedded default scene."""
-    return Path(str(resources.files("pde_granular.scenes") / "default.toml"))
+    return Path(str(resources.files("pde_granular.app.scenes") / "default.toml"))
 
 
 def load_scene(path: str | Path | None = None, **overrides: Any) -> Scene:

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(path if args.path else path.read_text())
         return 0
 
-    from .io.checkpoint import ResumeError, read_manifest
+    from ..io.checkpoint import ResumeError, read_manifest
 
     overrides = {}
     if args.frames is not None:
