@@ -19,7 +19,7 @@ from .material import (
     permeability,
     porosity_from_channel_area,
 )
-from . import solvers  # registers the package's py-pde solvers by name
+from . import solvers  # noqa: F401 - registers the package's py-pde solvers by name
 from .pdes import PorePressurePDE
 from .references.analytic import analytic_pressure_1d
 from .references.crank_nicolson import crank_nicolson_reference

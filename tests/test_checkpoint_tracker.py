@@ -8,7 +8,7 @@ from pde import ScalarField
 
 from pde_granular import HeleShawCell, PorePressurePDE
 from pde_granular.io.checkpoint import finish_run, read_manifest, reopen_writers, resume_point, start_run
-from pde_granular.app.pipeline import choose_solver
+from pde_granular.app.solver_choice import choose_solver
 from pde_granular.virtual.fingers import growing_finger_masks
 from trackers.channel_mask import ChannelMaskTracker
 from trackers.checkpoint import CheckpointTracker

@@ -221,8 +221,10 @@ def test_compaction_tracker_in_a_pypde_run(tmp_path):
 
 
 def test_compaction_tracker_constructs_without_arguments_and_skips_missing_dic():
-    tracker = TrackerBase.from_data("compaction")
-    assert isinstance(tracker, CompactionTracker)
+    # useless without a DIC tracker, so py-pde does not know it by name
+    with pytest.raises(ValueError, match="compaction"):
+        TrackerBase.from_data("compaction")
+    tracker = CompactionTracker()
     tracker.handle(None, 0.0)  # no DIC tracker attached: nothing recorded
     tracker.finalize()
     assert tracker.dataset()["front_depth"].size == 0

@@ -75,9 +75,10 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
     assert strain.last_result is not None
 
 
-def test_registered_and_default_constructible():
-    assert TrackerBase._subclasses["dic"] is DICTracker
-    assert TrackerBase._subclasses["dic_strain"] is StrainTracker
+def test_not_registered_by_name_but_default_constructible():
+    # a tracker that needs a film cannot be built from a name: none is registered
+    assert DICTracker not in TrackerBase._subclasses.values()
+    assert StrainTracker not in TrackerBase._subclasses.values()
     t = DICTracker()
     with pytest.raises(ValueError, match="frames"):
         t.initialize(pde.ScalarField(pde.UnitGrid([3])))

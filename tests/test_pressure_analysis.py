@@ -156,8 +156,10 @@ def test_pressure_analysis_tracker_in_a_pypde_run(tmp_path):
     live = tracker.dataset()
     np.testing.assert_allclose(live["depth_diffusing"], ds["depth_diffusing"])
     ds.close()
-    # a registered tracker constructs without arguments and fails clearly without p_in
-    blank = TrackerBase.from_data("pressure_analysis")
+    # it needs arguments, so it is not registered by name; without p_in it fails clearly
+    with pytest.raises(ValueError, match="pressure_analysis"):
+        TrackerBase.from_data("pressure_analysis")
+    blank = PressureAnalysisTracker()
     with pytest.raises(ValueError, match="p_in"):
         blank.initialize(pde.ScalarField(cell.grid, 0.0))
 

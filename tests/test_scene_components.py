@@ -26,7 +26,7 @@ EXPECTED = {
                 "laplace", "profiles", "dic", "strain", "compaction_zone", "rheology", "figures"},
     "pressure_synthetic": {"pressure", "diffusion", "porosity_update", "laplace", "profiles", "figures"},
     "pressure_from_masks": {"pressure", "diffusion", "porosity_update", "laplace", "profiles", "figures"},
-    "dic_only": {"virtual_experiment", "dic", "strain", "compaction_zone", "figures"},
+    "dic_only": {"virtual_experiment", "segmentation", "dic", "strain", "compaction_zone", "figures"},
     "paper_scale": {"virtual_experiment", "segmentation", "pressure", "diffusion", "porosity_update",
                     "laplace", "profiles", "dic", "strain", "compaction_zone", "rheology", "figures"},
 }
@@ -64,7 +64,7 @@ def test_pressure_scenes_build_no_dic_no_transport(name, tmp_path, monkeypatch):
 def test_dic_only_scene_builds_no_pressure(tmp_path, monkeypatch):
     # the virtual experiment simulates its own pressure to render the film; the
     # analysis of the film must not
-    _forbid(monkeypatch, "pde_granular.app.pipeline", "choose_solver")
+    _forbid(monkeypatch, "pde_granular.app.solver_choice", "choose_solver")
     _forbid(monkeypatch, "pde_granular.references.steady", "steady_pressure")
     _forbid(monkeypatch, "trackers.channel_mask", "ChannelMaskTracker")
     _forbid(monkeypatch, "trackers.storage", "PressureStorageTracker")

@@ -49,8 +49,13 @@ import xarray as xr
 from pde.trackers.base import InfoDict, TrackerBase
 
 from pde_granular.validation import check_positive
-from pde_granular.analysis.profiles import characteristic_depth, width_averaged_profile
-from pde_granular.io.netcdf import FrameWriter, VariableSpec
+from pde_granular.analysis.profiles import (
+    characteristic_depth,
+    profiles_dataset,
+    width_averaged_profile,
+)
+from pde_granular.io.netcdf import FrameWriter
+from pde_granular.io.schema import COMPACTION_VARIABLES, PROFILE_VARIABLES, select
 
 from .compaction import (
     CLOSING_RADIUS,
@@ -106,7 +111,6 @@ class CompactionTracker(TrackerBase):
         Also store the binary zone of every frame.
     """
 
-    name = "compaction"
 
     def __init__(
         self,
@@ -154,15 +158,9 @@ class CompactionTracker(TrackerBase):
         self.writer = FrameWriter(self.path, mode="a", start=int(records))
 
     def _open(self, x: np.ndarray, y: np.ndarray) -> None:
-        variables = {
-            "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),
-            "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
-            "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
-        }
-        if self.store_zone:
-            variables["compacted_zone"] = VariableSpec(
-                ("time", "y", "x"), "1", "compacted zone (1 = inside)", "i1",
-                {"flag_values": [0, 1], "flag_meanings": "outside inside"})
+        names = ["front_depth", "zone_area", "front_speed"] + (
+            ["compacted_zone"] if self.store_zone else [])
+        variables = select(COMPACTION_VARIABLES, names)
         self.writer = FrameWriter(
             self.path,
             {"y": (y, "m", "distance across the cell"),
@@ -266,7 +264,6 @@ class PressureAnalysisTracker(TrackerBase):
         Time between analyses [s] (default one 1 ms frame).
     """
 
-    name = "pressure_analysis"
 
     def __init__(
         self,
@@ -303,20 +300,9 @@ class PressureAnalysisTracker(TrackerBase):
             raise TypeError("PressureAnalysisTracker expects a 2-D py-pde ScalarField")
         self.x = np.asarray(field.grid.axes_coords[0], dtype=float)
         if self.path is not None:
-            variables = {
-                "pressure_profile": VariableSpec(("time", "x"), "Pa",
-                                                 "width-averaged diffusing pressure P_x"),
-                "depth_diffusing": VariableSpec(("time",), "m",
-                                                "characteristic depth s_D (P_x = p_in/e)"),
-            }
-            if self.laplace is not None:
-                variables.update({
-                    "laplace_profile": VariableSpec(("time", "x"), "Pa",
-                                                    "width-averaged Laplace pressure P_x"),
-                    "depth_laplace": VariableSpec(("time",), "m",
-                                                  "characteristic depth s_L (P_x = p_in/e)"),
-                    "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
-                })
+            names = ["pressure_profile", "depth_diffusing"] + (
+                [] if self.laplace is None else ["laplace_profile", "depth_laplace", "depth_difference"])
+            variables = select(PROFILE_VARIABLES, names)
             self.writer = FrameWriter(
                 self.path, {"x": (self.x, "m", "distance from the inlet along the flow")},
                 variables, {"title": "pressure profiles and characteristic depths",
@@ -356,25 +342,9 @@ class PressureAnalysisTracker(TrackerBase):
     def dataset(self) -> xr.Dataset:
         """Results so far as an ``xarray.Dataset`` (same names as the file)."""
         n_x = 0 if self.x is None else self.x.size
-        ds = xr.Dataset(
-            {
-                "pressure_profile": (("time", "x"),
-                                     np.reshape(self.profiles, (len(self.times), n_x)),
-                                     {"units": "Pa",
-                                      "long_name": "width-averaged diffusing pressure P_x"}),
-                "depth_diffusing": ("time", np.asarray(self.depths, float), {
-                    "units": "m", "long_name": "characteristic depth s_D (P_x = p_in/e)"}),
-            },
-            coords={"time": ("time", np.asarray(self.times, float), {"units": "s"}),
-                    "x": ("x", np.zeros(0) if self.x is None else self.x, {"units": "m"})},
-            attrs={"p_in": self.p_in if self.p_in is not None else math.nan},
-        )
-        if self.laplace_profiles:
-            s_l = np.asarray(self.laplace_depths, float)
-            ds["laplace_profile"] = (("time", "x"), np.asarray(self.laplace_profiles), {
-                "units": "Pa", "long_name": "width-averaged Laplace pressure P_x"})
-            ds["depth_laplace"] = ("time", s_l, {
-                "units": "m", "long_name": "characteristic depth s_L (P_x = p_in/e)"})
-            ds["depth_difference"] = ("time", s_l - ds["depth_diffusing"].values, {
-                "units": "m", "long_name": "s_L - s_D"})
-        return ds
+        time = xr.DataArray(np.asarray(self.times, float), dims="time", attrs={"units": "s"})
+        x = xr.DataArray(np.zeros(0) if self.x is None else self.x, dims="x", attrs={"units": "m"})
+        return profiles_dataset(
+            time, x, self.p_in if self.p_in is not None else math.nan,
+            np.reshape(self.profiles, (len(self.times), n_x)),
+            np.asarray(self.laplace_profiles) if self.laplace_profiles else None)

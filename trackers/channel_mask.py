@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
 
 import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
@@ -95,7 +94,6 @@ class ChannelMaskTracker(TrackerBase):
         After the last frame keep its mask (True) or raise an error (False).
     """
 
-    name = "channel_mask"
 
     def __init__(
         self,

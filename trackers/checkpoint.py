@@ -45,7 +45,6 @@ class CheckpointTracker(TrackerBase):
         the film (``t / frame_interval``).
     """
 
-    name = "checkpoint"
 
     def __init__(self, output: str | os.PathLike = ".", pde=None, frame_interval: float = 1e-3,
                  *, writers: Mapping[str, Any] | None = None,

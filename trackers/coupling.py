@@ -18,7 +18,7 @@ metres); DIC data on their own points (layout ``[y, x]``, metres). SI throughout
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
@@ -171,9 +171,6 @@ class BinghamFit:
     def empty(cls, n_points: int = 0) -> BinghamFit:
         nan = float("nan")
         return cls(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, n_points)
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 def bingham_fit(gradient_magnitude, speed, gap: float = 1e-3) -> BinghamFit:

@@ -35,7 +35,6 @@ class DICReplayTracker(TrackerBase):
         [s]
     """
 
-    name = "dic_replay"
 
     def __init__(self, path: str | os.PathLike | None = None, frame_interval: float = 1e-3):
         self.frame_interval = check_positive("frame_interval", frame_interval)

@@ -21,7 +21,8 @@ from pde.trackers.base import TrackerBase
 
 from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
-from pde_granular.io.netcdf import FrameWriter, VariableSpec
+from pde_granular.io.netcdf import FrameWriter
+from pde_granular.io.schema import DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES
 
 from ._base import check_frame_interval_fits, frame_index
 from .dic import SplineImage, correlate, subset_grid
@@ -32,28 +33,6 @@ from .segmentation import segment_channel
 from .strain import green_lagrange_strain
 
 __all__ = ["DICSequence", "DICTracker", "StrainTracker", "run_dic"]
-
-_DIC_VARIABLES = {
-    "u": ("m", "incremental displacement along x since the previous frame"),
-    "v": ("m", "incremental displacement along y since the previous frame"),
-    "u_total": ("m", "total Lagrangian displacement along x since the first frame"),
-    "v_total": ("m", "total Lagrangian displacement along y since the first frame"),
-    "vx": ("m s-1", "granular velocity along x (increment / frame interval)"),
-    "vy": ("m s-1", "granular velocity along y (increment / frame interval)"),
-    "correlation": ("1", "zero-normalised cross-correlation of the subset"),
-    "converged": ("1", "1 where the subset was correlated"),
-}
-
-_STRAIN_VARIABLES = {
-    "exx": "Green-Lagrange strain E_xx of the total displacement",
-    "eyy": "Green-Lagrange strain E_yy of the total displacement",
-    "exy": "Green-Lagrange strain E_xy of the total displacement",
-    "epsilon_xx": "small strain epsilon_xx of the total displacement",
-    "epsilon_yy": "small strain epsilon_yy of the total displacement",
-    "gamma_xy": "small shear strain (du/dy + dv/dx)/2 of the total displacement",
-    "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
-}
-
 
 def _as_frame_source(frames: Any) -> FrameSource:
     return frames if isinstance(frames, FrameSource) else FrameSource(frames)
@@ -75,8 +54,13 @@ class DICSequence:
         Material region of frame ``k`` (the reference of pair ``k → k+1``): a fixed
         image, or ``roi(k) -> bool image``.
     channel_threshold : float, optional
-        If given, pixels segmented as channel (:func:`segment_channel` against the
-        first frame) are removed from the ROI of each reference frame.
+        If given, pixels segmented as channel (:func:`segment_channel` against
+        ``initial_frame``) are removed from the ROI of each reference frame. A run
+        that has segmented its film already passes the material region as ``roi``
+        instead.
+    initial_frame : ndarray, optional
+        The film's first image, for ``channel_threshold``; default the frame the
+        sequence starts from (a block of a longer film passes the film's own).
     **correlate_kwargs
         Passed to :func:`~trackers.dic.correlate`.
     """
@@ -91,6 +75,7 @@ class DICSequence:
         step: int = 3,
         roi: np.ndarray | Callable[[int], np.ndarray] | None = None,
         channel_threshold: float | None = None,
+        initial_frame: np.ndarray | None = None,
         **correlate_kwargs: Any,
     ):
         self.frames = _as_frame_source(frames)
@@ -105,7 +90,7 @@ class DICSequence:
         self.xs_px, self.ys_px = subset_grid(self.frames.shape, self.subset_radius, self.step)
         self.x = (self.xs_px + 0.5) * self.pixel_size
         self.y = (self.ys_px + 0.5) * self.pixel_size
-        self._first: np.ndarray | None = None
+        self._first: np.ndarray | None = initial_frame
         self._ref: SplineImage | None = None
         self._ref_index: int | None = None
         self._first_index: int | None = None
@@ -123,36 +108,49 @@ class DICSequence:
     def start(self, k: int) -> None:
         """Use frame ``k`` as the reference of the film (the first frame)."""
         image = self.frames[k]
-        self._first = image
+        if self._first is None:
+            self._first = image
         self._ref = SplineImage(image, self.correlate_kwargs.get("interpolation", "bicubic"))
         self._ref_index = int(k)
         self._first_index = int(k)
 
-    def advance(self, k: int, time: float | None = None) -> xr.Dataset:
-        """Correlate the current reference with frame ``k`` and update the totals.
+    def correlate_next(self, k: int) -> xr.Dataset:
+        """Correlate the current reference frame with frame ``k``; ``k`` becomes the
+        reference of the next pair.
 
-        Returns the SI result (also kept as :attr:`last_result`).
+        Returns the pixel result of :func:`~trackers.dic.correlate`, warm-started
+        from the previous pair. The totals are not touched: :meth:`record` adds it.
         """
         if self._ref is None:
             self.start(0)
         assert self._ref is not None and self._ref_index is not None
         if k <= self._ref_index:
             raise ValueError(f"frame {k} is not after the current reference frame {self._ref_index}")
-        image = self.frames[k]
-        current = SplineImage(image, self._ref.order)
-        roi = self._roi_for(self._ref_index, self._ref.image)
+        current = SplineImage(self.frames[k], self._ref.order)
         res = correlate(
-            self._ref, current, self.subset_radius, self.step, roi=roi,
+            self._ref, current, self.subset_radius, self.step,
+            roi=self._roi_for(self._ref_index, self._ref.image),
             initial_guess=self._previous, **self.correlate_kwargs,
         )
+        res.attrs.update(frame=int(k), reference_frame=int(self._ref_index))
+        self._previous = res
+        self._ref = current
+        self._ref_index = int(k)
+        return res
+
+    def record(self, res: xr.Dataset, time: float | None = None) -> xr.Dataset:
+        """Add the pixel result of pair ``reference_frame → frame`` to the totals.
+
+        Returns the SI fields of the pair (also kept as :attr:`last_result`).
+        """
+        k, ref = int(res.attrs["frame"]), int(res.attrs["reference_frame"])
         self.accumulator.add_result(res)
-        dt = (k - self._ref_index) * self.frame_interval
-        ps = self.pixel_size
+        dt = (k - ref) * self.frame_interval
         dims = ("y", "x")
         data = self.si_fields(res, dt)
         variables = {
-            name: (dims, data[name], {"units": units, "long_name": long_name})
-            for name, (units, long_name) in _DIC_VARIABLES.items()
+            name: (dims, data[name], {"units": spec.units, "long_name": spec.long_name})
+            for name, spec in DIC_VARIABLES.items()
         }
         for name in ("du_dx", "du_dy", "dv_dx", "dv_dy"):
             if name in res:
@@ -164,13 +162,17 @@ class DICSequence:
                 "y": ("y", self.y, {"units": "m", "long_name": "subset centre across the flow"}),
                 "x": ("x", self.x, {"units": "m", "long_name": "subset centre along the flow"}),
             },
-            attrs={"time": t, "frame": int(k), "reference_frame": int(self._ref_index),
-                   "frame_interval": dt, "pixel_size": ps},
+            attrs={"time": t, "frame": k, "reference_frame": ref,
+                   "frame_interval": dt, "pixel_size": self.pixel_size},
         )
-        self._previous = res
-        self._ref = current
-        self._ref_index = int(k)
         return self.last_result
+
+    def advance(self, k: int, time: float | None = None) -> xr.Dataset:
+        """Correlate the current reference with frame ``k`` and update the totals.
+
+        Returns the SI result (also kept as :attr:`last_result`).
+        """
+        return self.record(self.correlate_next(k), time)
 
     @property
     def reference_frame(self) -> int:
@@ -206,16 +208,10 @@ class DICSequence:
             first, ref = int(state["dic_first_frame"]), int(state["dic_reference_frame"])
         except KeyError as err:
             raise ValueError(f"the DIC state lacks {err}; it was not saved by DICSequence.state") from None
-        if u.shape != self.accumulator.u.shape:
-            raise ValueError(
-                f"the saved totals are on a {u.shape} grid, this sequence has "
-                f"{self.accumulator.u.shape}: different film, subset radius or step"
-            )
+        self.accumulator.restore(u, v, int(state.get("dic_increments", 0)))
         self.start(first)
         self._ref_index = ref
         self._ref = SplineImage(self.frames[ref], self._ref.order)
-        self.accumulator.u, self.accumulator.v = u.astype(float), v.astype(float)
-        self.accumulator.n_increments = int(state.get("dic_increments", 0))
         previous = {name: (("y", "x"), np.asarray(state[f"dic_previous_{name}"]))
                     for name in _PARAM_NAMES if name is not None and f"dic_previous_{name}" in state}
         self._previous = xr.Dataset(previous, coords={"y": self.ys_px, "x": self.xs_px}) \
@@ -246,11 +242,7 @@ class DICSequence:
             "y": (self.y, "m", "subset centre across the flow"),
             "x": (self.x, "m", "subset centre along the flow"),
         }
-        variables = {
-            name: VariableSpec(("time", "y", "x"), units, long_name,
-                               dtype="i1" if name == "converged" else "f8")
-            for name, (units, long_name) in _DIC_VARIABLES.items()
-        }
+        variables = dict(DIC_VARIABLES)
         base = {
             "subset_radius_px": self.subset_radius,
             "step_px": self.step,
@@ -293,7 +285,6 @@ class DICTracker(TrackerBase):
         The newest field in SI units (no time dimension).
     """
 
-    name = "dic"
 
     def __init__(
         self,
@@ -371,7 +362,7 @@ class DICTracker(TrackerBase):
             return
         result = self.sequence.advance(k, t)
         if self._writer is not None:
-            self._writer.append(t, **_record(result, _DIC_VARIABLES))
+            self._writer.append(t, **_record(result, DIC_VARIABLES))
 
     def finalize(self, info=None) -> None:
         if self._writer is not None:
@@ -398,7 +389,6 @@ class StrainTracker(TrackerBase):
         Default: the DIC tracker's frame interval.
     """
 
-    name = "dic_strain"
 
     def __init__(
         self,
@@ -437,14 +427,7 @@ class StrainTracker(TrackerBase):
                 "y": (seq.y, "m", "subset centre across the flow"),
                 "x": (seq.x, "m", "subset centre along the flow"),
             }
-            variables = {
-                name: VariableSpec(("time", "y", "x"), "1", long_name)
-                for name, long_name in _STRAIN_VARIABLES.items()
-            }
-            variables["volumetric_rate"] = VariableSpec(
-                ("time", "y", "x"), "s-1", "volumetric strain rate of the latest increment")
-            variables["shear_rate"] = VariableSpec(
-                ("time", "y", "x"), "s-1", "shear strain rate of the latest increment")
+            variables = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
             self._writer = FrameWriter(
                 self.output, coords, variables,
                 {"window_radius": self.window_radius, "equation": "eq:strain"},
@@ -457,9 +440,9 @@ class StrainTracker(TrackerBase):
                                       window_radius=self.window_radius)
         inc = green_lagrange_strain(result, u="u", v="v", window_radius=self.window_radius,
                                     frame_interval=result.attrs["frame_interval"])
-        out = total[list(_STRAIN_VARIABLES)]
-        for name in _STRAIN_VARIABLES:
-            out[name].attrs["long_name"] = _STRAIN_VARIABLES[name]
+        out = total[list(STRAIN_VARIABLES)]
+        for name in STRAIN_VARIABLES:
+            out[name].attrs["long_name"] = STRAIN_VARIABLES[name].long_name
         out["volumetric_rate"] = inc["volumetric_rate"]
         out["shear_rate"] = inc["shear_rate"]
         out.attrs.update(result.attrs)
@@ -473,7 +456,7 @@ class StrainTracker(TrackerBase):
         self._last_time = result.attrs.get("time")
         self.last_result = self.compute(result)
         if self._writer is not None:
-            names = list(_STRAIN_VARIABLES) + ["volumetric_rate", "shear_rate"]
+            names = list(STRAIN_VARIABLES) + ["volumetric_rate", "shear_rate"]
             self._writer.append(t, **_record(self.last_result, names))
 
     def finalize(self, info=None) -> None:
@@ -525,9 +508,9 @@ def run_dic(
         for k in tqdm(range(1, n), disable=not progress, desc="DIC", unit="frame"):
             res = seq.advance(k)
             if writer is not None:
-                writer.append(k * frame_interval, **_record(res, _DIC_VARIABLES))
+                writer.append(k * frame_interval, **_record(res, DIC_VARIABLES))
             else:
-                records.append(res[list(_DIC_VARIABLES)].expand_dims(time=[k * frame_interval]))
+                records.append(res[list(DIC_VARIABLES)].expand_dims(time=[k * frame_interval]))
     finally:
         if writer is not None:
             writer.close()

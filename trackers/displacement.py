@@ -137,6 +137,16 @@ class LagrangianAccumulator:
         self.u, self.v = accumulate_increment(self.u, self.v, u_inc, v_inc, self.xs, self.ys)
         self.n_increments += 1
 
+    def restore(self, u: np.ndarray, v: np.ndarray, n_increments: int) -> None:
+        """Continue from totals [px] saved after ``n_increments`` increments."""
+        u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+        if u.shape != self.u.shape or v.shape != self.u.shape:
+            raise ValueError(
+                f"the saved totals are on a {u.shape} grid, this accumulator has "
+                f"{self.u.shape}: different film, subset radius or step"
+            )
+        self.u, self.v, self.n_increments = u.copy(), v.copy(), int(n_increments)
+
     def add_result(self, result: xr.Dataset) -> None:
         """Add a :func:`~trackers.dic.correlate` result (``u``, ``v`` in px)."""
         self.add(result["u"].values, result["v"].values)

@@ -10,6 +10,7 @@ from pde.trackers.base import InfoDict, TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.io.checkpoint import package_versions
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
+from pde_granular.io.schema import PRESSURE_VARIABLES, select
 
 from ._base import frame_index
 
@@ -23,22 +24,7 @@ def software_versions() -> dict[str, str]:
 
 def pressure_file_schema(include: tuple[str, ...]) -> dict[str, VariableSpec]:
     """Variables of a pressure file; ``include`` selects among them."""
-    all_specs = {
-        "pressure": VariableSpec(("time", "x", "y"), "Pa", "pore overpressure above P0"),
-        "channel_mask": VariableSpec(
-            ("time", "x", "y"), "1", "air channel held at injection pressure", "i1",
-            {"flag_values": [0, 1], "flag_meanings": "packing channel"},
-        ),
-        "porosity": VariableSpec(("time",), "1", "porosity of the packing"),
-        "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity"),
-        "laplace_pressure": VariableSpec(
-            ("time", "x", "y"), "Pa", "steady (Laplace) pressure for the same channel"
-        ),
-    }
-    unknown = set(include) - set(all_specs)
-    if unknown:
-        raise ValueError(f"unknown pressure variables {sorted(unknown)}; choose from {sorted(all_specs)}")
-    return {name: all_specs[name] for name in include}
+    return select(PRESSURE_VARIABLES, include, "pressure variables")
 
 
 class PressureStorageTracker(TrackerBase):
@@ -68,7 +54,6 @@ class PressureStorageTracker(TrackerBase):
         Extra global attributes (scene description, ...).
     """
 
-    name = "pressure_storage"
 
     def __init__(
         self,

@@ -60,7 +60,6 @@ class VelocityTracker(TrackerBase):
         [s]
     """
 
-    name = "velocity"
 
     def __init__(self, velocity: Callable | None = None, pde=None, frame_interval: float = 1e-3):
         self.frame_interval = check_positive("frame_interval", frame_interval)

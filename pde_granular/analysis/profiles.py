@@ -28,6 +28,7 @@ __all__ = [
     "pressure_gradient",
     "gradient_magnitude",
     "depth_analysis",
+    "profiles_dataset",
 ]
 
 #: the level ``P_x(s) = p_in / e`` defining the characteristic depth
@@ -237,24 +238,50 @@ def depth_analysis(pressure_ds: xr.Dataset) -> xr.Dataset:
         )
     if "p_in" not in pressure_ds.attrs:
         raise KeyError("the pressure dataset lacks the global attribute `p_in` (Pa)")
-    p_in = float(pressure_ds.attrs["p_in"])
-    x = np.asarray(pressure_ds["x"], dtype=float)
-    coords = {"time": pressure_ds["time"], "x": pressure_ds["x"]}
-    prof = width_averaged_profile(pressure_ds["pressure"].transpose("time", "x", "y"))
-    s_d = np.atleast_1d(characteristic_depth(prof, x, p_in))
-    out = xr.Dataset(coords=coords, attrs={"p_in": p_in})
-    out["pressure_profile"] = (("time", "x"), prof, {
-        "units": "Pa", "long_name": "width-averaged diffusing pressure P_x"})
-    out["depth_diffusing"] = ("time", s_d, {
-        "units": "m", "long_name": "characteristic depth s_D (P_x = p_in/e)"})
+    laplace = None
     if "laplace_pressure" in pressure_ds:
-        lap = width_averaged_profile(
-            pressure_ds["laplace_pressure"].transpose("time", "x", "y"))
-        s_l = np.atleast_1d(characteristic_depth(lap, x, p_in))
-        out["laplace_profile"] = (("time", "x"), lap, {
-            "units": "Pa", "long_name": "width-averaged Laplace pressure P_x"})
-        out["depth_laplace"] = ("time", s_l, {
-            "units": "m", "long_name": "characteristic depth s_L (P_x = p_in/e)"})
-        out["depth_difference"] = ("time", s_l - s_d, {
-            "units": "m", "long_name": "s_L - s_D"})
+        laplace = width_averaged_profile(pressure_ds["laplace_pressure"].transpose("time", "x", "y"))
+    return profiles_dataset(
+        pressure_ds["time"], pressure_ds["x"], float(pressure_ds.attrs["p_in"]),
+        width_averaged_profile(pressure_ds["pressure"].transpose("time", "x", "y")), laplace)
+
+
+def profiles_dataset(time, x, p_in: float, pressure_profile, laplace_profile=None) -> xr.Dataset:
+    """Profiles and characteristic depths as stored in ``analysis.nc``.
+
+    Parameters
+    ----------
+    time : array_like or xarray.DataArray
+        Times of the profiles [s].
+    x : array_like or xarray.DataArray
+        Cell centres along the flow [m].
+    p_in : float
+        Inlet overpressure [Pa]; the depths are where ``P_x = p_in / e``.
+    pressure_profile : array_like
+        Width-averaged diffusing pressure ``P_x`` [Pa], shape ``(time, x)``.
+    laplace_profile : array_like, optional
+        Width-averaged Laplace pressure [Pa] of the same channels, shape ``(time, x)``.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``pressure_profile``, ``depth_diffusing`` and, with ``laplace_profile``,
+        ``laplace_profile``, ``depth_laplace``, ``depth_difference`` (names, units
+        and long names of :data:`pde_granular.io.schema.PROFILE_VARIABLES`).
+    """
+    from ..io.schema import PROFILE_VARIABLES
+
+    x_values = np.asarray(x, dtype=float)
+    prof = np.asarray(pressure_profile, dtype=float).reshape(np.size(time), x_values.size)
+    data = {"pressure_profile": prof,
+            "depth_diffusing": np.atleast_1d(characteristic_depth(prof, x_values, p_in))}
+    if laplace_profile is not None:
+        lap = np.asarray(laplace_profile, dtype=float).reshape(prof.shape)
+        data["laplace_profile"] = lap
+        data["depth_laplace"] = np.atleast_1d(characteristic_depth(lap, x_values, p_in))
+        data["depth_difference"] = data["depth_laplace"] - data["depth_diffusing"]
+    out = xr.Dataset(coords={"time": time, "x": x}, attrs={"p_in": p_in})
+    for name, values in data.items():
+        spec = PROFILE_VARIABLES[name]
+        out[name] = (spec.dims, values, {"units": spec.units, "long_name": spec.long_name})
     return out

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -68,25 +68,43 @@ def _read_frame(source: Any, k: int, where: str) -> np.ndarray:
         ) from err
 
 
-def _block_input(reader: tuple, k0: int, k1: int) -> tuple:
+def _block_input(reader: tuple, k0: int, k1: int, roi: Any = None) -> tuple:
+    """What one task needs: its frames (or their path) and its part of the ROI."""
+    if isinstance(roi, np.ndarray) and roi.ndim == 3:
+        # one material region per reference frame: a task gets the ones of its pairs
+        roi = roi[k0:k1]
     if reader[0] == "path":
-        return reader + (k0, k1)
+        return reader + (k0, k1, roi)
     source = reader[1]
-    return ("arrays", [_read_frame(source, k, "the film") for k in range(k0, k1 + 1)], k0, k1)
+    return ("arrays", [_read_frame(source, k, "the film") for k in range(k0, k1 + 1)], k0, k1, roi)
 
 
-def _read_block(spec: tuple) -> tuple[Callable[[int], np.ndarray], int, int]:
+def _read_block(spec: tuple) -> tuple[list[np.ndarray], int, Any]:
+    """The frames ``k0 … k1`` of a block, its first index and its ROI."""
     if spec[0] == "path":
         from trackers.frames import FrameSource
 
-        _, path, bit_depth, k0, k1 = spec
+        _, path, bit_depth, k0, k1, roi = spec
         source = FrameSource(path, bit_depth=bit_depth)
-        return (lambda k: _read_frame(source, k, path)), k0, k1
-    _, arrays, k0, k1 = spec
+        return [_read_frame(source, k, path) for k in range(k0, k1 + 1)], k0, roi
+    _, arrays, k0, k1, roi = spec
     # fresh, aligned copies: buffers unpickled on a worker may sit at any offset, and
     # the vectorised (fastmath) kernels then round sums differently from the serial run
-    arrays = [np.array(a, dtype=np.float64, order="C", copy=True) for a in arrays]
-    return (lambda k: arrays[k - k0]), k0, k1
+    return [np.array(a, dtype=np.float64, order="C", copy=True) for a in arrays], k0, roi
+
+
+class _BlockROI:
+    """The ROI of a block's pair ``j`` (frames k0+j → k0+j+1), by the film's numbering."""
+
+    def __init__(self, roi: Any, k0: int):
+        self.roi, self.k0 = roi, k0
+
+    def __call__(self, j: int) -> np.ndarray | None:
+        if callable(self.roi):
+            return self.roi(self.k0 + j)
+        if isinstance(self.roi, np.ndarray) and self.roi.ndim == 3:
+            return self.roi[j]
+        return self.roi
 
 
 def correlate_block(
@@ -94,36 +112,24 @@ def correlate_block(
     first_frame: np.ndarray | None,
     subset_radius: int,
     step: int,
-    roi: Any,
     channel_threshold: float | None,
     correlate_kwargs: Mapping[str, Any],
 ) -> list:
     """Correlate the consecutive pairs of one block; runs on a worker.
 
     Returns the :func:`~trackers.dic.correlate` results [px] of pairs ``k0 → k0+1``
-    up to ``k1−1 → k1``, each warm-started from the previous pair of the block. This
-    mirrors :meth:`trackers.dic_tracker.DICSequence.advance`, so one block spanning
-    the whole film reproduces :func:`trackers.dic_tracker.run_dic` exactly.
+    up to ``k1−1 → k1``, each warm-started from the previous pair of the block, by
+    the same :class:`trackers.dic_tracker.DICSequence` loop as a serial run: one
+    block spanning the whole film reproduces :func:`trackers.dic_tracker.run_dic`.
     """
-    from trackers.dic import SplineImage, correlate
-    from trackers.segmentation import segment_channel
+    from trackers.dic_tracker import DICSequence
 
-    frame, k0, k1 = _read_block(spec)
-    ref = SplineImage(frame(k0), correlate_kwargs.get("interpolation", "bicubic"))
-    previous = None
-    out = []
-    for k in range(k0 + 1, k1 + 1):
-        current = SplineImage(frame(k), ref.order)
-        roi_k = roi(k - 1) if callable(roi) else roi
-        if channel_threshold is not None:
-            channel = segment_channel(ref.image, first_frame, channel_threshold)
-            roi_k = ~channel if roi_k is None else (np.asarray(roi_k, dtype=bool) & ~channel)
-        res = correlate(ref, current, subset_radius, step, roi=roi_k,
-                        initial_guess=previous, **correlate_kwargs)
-        out.append(res)
-        previous = res
-        ref = current
-    return out
+    frames, k0, roi = _read_block(spec)
+    seq = DICSequence(frames, subset_radius=subset_radius, step=step, roi=_BlockROI(roi, k0),
+                      channel_threshold=channel_threshold, initial_frame=first_frame,
+                      **correlate_kwargs)
+    seq.start(0)
+    return [seq.correlate_next(j) for j in range(1, len(frames))]
 
 
 def _blocks(first_pair: int, n_frames: int, block_size: int) -> list[tuple[int, int]]:
@@ -206,7 +212,7 @@ def correlate_sequence(
                       subset_radius=subset_radius, step=step, **correlate_kwargs)
     first = None
     if channel_threshold is not None:
-        first = _read_block(_block_input(reader, 0, 0))[0](0)
+        first = _read_block(_block_input(reader, 0, 0))[0][0]
     job = {
         "job": "dic",
         "n_frames": int(n_frames),
@@ -226,9 +232,7 @@ def correlate_sequence(
         return output / DIC_FILE  # nothing left to do
     if point is not None:
         writer = reopen_writers(output, point)[DIC_FILE]
-        seq.accumulator.u = point.extra["u_total_px"].copy()
-        seq.accumulator.v = point.extra["v_total_px"].copy()
-        seq.accumulator.n_increments = point.frame
+        seq.accumulator.restore(point.extra["u_total_px"], point.extra["v_total_px"], point.frame)
         next_pair = point.frame  # record of frame k is pair k-1; continue with pair k
     else:
         start_run(output, job, files=[DIC_FILE])
@@ -237,7 +241,7 @@ def correlate_sequence(
     manifest = read_manifest(output)
 
     blocks = _blocks(next_pair, n_frames, block_size)
-    args = (first, int(subset_radius), int(step), roi, channel_threshold, dict(correlate_kwargs))
+    args = (first, int(subset_radius), int(step), channel_threshold, dict(correlate_kwargs))
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -245,7 +249,7 @@ def correlate_sequence(
         bar = tqdm(total=n_frames - 1, initial=next_pair, desc="DIC", unit="pair")
     try:
         with get_client(scheduler, n_workers) as client:
-            for (k0, k1), results in _ordered_results(client, reader, blocks, args):
+            for (k0, k1), results in _ordered_results(client, reader, blocks, roi, args):
                 for j, res in enumerate(results):
                     pair = k0 + j
                     if pair < next_pair:
@@ -307,7 +311,7 @@ def _dic_resume_point(output: Path, job: dict[str, Any]):
     return resume_point(output, scene=job)
 
 
-def _ordered_results(client, reader, blocks, args) -> Iterator[tuple[tuple[int, int], list]]:
+def _ordered_results(client, reader, blocks, roi, args) -> Iterator[tuple[tuple[int, int], list]]:
     """Yield ``(block, results)`` in block order, computing blocks on ``client``.
 
     With Dask, a bounded window of blocks is in flight and finished blocks wait in a
@@ -316,7 +320,7 @@ def _ordered_results(client, reader, blocks, args) -> Iterator[tuple[tuple[int, 
     """
     if client is None:
         for k0, k1 in blocks:
-            yield (k0, k1), correlate_block(_block_input(reader, k0, k1), *args)
+            yield (k0, k1), correlate_block(_block_input(reader, k0, k1, roi), *args)
         return
     distributed = import_distributed()
     n_threads = sum(client.nthreads().values()) or 1
@@ -333,7 +337,7 @@ def _ordered_results(client, reader, blocks, args) -> Iterator[tuple[tuple[int, 
             i, (k0, k1) = next(pending)
         except StopIteration:
             return False
-        fut = client.submit(correlate_block, _block_input(reader, k0, k1), *shared, pure=False)
+        fut = client.submit(correlate_block, _block_input(reader, k0, k1, roi), *shared, pure=False)
         futures[fut] = i
         ac.add(fut)
         return True

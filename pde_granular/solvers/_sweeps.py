@@ -20,7 +20,6 @@ captured, so each function compiles once per process (and is cached on disk).
 from __future__ import annotations
 
 import numba as nb
-import numpy as np
 
 __all__ = [
     "sweep_serial",

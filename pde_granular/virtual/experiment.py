@@ -55,7 +55,8 @@ import numpy as np
 
 from ..validation import check_positive
 from ..geometry import HeleShawCell
-from ..io.netcdf import FrameWriter, VariableSpec
+from ..io.netcdf import FrameWriter
+from ..io.schema import TRUTH_VARIABLES
 from ..material import INITIAL_SOLID_FRACTION, porosity_from_channel_area
 from ..pdes.pore_pressure import PorePressurePDE
 from . import growth as _growth
@@ -246,46 +247,6 @@ class VirtualExperiment:
         return xr.open_dataset(self.truth_path)
 
 
-def _truth_schema() -> dict[str, VariableSpec]:
-    grid = ("time", "x", "y")
-    beads = ("time", "tracer")
-    img = ("time", "row", "col")
-    flag = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
-
-    def v(dims, units, long_name, dtype="f8", attrs=None):
-        return VariableSpec(dims, units, long_name, dtype, attrs or {})
-
-    lagrangian = "total Lagrangian {} displacement of the material that started at the {}"
-    increment = ("frame-to-frame {} displacement of the material at the pixel centre in "
-                 "the previous frame")
-    return {
-        "channel_mask": v(grid, "1", "channel (bead-free) cells on the grid", "i1", flag),
-        "pressure": v(grid, "Pa", "pore overpressure above P0, channel at p_in"),
-        "velocity_x": v(grid, "m s-1", "bead velocity along x during the frame"),
-        "velocity_y": v(grid, "m s-1", "bead velocity along y during the frame"),
-        "total_displacement_x": v(grid, "m", lagrangian.format("x", "cell centre")),
-        "total_displacement_y": v(grid, "m", lagrangian.format("y", "cell centre")),
-        "solid_fraction": v(grid, "1", "solid (bead) area fraction"),
-        "mobility": v(("time",), "m2 Pa-1 s-1", "Bingham mobility h^2/mu_B of the frame"),
-        "bingham_viscosity": v(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
-        "channel_area": v(("time",), "m2", "channel area A_c"),
-        "porosity": v(("time",), "1", "porosity of the packing (eq:porosity)"),
-        "diffusivity": v(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
-        "threshold_gradient": v(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
-        "tracer_col": v(("tracer",), "px", "column of the tracer bead centre in frame 0"),
-        "tracer_row": v(("tracer",), "px", "row of the tracer bead centre in frame 0"),
-        "tracer_displacement_x": v(beads, "px", "total Lagrangian x displacement of the tracer"),
-        "tracer_displacement_y": v(beads, "px", "total Lagrangian y displacement of the tracer"),
-        "channel_mask_image": v(img, "1", "channel pixels of the frame", "i1", flag),
-        "velocity_x_image": v(img, "m s-1", "bead velocity along x at the pixel centre", "f4"),
-        "velocity_y_image": v(img, "m s-1", "bead velocity along y at the pixel centre", "f4"),
-        "displacement_x_image": v(img, "px", increment.format("x (u)"), "f4"),
-        "displacement_y_image": v(img, "px", increment.format("y (v)"), "f4"),
-        "total_displacement_x_image": v(img, "px", lagrangian.format("x", "pixel centre"), "f4"),
-        "total_displacement_y_image": v(img, "px", lagrangian.format("y", "pixel centre"), "f4"),
-    }
-
-
 def run_virtual_experiment(
     output_dir: str | os.PathLike,
     *,
@@ -464,7 +425,7 @@ def run_virtual_experiment(
               "(eq:Bingham) scaled to conserve beads; sane, not calibrated",
         p_in_units="Pa", threshold_units="Pa m-1",
     )
-    writer = FrameWriter(truth_path, coords, _truth_schema(), attrs)
+    writer = FrameWriter(truth_path, coords, dict(TRUTH_VARIABLES), attrs)
     writer.write_static(threshold_gradient=threshold, tracer_col=pattern.x, tracer_row=pattern.y)
 
     times = np.arange(n_frames) * frame_interval

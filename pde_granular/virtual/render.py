@@ -82,11 +82,6 @@ class ImageGeometry:
         return ((np.asarray(col, dtype=float) + 0.5) * self.pixel_size_x,
                 (np.asarray(row, dtype=float) + 0.5) * self.pixel_size_y)
 
-    def to_pixels(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """Cell coordinates [m] to pixel coordinates (col, row)."""
-        return (np.asarray(x, dtype=float) / self.pixel_size_x - 0.5,
-                np.asarray(y, dtype=float) / self.pixel_size_y - 0.5)
-
     def pixel_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """``(x, y)`` [m] of all pixel centres, arrays of the image shape."""
         return np.meshgrid(self.x, self.y, indexing="xy")

@@ -291,7 +291,6 @@ def correlate(
     min_points = max(int(np.ceil(min_subset_fraction * off_x.size)), 7)
     xs, ys = subset_grid((rows, cols), radius, step)
     nxg, nyg = xs.size, ys.size
-    npts = nxg * nyg
     valid = roi_arr[np.ix_(ys, xs)]
 
     global_std = float(np.std(ref.image[roi_arr])) if roi_arr.any() else 0.0

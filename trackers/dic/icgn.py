@@ -25,7 +25,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .bspline import PAD, eval_cubic, eval_quintic
+from .bspline import eval_cubic, eval_quintic
 
 __all__ = ["FLAG_MEANINGS", "N_PARAMS", "solve_subset", "solve_subset2", "solve_points"]
 

@@ -1,0 +1,241 @@
+"""The tables of a scene file, one frozen dataclass each, with their checks.
+
+Every field carries its default and, in its metadata, what it must be (``kind``)
+and the check of its value. :func:`table_from_dict` builds a table from the TOML
+values and returns every problem found instead of stopping at the first, so a scene
+reports all of them together. A table's own ``problems()`` holds the checks that
+involve several of its fields; checks across tables are in the scene module.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, Callable
+
+__all__ = [
+    "AnalysesTable",
+    "CellTable",
+    "FramesTable",
+    "InjectionTable",
+    "MaterialTable",
+    "SceneTable",
+    "SolverTable",
+    "TABLES",
+    "TimeTable",
+    "VirtualTable",
+    "table_from_dict",
+]
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+# kind -> (test, how the error names it)
+_KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "positive": (lambda v: _number(v) and v > 0, "a positive number"),
+    "number": (_number, "a finite number"),
+    "fraction": (lambda v: _number(v) and 0 < v < 1, "a number strictly between 0 and 1"),
+    "count": (lambda v: _whole(v) and v >= 1, "a whole number >= 1"),
+    "whole": (_whole, "a whole number"),
+    "bool": (lambda v: isinstance(v, bool), "true or false (a TOML boolean, not a string)"),
+    "text": (lambda v: isinstance(v, str), "a string"),
+}
+
+
+def _field(default: Any, kind: str, *, optional: bool = False,
+           choices: tuple[str, ...] | None = None, what: str | None = None) -> Any:
+    return field(default=default, metadata={"kind": kind, "optional": optional,
+                                            "choices": choices, "what": what})
+
+
+def _check(table: str, name: str, value: Any, meta: dict[str, Any]) -> str | None:
+    if value is None and meta["optional"]:
+        return None
+    if meta["choices"] is not None:
+        if value not in meta["choices"]:
+            return f"[{table}] {name} must be one of {meta['choices']}, got {value!r}"
+        return None
+    test, wanted = _KINDS[meta["kind"]]
+    if not test(value):
+        wanted = meta["what"] or wanted
+        return f"[{table}] {name} must be {wanted}, got {value!r}"
+    return None
+
+
+def table_from_dict(cls: type, values: dict[str, Any]) -> tuple[Any, list[str]]:
+    """A table of type ``cls`` from TOML values, and every problem found.
+
+    Unknown keys and values of the wrong kind are problems; a table with problems is
+    still returned, with defaults in place of the bad values, so that checks across
+    tables can go on and report theirs too.
+    """
+    name = cls.table_name
+    known = {f.name: f for f in fields(cls)}
+    problems = [f"unknown key `{key}` in [{name}] (known: {', '.join(known)})"
+                for key in values if key not in known]
+    good: dict[str, Any] = {}
+    for key, value in values.items():
+        if key in known:
+            problem = _check(name, key, value, known[key].metadata)
+            if problem:
+                problems.append(problem)
+            else:
+                good[key] = value
+    table = cls(**good)
+    problems += table.problems()
+    return table, problems
+
+
+class _Table:
+    table_name = ""
+
+    def problems(self) -> list[str]:
+        return []
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class SceneTable(_Table):
+    """``[scene]``: what the run is called and what it shows."""
+
+    table_name = "scene"
+    name: str = _field("unnamed", "text")
+    description: str = _field("", "text")
+
+
+@dataclass(frozen=True)
+class CellTable(_Table):
+    """``[cell]``: the Hele-Shaw cell [m] and the camera's pixel size [m/px]."""
+
+    table_name = "cell"
+    length: float = _field(0.70, "positive")
+    width: float = _field(0.32, "positive")
+    spacing: float = _field(0.002, "positive")
+    gap: float = _field(0.001, "positive")
+    pixel_size: float = _field(0.0007, "positive")
+
+
+@dataclass(frozen=True)
+class MaterialTable(_Table):
+    """``[material]``: porosity, diffusivity and the transport terms of eq:airevolution."""
+
+    table_name = "material"
+    porosity: float = _field(0.56, "fraction")
+    update_porosity: bool = _field(True, "bool")
+    diffusivity: float | None = _field(None, "positive", optional=True)
+    nonlinear: bool = _field(False, "bool")
+    velocity: str = _field("none", "text", choices=("none", "dic", "truth"))
+    advection: bool = _field(True, "bool")
+    compaction: bool = _field(True, "bool")
+
+    def problems(self) -> list[str]:
+        if self.velocity != "none" and not (self.advection or self.compaction):
+            return ["[material] a velocity source with advection = compaction = false has no effect"]
+        return []
+
+
+@dataclass(frozen=True)
+class InjectionTable(_Table):
+    """``[injection]``: the inlet overpressure [Pa]."""
+
+    table_name = "injection"
+    p_in: float = _field(100e3, "positive")
+
+
+@dataclass(frozen=True)
+class TimeTable(_Table):
+    """``[time]``: the camera's frame interval [s] and the number of frames."""
+
+    table_name = "time"
+    frame_interval: float = _field(1e-3, "positive")
+    n_frames: int = _field(100, "count")
+
+
+@dataclass(frozen=True)
+class FramesTable(_Table):
+    """``[frames]``: where the channel comes from and the segmentation threshold."""
+
+    table_name = "frames"
+    source: str = _field("synthetic", "text", choices=("synthetic", "masks", "images", "virtual"))
+    path: str = _field("", "text")
+    seed: int = _field(0, "whole")
+    advance: float = _field(1.0, "positive")
+    threshold: float = _field(0.3, "fraction")
+
+    @property
+    def has_images(self) -> bool:
+        return self.source in ("images", "virtual")
+
+
+@dataclass(frozen=True)
+class VirtualTable(_Table):
+    """``[virtual]``: the forward model's growth, camera and random seed."""
+
+    table_name = "virtual"
+    eta: float = _field(2.0, "positive")
+    growth_rate: float = _field(4.0, "positive")
+    noise: float = _field(0.01, "number")
+    blur: float = _field(0.0, "number")
+    bit_depth: int = _field(8, "count")
+    seed: int = _field(0, "whole")
+    tracer_fraction: float = _field(0.1, "fraction")
+    threshold_mean: float | None = _field(None, "positive", optional=True)
+    threshold_width: float | None = _field(None, "positive", optional=True)
+
+    def thresholds(self) -> dict[str, float]:
+        """The growth thresholds the scene sets (the forward model's defaults otherwise)."""
+        return {k: getattr(self, k) for k in ("threshold_mean", "threshold_width")
+                if getattr(self, k) is not None}
+
+
+@dataclass(frozen=True)
+class SolverTable(_Table):
+    """``[solver]``: the py-pde solver by name, its tolerance (relative to p_in) and step [s]."""
+
+    table_name = "solver"
+    name: str = _field("auto", "text")
+    tolerance: float = _field(1e-4, "positive")
+    dt: float | None = _field(None, "positive", optional=True)
+
+
+@dataclass(frozen=True)
+class AnalysesTable(_Table):
+    """``[analyses]``: which analyses run, and the DIC subsets [px]."""
+
+    table_name = "analyses"
+    pressure: bool = _field(True, "bool")
+    laplace: bool = _field(True, "bool")
+    profiles: bool = _field(True, "bool")
+    dic: bool = _field(False, "bool")
+    strain: bool = _field(False, "bool")
+    compaction: bool = _field(False, "bool")
+    rheology: bool = _field(False, "bool")
+    patterns: bool = _field(False, "bool")
+    figures: bool = _field(True, "bool")
+    store_every: int = _field(1, "count")
+    subset_radius: int = _field(20, "count", what="a whole number >= 1 px")
+    subset_step: int = _field(3, "count", what="a whole number >= 1 px")
+    scheduler: str = _field("", "text", what="'' (serial), 'local' or a scheduler address "
+                            "such as 'tcp://host:8786'")
+    block_size: int = _field(20, "count")
+
+    # analyses that need the displacement field, hence DIC and camera frames
+    NEEDS_DIC = ("strain", "compaction", "rheology")
+
+    def wants_dic(self) -> bool:
+        return self.dic or any(getattr(self, a) for a in self.NEEDS_DIC)
+
+
+TABLES: dict[str, type] = {cls.table_name: cls for cls in (
+    SceneTable, CellTable, MaterialTable, InjectionTable, TimeTable, FramesTable,
+    VirtualTable, SolverTable, AnalysesTable)}
+
+assert all(f.default is not MISSING for cls in TABLES.values() for f in fields(cls))

@@ -1,0 +1,76 @@
+"""Stage 1, the film: a virtual experiment rendered, or a recording opened."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ...geometry import HeleShawCell
+from ..scenes import Scene
+
+__all__ = ["Film", "open_film"]
+
+
+@dataclass
+class Film:
+    """The camera frames of a run, where they are, and the forward run behind them."""
+
+    frames: Any | None = None          # trackers.FrameSource, None without images
+    path: Path | None = None
+    experiment: Any | None = None      # pde_granular.virtual.VirtualExperiment
+    seconds: float = 0.0               # spent rendering the virtual experiment
+    note: str | None = None            # a mismatch worth reporting in the summary
+
+
+def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool,
+                        progress: bool):
+    from ...virtual.experiment import load_virtual_experiment, run_virtual_experiment
+
+    if reuse:
+        # the scene equals the stored one, so a finished forward run is this one
+        try:
+            return load_virtual_experiment(output / "virtual")
+        except (OSError, ValueError, KeyError):
+            pass
+    v, tm = scene.virtual, scene.time
+    return run_virtual_experiment(
+        output / "virtual", p_in=scene.injection.p_in, n_frames=tm.n_frames,
+        length=cell.length, width=cell.width, spacing=cell.spacings[0],
+        pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, eta=v.eta,
+        growth_rate=v.growth_rate, gap=cell.gap, tracer_fraction=v.tracer_fraction,
+        noise=v.noise, blur=v.blur, bit_depth=v.bit_depth, seed=v.seed,
+        progress=progress, **v.thresholds())
+
+
+def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = False,
+              progress: bool = True) -> Film:
+    """The film of a scene: rendered (``virtual``), opened (``images``) or none.
+
+    ``reuse`` reopens a finished virtual experiment in ``output/virtual`` instead of
+    rendering it again (a resumed run).
+    """
+    film = Film()
+    if scene.frames.source == "virtual":
+        t0 = time.perf_counter()
+        film.experiment = _virtual_experiment(scene, cell, output, reuse=reuse, progress=progress)
+        film.seconds = time.perf_counter() - t0
+        film.path = film.experiment.frames_dir
+    elif scene.frames.source == "images":
+        film.path = Path(scene.frames.path)
+    else:
+        return film
+    from trackers.frames import FrameSource
+
+    film.frames = FrameSource(film.path)
+    n_frames = scene.time.n_frames
+    if len(film.frames) < n_frames:
+        raise ValueError(f"the film at {film.path} has {len(film.frames)} frames but the scene "
+                         f"asks for {n_frames}")
+    expected = cell.image_shape()
+    if film.frames.shape != expected and film.experiment is None:
+        # the scale follows from the image, so only warn through the summary
+        film.note = (f"frames are {film.frames.shape} px; the cell at pixel_size "
+                     f"{cell.pixel_size} m/px spans {expected} px")
+    return film

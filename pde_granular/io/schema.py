@@ -1,0 +1,129 @@
+"""The variables of every NetCDF file the package writes: one place for names, dims,
+units, long names and storage types.
+
+Grid files (``results.nc``, the truth's grid fields) are on ``time, x, y`` like
+py-pde data; DIC files on ``time, y, x`` (subset centres in m); image fields of the
+truth on ``time, row, col``. Writers take their :class:`VariableSpec` from here, so a
+file's description (README, docstrings) and its contents cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from .netcdf import VariableSpec
+
+__all__ = [
+    "COMPACTION_VARIABLES",
+    "DIC_VARIABLES",
+    "PRESSURE_VARIABLES",
+    "PROFILE_VARIABLES",
+    "STRAIN_RATE_VARIABLES",
+    "STRAIN_VARIABLES",
+    "TRUTH_VARIABLES",
+    "select",
+]
+
+_GRID = ("time", "x", "y")
+_DIC = ("time", "y", "x")
+_IMAGE = ("time", "row", "col")
+_CHANNEL_FLAG = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
+
+
+def select(specs: dict[str, VariableSpec], names, what: str = "variables") -> dict[str, VariableSpec]:
+    """The specs of ``names`` in that order; an unknown name is an error listing the known."""
+    unknown = set(names) - set(specs)
+    if unknown:
+        raise ValueError(f"unknown {what} {sorted(unknown)}; choose from {sorted(specs)}")
+    return {name: specs[name] for name in names}
+
+
+#: ``results.nc`` (:class:`trackers.storage.PressureStorageTracker`)
+PRESSURE_VARIABLES = {
+    "pressure": VariableSpec(_GRID, "Pa", "pore overpressure above P0"),
+    "channel_mask": VariableSpec(_GRID, "1", "air channel held at injection pressure", "i1",
+                                 _CHANNEL_FLAG),
+    "porosity": VariableSpec(("time",), "1", "porosity of the packing"),
+    "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity"),
+    "laplace_pressure": VariableSpec(_GRID, "Pa", "steady (Laplace) pressure for the same channel"),
+}
+
+#: ``analysis.nc``: width-averaged profiles and characteristic depths
+PROFILE_VARIABLES = {
+    "pressure_profile": VariableSpec(("time", "x"), "Pa", "width-averaged diffusing pressure P_x"),
+    "depth_diffusing": VariableSpec(("time",), "m", "characteristic depth s_D (P_x = p_in/e)"),
+    "laplace_profile": VariableSpec(("time", "x"), "Pa", "width-averaged Laplace pressure P_x"),
+    "depth_laplace": VariableSpec(("time",), "m", "characteristic depth s_L (P_x = p_in/e)"),
+    "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
+}
+
+#: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`)
+DIC_VARIABLES = {
+    "u": VariableSpec(_DIC, "m", "incremental displacement along x since the previous frame"),
+    "v": VariableSpec(_DIC, "m", "incremental displacement along y since the previous frame"),
+    "u_total": VariableSpec(_DIC, "m", "total Lagrangian displacement along x since the first frame"),
+    "v_total": VariableSpec(_DIC, "m", "total Lagrangian displacement along y since the first frame"),
+    "vx": VariableSpec(_DIC, "m s-1", "granular velocity along x (increment / frame interval)"),
+    "vy": VariableSpec(_DIC, "m s-1", "granular velocity along y (increment / frame interval)"),
+    "correlation": VariableSpec(_DIC, "1", "zero-normalised cross-correlation of the subset"),
+    "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
+}
+
+#: ``strain.nc``: strains of the total displacement (eq:strain) ...
+STRAIN_VARIABLES = {
+    name: VariableSpec(_DIC, "1", long_name) for name, long_name in {
+        "exx": "Green-Lagrange strain E_xx of the total displacement",
+        "eyy": "Green-Lagrange strain E_yy of the total displacement",
+        "exy": "Green-Lagrange strain E_xy of the total displacement",
+        "epsilon_xx": "small strain epsilon_xx of the total displacement",
+        "epsilon_yy": "small strain epsilon_yy of the total displacement",
+        "gamma_xy": "small shear strain (du/dy + dv/dx)/2 of the total displacement",
+        "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
+    }.items()
+}
+#: ... and the strain rates of the latest increment
+STRAIN_RATE_VARIABLES = {
+    "volumetric_rate": VariableSpec(_DIC, "s-1", "volumetric strain rate of the latest increment"),
+    "shear_rate": VariableSpec(_DIC, "s-1", "shear strain rate of the latest increment"),
+}
+
+#: ``compaction.nc`` (:class:`trackers.analysis_trackers.CompactionTracker`)
+COMPACTION_VARIABLES = {
+    "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),
+    "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
+    "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
+    "compacted_zone": VariableSpec(_DIC, "1", "compacted zone (1 = inside)", "i1",
+                                   {"flag_values": [0, 1], "flag_meanings": "outside inside"}),
+}
+
+_LAGRANGIAN = "total Lagrangian {} displacement of the material that started at the {}"
+_INCREMENT = ("frame-to-frame {} displacement of the material at the pixel centre in "
+              "the previous frame")
+_TRACER = ("time", "tracer")
+
+#: ``virtual/truth.nc`` (:func:`pde_granular.virtual.run_virtual_experiment`)
+TRUTH_VARIABLES = {
+    "channel_mask": VariableSpec(_GRID, "1", "channel (bead-free) cells on the grid", "i1",
+                                 _CHANNEL_FLAG),
+    "pressure": VariableSpec(_GRID, "Pa", "pore overpressure above P0, channel at p_in"),
+    "velocity_x": VariableSpec(_GRID, "m s-1", "bead velocity along x during the frame"),
+    "velocity_y": VariableSpec(_GRID, "m s-1", "bead velocity along y during the frame"),
+    "total_displacement_x": VariableSpec(_GRID, "m", _LAGRANGIAN.format("x", "cell centre")),
+    "total_displacement_y": VariableSpec(_GRID, "m", _LAGRANGIAN.format("y", "cell centre")),
+    "solid_fraction": VariableSpec(_GRID, "1", "solid (bead) area fraction"),
+    "mobility": VariableSpec(("time",), "m2 Pa-1 s-1", "Bingham mobility h^2/mu_B of the frame"),
+    "bingham_viscosity": VariableSpec(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
+    "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),
+    "porosity": VariableSpec(("time",), "1", "porosity of the packing (eq:porosity)"),
+    "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
+    "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
+    "tracer_col": VariableSpec(("tracer",), "px", "column of the tracer bead centre in frame 0"),
+    "tracer_row": VariableSpec(("tracer",), "px", "row of the tracer bead centre in frame 0"),
+    "tracer_displacement_x": VariableSpec(_TRACER, "px", "total Lagrangian x displacement of the tracer"),
+    "tracer_displacement_y": VariableSpec(_TRACER, "px", "total Lagrangian y displacement of the tracer"),
+    "channel_mask_image": VariableSpec(_IMAGE, "1", "channel pixels of the frame", "i1", _CHANNEL_FLAG),
+    "velocity_x_image": VariableSpec(_IMAGE, "m s-1", "bead velocity along x at the pixel centre", "f4"),
+    "velocity_y_image": VariableSpec(_IMAGE, "m s-1", "bead velocity along y at the pixel centre", "f4"),
+    "displacement_x_image": VariableSpec(_IMAGE, "px", _INCREMENT.format("x (u)"), "f4"),
+    "displacement_y_image": VariableSpec(_IMAGE, "px", _INCREMENT.format("y (v)"), "f4"),
+    "total_displacement_x_image": VariableSpec(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), "f4"),
+    "total_displacement_y_image": VariableSpec(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), "f4"),
+}
