@@ -169,3 +169,17 @@ def test_the_checks_fail_on_a_single_upward_import(tmp_path):
 
 def test_every_module_has_a_layer():
     assert all(layer_of(m) in ALLOWED for m in import_graph())
+
+
+def test_no_long_functions_in_the_app_layer():
+    """The app is a sequence of small stages: no function body (docstring aside) is
+    longer than about 80 lines."""
+    long = []
+    for path in sorted((ROOT / "pde_granular" / "app").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                body = node.body[1:] if ast.get_docstring(node) is not None else node.body
+                lines = node.end_lineno - body[0].lineno + 1
+                if lines > 80:
+                    long.append(f"{path.relative_to(ROOT)}:{node.name} ({lines} lines)")
+    assert long == []

@@ -214,14 +214,9 @@ def correlate_sequence(
     if channel_threshold is not None:
         first = _read_block(_block_input(reader, 0, 0))[0][0]
     job = {
-        "job": "dic",
-        "n_frames": int(n_frames),
-        "frame_interval": float(frame_interval),
-        "pixel_size": float(seq.pixel_size),
-        "subset_radius": int(subset_radius),
-        "step": int(step),
-        "block_size": block_size,
-        "channel_threshold": channel_threshold,
+        "job": "dic", "n_frames": int(n_frames), "frame_interval": float(frame_interval),
+        "pixel_size": float(seq.pixel_size), "subset_radius": int(subset_radius),
+        "step": int(step), "block_size": block_size, "channel_threshold": channel_threshold,
         "correlate": {k: v for k, v in correlate_kwargs.items() if k != "parallel"},
         "frames": os.fspath(frames) if isinstance(frames, (str, os.PathLike)) else "in memory",
         "roi": _fingerprint(roi),
@@ -249,21 +244,12 @@ def correlate_sequence(
         bar = tqdm(total=n_frames - 1, initial=next_pair, desc="DIC", unit="pair")
     try:
         with get_client(scheduler, n_workers) as client:
-            for (k0, k1), results in _ordered_results(client, reader, blocks, roi, args):
+            for (k0, _), results in _ordered_results(client, reader, blocks, roi, args):
                 for j, res in enumerate(results):
-                    pair = k0 + j
-                    if pair < next_pair:
+                    if k0 + j < next_pair:
                         continue  # recomputed only to warm-start the rest of its block
-                    k = pair + 1
-                    seq.accumulator.add_result(res)
-                    t = k * seq.frame_interval
-                    writer.append(t, **seq.si_fields(res, seq.frame_interval))
-                    manifest = commit_frame(
-                        output, k, t, np.stack([seq.accumulator.u, seq.accumulator.v]),
-                        records={DIC_FILE: writer}, manifest=manifest, allow_nonfinite=True,
-                        u_total_px=seq.accumulator.u, v_total_px=seq.accumulator.v,
-                    )
-                    next_pair = pair + 1
+                    manifest = _commit_pair(seq, res, k0 + j + 1, writer, output, manifest)
+                    next_pair = k0 + j + 1
                     if bar is not None:
                         bar.update(1)
     except BaseException as err:
@@ -282,6 +268,18 @@ def correlate_sequence(
     writer.close()
     finish_run(output, "complete")
     return output / DIC_FILE
+
+
+def _commit_pair(seq, res, k: int, writer, output: Path, manifest: dict) -> dict:
+    """Add pair ``k−1 → k`` to the totals, append it to ``dic.nc`` and commit it."""
+    seq.accumulator.add_result(res)
+    t = k * seq.frame_interval
+    writer.append(t, **seq.si_fields(res, seq.frame_interval))
+    return commit_frame(
+        output, k, t, np.stack([seq.accumulator.u, seq.accumulator.v]),
+        records={DIC_FILE: writer}, manifest=manifest, allow_nonfinite=True,
+        u_total_px=seq.accumulator.u, v_total_px=seq.accumulator.v,
+    )
 
 
 def _fingerprint(roi: Any) -> str | None:
