@@ -128,6 +128,30 @@ class HeleShawCell:
             int(round(self.length / self.pixel_size)),
         )
 
+    def check_image_shape(self, shape, what: str = "the image") -> None:
+        """Refuse an image ``[row, col]`` that does not span the packing at ``pixel_size``.
+
+        Images are always ``[row, col] = [y, x]``; the grid layout follows from the
+        cell and the pixel size alone, never from the image's shape. A shape that
+        differs from :meth:`image_shape` by more than one pixel of rounding in either
+        direction (a transposed or rescaled image, a wrong pixel size) is an error
+        that names both shapes and the pixel size the image would imply.
+        """
+        rows, cols = (int(n) for n in tuple(shape)[-2:])
+        want_rows, want_cols = self.image_shape()
+        if abs(rows - want_rows) <= 1 and abs(cols - want_cols) <= 1:
+            return
+        implied = (self.length / cols, self.width / rows)
+        hint = (f"the image implies {implied[0]:.4g} m/px along x and {implied[1]:.4g} m/px "
+                "along y")
+        if (rows, cols) == (want_cols, want_rows):
+            hint = "it looks transposed: images are [row, col] = [y, x]"
+        raise ValueError(
+            f"{what} is {rows} x {cols} px (rows x cols), but the {self.length} m x "
+            f"{self.width} m cell at pixel_size {self.pixel_size} m/px spans {want_rows} x "
+            f"{want_cols} px; {hint}. Fix [cell] pixel_size or the images."
+        )
+
     def pixel_to_cell(self, col, row) -> tuple[np.ndarray, np.ndarray]:
         """Convert image pixel indices (col, row) to cell coordinates (x, y) [m].
 

@@ -182,7 +182,7 @@ def test_channel_detached_from_the_inlet(tmp_path):
     assert everything[5:9, 40:46].all() and not attached[5:9, 40:46].any()
     assert attached[18:22, 0:15].all()
     cell = HeleShawCell(length=60 * 0.7e-3, width=40 * 0.7e-3, spacing=2.8e-3, pixel_size=0.7e-3)
-    grid = masks_on_grid([attached], cell)[0]
+    grid = masks_on_grid([attached], cell, source="mask_images")[0]
     assert grid.shape == cell.shape and grid.any()
     ix, iy = np.nonzero(grid)
     assert ix.min() == 0 and ix.max() < 5  # only the attached channel reaches the grid

@@ -79,8 +79,11 @@ def test_storage_file_layout_and_units(cell, tmp_path):
         assert np.all(ds["pressure"].values[mask] == P_IN)
 
 
-def test_grey_frames_are_segmented_with_the_30_percent_rule(cell):
-    rows, cols = 32, 60  # 1 mm pixels over the 6 cm x 3.2 cm packing
+def test_grey_frames_are_segmented_with_the_30_percent_rule():
+    # 1 mm pixels over the 6 cm x 3.2 cm packing: the cell says so (the image shape
+    # no longer sets the scale)
+    cell = HeleShawCell(length=0.06, width=0.032, spacing=2e-3, pixel_size=1e-3)
+    rows, cols = 32, 60
     rng = np.random.default_rng(4)
     first = rng.uniform(100, 200, (rows, cols))
     second = first.copy()

@@ -13,22 +13,27 @@ from ._base import check_frame_interval_fits, frame_index
 
 __all__ = ["ChannelMaskTracker", "masks_on_grid"]
 
+_SOURCES = ("masks", "mask_images", "frames")
+
 
 def masks_on_grid(masks, cell, *, source: str = "masks", threshold: float = 0.3) -> np.ndarray:
-    """Convert channel masks or raw grey frames to boolean masks on the PDE grid.
+    """Convert channel masks, mask images or raw grey frames to boolean grid masks.
+
+    The layout is never guessed from a shape: ``source`` says what ``masks`` holds.
 
     Parameters
     ----------
     masks : array_like, shape (n_frames, ...)
-        ``source="masks"``: boolean masks, either already in the grid layout
-        ``[x, y]`` with the grid's shape, or camera images ``[row, col] = [y, x]``
-        spanning the packing (mapped by area fraction, see
-        :meth:`HeleShawCell.mask_from_image`). ``source="frames"``: grey frames; a
-        pixel is channel where it is below ``threshold`` times its value in the first
-        frame (the paper's 30 % rule).
+        ``source="masks"``: boolean masks in the grid layout ``[x, y]`` (py-pde data)
+        with the grid's shape. ``source="mask_images"``: boolean camera images
+        ``[row, col] = [y, x]`` spanning the packing at the cell's ``pixel_size``
+        (within a pixel of rounding), mapped by
+        :meth:`HeleShawCell.mask_from_image`. ``source="frames"``: grey camera frames
+        of that size; a pixel is channel where it is below ``threshold`` times its
+        value in the first frame (the paper's 30 % rule).
     cell : HeleShawCell
         Geometry that defines the grid.
-    source : {"masks", "frames"}
+    source : {"masks", "mask_images", "frames"}
         What ``masks`` holds.
     threshold : float
         Segmentation threshold for ``source="frames"``.
@@ -37,14 +42,15 @@ def masks_on_grid(masks, cell, *, source: str = "masks", threshold: float = 0.3)
     -------
     numpy.ndarray of bool, shape (n_frames, nx, ny)
     """
-    if source not in ("masks", "frames"):
-        raise ValueError(f"`source` must be 'masks' or 'frames', got {source!r}")
+    if source not in _SOURCES:
+        raise ValueError(f"`source` must be one of {_SOURCES}, got {source!r}")
     if source == "frames":
         from .segmentation import segment_channel
 
         frames = [np.asarray(f) for f in masks]
         if not frames:
             raise ValueError("`masks_or_frames` is empty: give at least one frame")
+        cell.check_image_shape(frames[0].shape, "frame 0")
         images = [segment_channel(f, frames[0], threshold=threshold) for f in frames]
     else:
         images = [np.asarray(m) for m in masks]
@@ -59,9 +65,14 @@ def masks_on_grid(masks, cell, *, source: str = "masks", threshold: float = 0.3)
             )
         if img.ndim != 2:
             raise ValueError(f"mask {k} must be 2-D, got shape {img.shape}")
-        if img.shape == cell.shape:
+        if source == "masks":
+            if img.shape != cell.shape:
+                raise ValueError(
+                    f"mask {k} has shape {img.shape} but the grid is {cell.shape} "
+                    "(layout [x, y]); for camera images [row, col] pass source='mask_images'")
             out[k] = img
         else:
+            cell.check_image_shape(img.shape, f"mask image {k}")
             out[k] = cell.mask_from_image(img)
     return out
 
@@ -82,8 +93,9 @@ class ChannelMaskTracker(TrackerBase):
         Time between frames [s] (1 ms in the paper).
     pde : PorePressurePDE
         The equation whose mask is driven.
-    source : {"masks", "frames"}
-        What ``masks_or_frames`` holds.
+    source : {"masks", "mask_images", "frames"}
+        What ``masks_or_frames`` holds: grid masks ``[x, y]``, boolean camera images
+        ``[row, col]`` or grey frames (see :func:`masks_on_grid`).
     threshold : float
         Segmentation threshold for grey frames.
     update_porosity : bool

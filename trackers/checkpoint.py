@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Mapping
 
+import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 
 from pde_granular.validation import check_positive
-from pde_granular.io.checkpoint import commit_frame, read_manifest
+from pde_granular.io.checkpoint import accumulate_solver_info, commit_frame, read_manifest
 
 from ._base import frame_index
 
@@ -36,6 +37,9 @@ class CheckpointTracker(TrackerBase):
         FrameWriter itself, one per NetCDF file of the run.
     extra : callable, optional
         ``extra() -> dict of arrays`` of further state (e.g. the DIC accumulator).
+    solver_before : dict, optional
+        Solver statistics of the earlier pieces of a resumed run; every commit stores
+        them accumulated with this piece's (``solver_*`` in the checkpoint).
     skip_until : float, optional
         Frames at or before this time are not committed again (a resumed run fires
         its trackers at its start time, which was committed before the stop).
@@ -49,6 +53,7 @@ class CheckpointTracker(TrackerBase):
     def __init__(self, output: str | os.PathLike = ".", pde=None, frame_interval: float = 1e-3,
                  *, writers: Mapping[str, Any] | None = None,
                  extra: Callable[[], dict[str, Any]] | None = None,
+                 solver_before: dict[str, Any] | None = None,
                  skip_until: float | None = None, interrupts: float | None = None):
         self.frame_interval = check_positive("frame_interval", frame_interval)
         super().__init__(interrupts=self.frame_interval if interrupts is None
@@ -57,14 +62,23 @@ class CheckpointTracker(TrackerBase):
         self.pde = pde
         self.writers = dict(writers or {})
         self.extra = extra
+        self.solver_before = dict(solver_before or {})
         self.skip_until = skip_until
+        self._info: InfoDict | None = None
         self._manifest: dict[str, Any] | None = None
 
     def initialize(self, field, info: InfoDict | None = None) -> float:
         if self.pde is None:
             raise ValueError("CheckpointTracker needs the PorePressurePDE: pass `pde=`")
         self._manifest = read_manifest(self.output)
+        self._info = info
         return super().initialize(field, info)
+
+    def _solver_stats(self) -> dict[str, Any]:
+        live = (self._info or {}).get("solver", {})
+        stats = accumulate_solver_info(self.solver_before, live)
+        return {f"solver_{k}": np.asarray(v) for k, v in stats.items()
+                if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}
 
     def _records(self) -> dict[str, int]:
         out = {}
@@ -80,4 +94,5 @@ class CheckpointTracker(TrackerBase):
         self._manifest = commit_frame(
             self.output, k, t, field.data, porosity=self.pde.porosity,
             diffusivity=self.pde.diffusivity_value, records=self._records(),
-            manifest=self._manifest, **(self.extra() if self.extra else {}))
+            manifest=self._manifest, **self._solver_stats(),
+            **(self.extra() if self.extra else {}))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 
 from pde_granular.validation import check_positive
-from pde_granular.io.checkpoint import package_versions
+from pde_granular.io.checkpoint import accumulate_solver_info, package_versions
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
 from pde_granular.io.schema import PRESSURE_VARIABLES, select
 
@@ -78,6 +79,7 @@ class PressureStorageTracker(TrackerBase):
         # (committed records, committed time): reopen the file after that record and
         # skip the interrupt at the resumed run's start, which was stored before
         self.resume = resume
+        self.solver_before: dict[str, Any] = {}
         self.writer: FrameWriter | None = None
         if "laplace_pressure" in self.include and laplace is None:
             raise ValueError("`laplace_pressure` is included but no `laplace` solver was given")
@@ -143,7 +145,8 @@ class PressureStorageTracker(TrackerBase):
 
     def finalize(self, info: InfoDict | None = None) -> None:
         if self.writer is not None:
-            solver = (info or {}).get("solver", {})
+            # a resumed run reports the statistics of all its pieces, not the last one's
+            solver = accumulate_solver_info(self.solver_before, (info or {}).get("solver", {}))
             extra = {f"solver_{k}": v for k, v in solver.items()
                      if isinstance(v, (int, float, str)) and k != "class"}
             extra["solver_class"] = str(solver.get("class", ""))

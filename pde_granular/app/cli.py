@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -21,6 +22,9 @@ def _build_parser() -> argparse.ArgumentParser:
     run.add_argument("--frames", type=int, default=None, help="override the scene's number of frames")
     run.add_argument("--solver", default=None, help="override the scene's solver name")
     run.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace a run already in the output directory (its files are "
+                          "removed first); without it such a directory is refused")
     run.add_argument("--scheduler", default=None,
                      help="run the DIC on Dask: 'local' (a LocalCluster) or a scheduler "
                           "address such as tcp://host:8786 (needs the 'distributed' extra)")
@@ -32,6 +36,11 @@ def _build_parser() -> argparse.ArgumentParser:
     show = sub.add_parser("scene", help="print the embedded default scene")
     show.add_argument("--path", action="store_true", help="print its path instead")
     return parser
+
+
+def _terminate(signum, frame):
+    # like Ctrl-C: the run marks itself failed (resumable) on the way out
+    raise KeyboardInterrupt("stopped by SIGTERM")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,13 +76,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"pde-granular: {err}", file=sys.stderr)
         return 2
     from .pipeline import run_scene
+    from .stages.simulate import SolverError
 
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         result = run_scene(scene, output, progress=not args.no_progress,
-                           resume=args.resume is not None)
-    except ResumeError as err:
+                           resume=args.resume is not None, overwrite=args.overwrite)
+    except (SceneError, ResumeError) as err:
         print(f"pde-granular: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as err:
+        reason = err.args[0] if err.args else "interrupted"
+        print(f"pde-granular: {reason}; the run in {output} is marked failed and its "
+              f"committed frames are kept: continue with `pde-granular run --resume {output}`",
+              file=sys.stderr)
+        return 130
+    except (OSError, SolverError) as err:
+        # faults of the machine or the numerics: the manifest says failed, the message
+        # says why; a full traceback adds nothing a user can act on
+        print(f"pde-granular: {err}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if result.results is not None:
         print(f"wrote {result.results}")
     for fig in result.figures:

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from ..geometry import HeleShawCell
-from .plan import checkpoint_blockers, frame_files, plan_components
+from .plan import check_memory, checkpoint_blockers, frame_files, plan_components
 from .scenes import Scene
 from .stages.derived import write_patterns, write_profiles, write_rheology
 from .stages.dic import DICStage, dic_trackers
@@ -66,7 +66,7 @@ def cell_from_scene(scene: Scene) -> HeleShawCell:
 
 
 def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
-              resume: bool = False) -> RunResult:
+              resume: bool = False, overwrite: bool = False) -> RunResult:
     """Run a validated scene; see the module description for what is written.
 
     Pressure runs commit every stored frame: ``results.nc`` is flushed, then the
@@ -93,12 +93,34 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
         Show progress bars.
     resume : bool
         Continue the interrupted run in ``output`` instead of starting anew.
+    overwrite : bool
+        Remove the files of a run already in ``output`` first; without it such a
+        folder is refused (:func:`pde_granular.io.run_folder.check_new_run`).
+
+    Raises
+    ------
+    SceneError
+        When the run would not fit in memory (before any work).
+    ResumeError
+        When ``output`` holds another run, or another process is using it.
     """
-    from ..io.checkpoint import (
-        CHECKPOINT_NAME, check_resumable, finish_run, reopen_writers, resume_point, start_run)
+    from ..io.run_folder import RunLock, check_new_run
 
     output = Path(output)
     plan = plan_components(scene)
+    check_memory(scene, plan)
+    with RunLock(output):
+        if not resume:
+            check_new_run(output, overwrite=overwrite)
+        return _run_locked(scene, output, plan, progress, resume)
+
+
+def _run_locked(scene: Scene, output: Path, plan: dict[str, bool], progress: bool,
+                resume: bool) -> RunResult:
+    """:func:`run_scene` once the folder's lock is held."""
+    from ..io.checkpoint import (
+        CHECKPOINT_NAME, check_resumable, finish_run, reopen_writers, resume_point, start_run)
+
     checkpointed = not checkpoint_blockers(scene, plan)
     point = None
     if resume:
@@ -117,7 +139,10 @@ def run_scene(scene: Scene, output: str | Path, *, progress: bool = True,
     try:
         result = _run(scene, output, plan, progress, point, reuse=resume)
     except BaseException as err:
-        finish_run(output, "failed", error=err)
+        try:
+            finish_run(output, "failed", error=err)
+        except OSError as note_err:  # e.g. a full disk: keep the original error
+            err.add_note(f"the manifest could not be marked failed: {note_err}")
         raise
     finish_run(output, "complete")
     return result

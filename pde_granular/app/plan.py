@@ -10,9 +10,11 @@ left out are never constructed or compiled; the run records the plan in
 
 from __future__ import annotations
 
+import os
+
 from .scenes import Scene
 
-__all__ = ["checkpoint_blockers", "frame_files", "plan_components"]
+__all__ = ["check_memory", "checkpoint_blockers", "frame_files", "memory_estimate", "plan_components"]
 
 
 def plan_components(scene: Scene) -> dict[str, bool]:
@@ -69,3 +71,46 @@ def frame_files(plan: dict[str, bool]) -> list[str]:
     if plan["compaction_zone"]:
         files.append("compaction.nc")
     return files
+
+
+# bytes per grid cell of the live run: state, rate and solver work arrays, the
+# Laplace factorisation's fill (a 2-D nested-dissection LU holds ~10-20 entries per
+# unknown) and the truth's fields; per pixel: the spline images, their gradients
+# and the rendering buffers of one frame
+_BYTES_PER_CELL = 400
+_BYTES_PER_PIXEL = 200
+
+
+def memory_estimate(scene: Scene, plan: dict[str, bool]) -> dict[str, float]:
+    """A rough upper estimate of a run's peak memory [bytes], by what it scales with."""
+    c, n = scene.cell, scene.time.n_frames
+    cells = round(c.length / c.spacing) * round(c.width / c.spacing)
+    pixels = round(c.length / c.pixel_size) * round(c.width / c.pixel_size) \
+        if scene.frames.has_images else 0
+    # one channel mask per frame and cell (and pixel); a virtual experiment also keeps
+    # its true velocity per frame and cell for the transport terms
+    per_frame = 1 + (16 if plan["virtual_experiment"] else 0)
+    parts = {"[cell] spacing": cells * (_BYTES_PER_CELL + per_frame * n)}
+    if pixels:
+        parts["[cell] pixel_size"] = pixels * (_BYTES_PER_PIXEL + n)
+    return parts
+
+
+def check_memory(scene: Scene, plan: dict[str, bool], available: float | None = None) -> None:
+    """Refuse a scene whose run would not fit in memory, before any work starts.
+
+    ``available`` defaults to the machine's physical memory [bytes].
+    """
+    from .scenes import SceneError
+
+    if available is None:
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    parts = memory_estimate(scene, plan)
+    total = sum(parts.values())
+    if total > 0.8 * available:
+        largest = max(parts, key=parts.get)
+        raise SceneError(
+            f"scene {scene.name!r} needs about {total / 2**30:.1f} GiB, more than this "
+            f"machine's {available / 2**30:.1f} GiB allows; most of it scales with "
+            f"{largest} and [time] n_frames (a coarser {largest}, fewer frames or a "
+            "smaller cell reduce it)")

@@ -45,7 +45,9 @@ def _run_one(scene_path: str | None, overrides: dict[str, Any], output: str,
             from .pipeline import run_scene
             from .scenes import load_scene
 
-            result = run_scene(load_scene(scene_path, **overrides), output, progress=False).results
+            # the sweep's own folder: a member that failed before is run again from scratch
+            result = run_scene(load_scene(scene_path, **overrides), output, progress=False,
+                               overwrite=True).results
         return {"status": "complete", "results": os.fspath(result) if result is not None else None}
     except Exception as err:  # noqa: BLE001 - one failed member must not stop the sweep
         return {"status": "failed", "error": f"{type(err).__name__}: {err}",

@@ -108,6 +108,39 @@ class ResumePoint(NamedTuple):
     manifest: dict[str, Any]
 
 
+# solver statistics of a run in pieces: counts add up, extremes take the larger one
+_ADDITIVE_STATS = ("steps", "rate_evaluations", "uniformization_intervals", "estimated_error_sum")
+
+
+def accumulate_solver_info(before: Mapping[str, Any] | None, piece: Mapping[str, Any]) -> dict[str, Any]:
+    """Solver statistics over a whole run from those of its earlier pieces and this one.
+
+    Counts (``steps``, ``rate_evaluations``, ...) are summed, maxima (``*_max``,
+    ``estimated_error*``) take the larger value, everything else is this piece's. Only
+    numbers and strings are kept (what a NetCDF attribute can hold).
+    """
+    out = {k: v for k, v in piece.items() if isinstance(v, (int, float, str, np.number))}
+    for key, old in (before or {}).items():
+        new = out.get(key)
+        if not isinstance(new, (int, float, np.number)) or isinstance(new, bool):
+            continue
+        old = float(old)
+        if key in _ADDITIVE_STATS:
+            total = old + float(new)
+        elif key.endswith("_max") or key.startswith("estimated_error"):
+            total = max(old, float(new))
+        else:
+            continue
+        out[key] = int(round(total)) if isinstance(new, (int, np.integer)) else total
+    return out
+
+
+def solver_stats_from_extra(extra: Mapping[str, Any]) -> dict[str, Any]:
+    """The accumulated solver statistics stored with a checkpoint (``solver_*`` arrays)."""
+    return {k[len("solver_"):]: v.item() if hasattr(v, "item") else v
+            for k, v in extra.items() if k.startswith("solver_")}
+
+
 def package_versions() -> dict[str, str]:
     """Installed versions of the packages that shape the numbers."""
     out = {}

@@ -129,10 +129,68 @@ def _resolve_frames_path(frames: FramesTable, base: Path, n_frames: int) -> tupl
     return frames, _check_frames(folder, n_frames, frames.source)
 
 
+def _check_cell(tables: dict[str, Any]) -> list[str]:
+    """The grid must fit the cell; a film must match the cell at its pixel size."""
+    from ...geometry import HeleShawCell
+
+    c = tables["cell"]
+    try:
+        cell = HeleShawCell(length=c.length, width=c.width, spacing=c.spacing, gap=c.gap,
+                            pixel_size=c.pixel_size)
+    except ValueError as err:
+        return [f"[cell] {err}"]
+    frames = tables["frames"]
+    if frames.source not in ("masks", "images") or not Path(frames.path).exists():
+        return []
+    from trackers.frames import FrameSource
+
+    try:
+        cell.check_image_shape(FrameSource(frames.path).shape,
+                               f"the {frames.source} in {frames.path}")
+    except (OSError, ValueError, TypeError) as err:
+        return [f"[frames] {err}"]
+    return []
+
+
+def _check_masks(frames: FramesTable, n_frames: int) -> list[str]:
+    """Every mask of a mask folder readable, finite, and marking the channel (not the
+    packing) as nonzero; masks are small, so reading them all up front is cheap."""
+    if frames.source != "masks" or not Path(frames.path).is_dir():
+        return []
+    from trackers.frames import FrameSource
+
+    try:
+        source = FrameSource(frames.path)
+        first = None
+        for k in range(min(n_frames, len(source))):
+            mask = source[k] > 0  # validates: unreadable files and NaN pixels raise
+            first = mask if first is None else first
+    except (OSError, ValueError, TypeError) as err:
+        return [f"[frames] mask folder {frames.path}: {err}"]
+    if first is not None and first.mean() > 0.5:
+        return [f"[frames] mask 0 of {frames.path} marks {100 * first.mean():.0f} % of the "
+                "packing as channel: the masks look inverted (nonzero must mark the channel, "
+                "zero the packing)"]
+    return []
+
+
+def _check_solver(solver: SolverTable) -> list[str]:
+    from ..solver_choice import usable_solvers
+
+    known = ["auto"] + usable_solvers()
+    if solver.name not in known:
+        return [f"[solver] name must be one of {known}, got {solver.name!r}"]
+    return []
+
+
 def _across_tables(tables: dict[str, Any]) -> list[str]:
     """Checks that involve more than one table."""
     frames, material, analyses = tables["frames"], tables["material"], tables["analyses"]
-    problems = []
+    problems = (_check_cell(tables) + _check_solver(tables["solver"])
+                + _check_masks(frames, tables["time"].n_frames))
+    if tables["time"].n_frames < 2:
+        problems.append(f"[time] n_frames must be at least 2 (a film of one frame shows no "
+                        f"change), got {tables['time'].n_frames}")
     if (analyses.wants_dic() or material.velocity == "dic") and not frames.has_images:
         needing = [a for a in ("dic",) + analyses.NEEDS_DIC if getattr(analyses, a)] + (
             ["material.velocity = 'dic'"] if material.velocity == "dic" else [])

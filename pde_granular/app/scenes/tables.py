@@ -38,7 +38,7 @@ def _whole(value: Any) -> bool:
 
 # kind -> (test, how the error names it)
 _KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "positive": (lambda v: _number(v) and v > 0, "a positive number"),
+    "positive": (lambda v: _number(v) and v > 0, "a positive, finite number"),
     "number": (_number, "a finite number"),
     "fraction": (lambda v: _number(v) and 0 < v < 1, "a number strictly between 0 and 1"),
     "count": (lambda v: _whole(v) and v >= 1, "a whole number >= 1"),

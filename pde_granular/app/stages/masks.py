@@ -70,7 +70,8 @@ def channel_masks(scene: Scene, cell: HeleShawCell, film: Film, *, grid: bool = 
     elif source == "masks":
         from trackers.channel_mask import masks_on_grid
 
-        on_grid = masks_on_grid(read_mask_folder(Path(scene.frames.path), n_frames), cell)
+        on_grid = masks_on_grid(read_mask_folder(Path(scene.frames.path), n_frames), cell,
+                                source="mask_images")
     else:
         image = _segment_film(film, n_frames, scene.frames.threshold)
         on_grid = np.stack([cell.mask_from_image(m) for m in image]) if grid else None

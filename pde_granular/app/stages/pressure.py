@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ...geometry import HeleShawCell
+from ...io.checkpoint import solver_stats_from_extra
 from ..scenes import Scene
 from .masks import ChannelMasks
 
@@ -94,7 +95,10 @@ def storage_tracker(eq, scene: Scene, cell: HeleShawCell, plan: dict[str, bool],
         include.append("laplace_pressure")
         laplace = LaplaceCache(cell, eq.p_in)
     attrs = {**scene.as_attrs(), "components": json.dumps(plan), "solver_name": "pending"}
-    return PressureStorageTracker(
+    storage = PressureStorageTracker(
         path, eq, scene.time.frame_interval * scene.analyses.store_every,
         include=tuple(include), laplace=laplace, attrs=attrs,
         resume=None if point is None else (point.records["results.nc"], point.t))
+    if point is not None:
+        storage.solver_before = solver_stats_from_extra(point.extra)
+    return storage

@@ -9,7 +9,11 @@ from typing import Any
 from ...geometry import HeleShawCell
 from ..scenes import Scene
 
-__all__ = ["drive_trackers", "solve_pressure"]
+__all__ = ["SolverError", "drive_trackers", "solve_pressure"]
+
+
+class SolverError(RuntimeError):
+    """The chosen py-pde solver could not integrate the scene; the message says what to change."""
 
 
 def drive_trackers(trackers: list, n_frames: int, frame_interval: float, progress: bool) -> None:
@@ -49,6 +53,8 @@ def solve_pressure(eq, scene: Scene, cell: HeleShawCell, trackers: list, *, stor
         from pde import ScalarField
         from trackers.checkpoint import CheckpointTracker
 
+        from ...io.checkpoint import solver_stats_from_extra
+
         if point is not None:
             eq.set_porosity(point.porosity, update_diffusivity=False)
             eq.set_diffusivity(point.diffusivity)
@@ -57,11 +63,20 @@ def solve_pressure(eq, scene: Scene, cell: HeleShawCell, trackers: list, *, stor
             output, eq, tm.frame_interval,
             interrupts=tm.frame_interval * scene.analyses.store_every,
             writers=checkpoint["writers"], extra=checkpoint["extra"],
+            solver_before=None if point is None else solver_stats_from_extra(point.extra),
             skip_until=None if point is None else point.t))
     if progress:
         trackers.append("progress")
-    eq.solve(state, t_range=(t_start, (tm.n_frames - 1) * tm.frame_interval), dt=dt,
-             solver=solver, backend="numba", tracker=trackers, **options)
+    from pde.solvers.base import ConvergenceError
+
+    try:
+        eq.solve(state, t_range=(t_start, (tm.n_frames - 1) * tm.frame_interval), dt=dt,
+                 solver=solver, backend="numba", tracker=trackers, **options)
+    except ConvergenceError as err:
+        raise SolverError(
+            f"the solver {solver!r} did not converge at step {dt} s ({err}); use [solver] "
+            "name = 'auto' (the exponential integrator for this stiff problem) or a smaller "
+            "[solver] dt") from err
     stop = eq.diagnostics.get("controller", {})
     if stop.get("stop_reason") == "User interrupted simulation":
         # py-pde ends its loop quietly on Ctrl-C; the run is not complete
