@@ -191,7 +191,11 @@ def test_strong_advection():
 
 @pytest.mark.parametrize("sign", [+1, -1], ids=["sink", "source"])
 def test_strong_compaction(sign):
-    """∇·v > 0 drains pressure; ∇·v < 0 (compaction) feeds it above the Laplace field."""
+    """∇·v > 0 drains pressure; ∇·v < 0 (compaction) feeds it above the Laplace field.
+
+    The source carries the absolute pressure P + P0, so a strong sink drains the gas
+    towards vacuum (P → −P0, never below) and a source lifts P even where it is zero.
+    """
     x = CELL.x[:, None] + 0 * CELL.y[None, :]
     v = np.zeros((2,) + CELL.shape)
     rate = 2e3 if sign > 0 else 0.5 * np.pi**2 * 0.32 / CELL.length**2 * 0.56  # 1/s
@@ -199,9 +203,15 @@ def test_strong_compaction(sign):
     eq = PorePressurePDE(CELL, 1e5, 0.32, velocity=v, advection=False, porosity=0.56)
     steady = steady_state(eq)
     settle = 80.0 * CELL.length**2 / (np.pi**2 * 0.32)
-    P, rec, _ = evolve(eq, settle / 20, settle)
-    assert rec.finite and rec.lo >= 0.0
-    assert rec.hi <= steady.max() * (1 + 1e-9)  # rises monotonically from 0 to steady
-    if sign < 0:
+    P, rec, info = evolve(eq, settle / 20, settle)
+    assert rec.finite
+    if sign > 0:
+        # absolute pressure stays non-negative; the sink never lifts P above p_in
+        assert rec.lo >= -eq.p0 and rec.hi <= 1e5
+        assert steady.min() < -0.5 * eq.p0  # the sink really pulls below atmospheric
+    else:
+        # starts at 0 and only rises towards the steady field
+        assert rec.lo >= 0.0 and rec.hi <= steady.max() * (1 + 1e-9)
         assert steady.max() > 1.01e5  # the source really lifts P above p_in
+    assert info["clipped_max"] < 1e-6  # the projection is not doing the work
     np.testing.assert_allclose(P, steady, atol=1e-6 * 1e5)

@@ -1,5 +1,18 @@
 """Compiled stencils of the pore-pressure equation (eq:airevolution, eq:presseq).
 
+The state ``P`` is the overpressure ``p = P_abs − P0`` [Pa]. Which pressure each term
+uses follows from eq:densityeq with the ideal-gas density ``ρ_f ∝ P_abs``:
+
+* diffusion, ``(1/φ) ∇·(K ∇p)`` with the conductance ``K = φ D = κ P0/μ`` [m²/s]:
+  eq:densityeq has ``1/φ`` outside the divergence, so the face conductances are built
+  from ``φ D`` and the sum of face fluxes is divided by the cell's own φ. The ideal-gas
+  form multiplies ``K`` by ``P_abs/P0`` on each face; the linear form (eq:airevolution)
+  replaces ``P_abs`` by ``P0`` there. With a uniform φ this is exactly ``∇·(D∇p)``;
+* advection, ``−v·∇p``: only the gradient enters, and ``∇P_abs = ∇p``;
+* compaction, ``−(P_abs/φ) ∇·v = −((p + P0)/φ) ∇·v``: the source is proportional to the
+  gas density, i.e. to the absolute pressure, and not linearised (eq:airevolution
+  keeps the P of eq:presseq there).
+
 Each factory returns a numba function ``kernel(P, out)`` that *adds* or *writes* one
 group of terms for every free cell. Live quantities (channel mask, diffusivity,
 porosity, velocity) are reached through array constructors built from the buffers'
@@ -88,26 +101,48 @@ def make_flux_diffusion_kernel(
     p_out: float,
     mask: np.ndarray,
     diffusivity_field: np.ndarray,
+    porosity_field: np.ndarray,
     *,
     nonlinear: bool,
     p0: float,
 ):
-    """``out = ∇·(K ∇P)`` in flux form with face conductances.
+    """``out = (1/φ) ∇·(K ∇P)`` in flux form, ``K = φ D`` on the faces [Pa/s].
 
-    ``K = D`` for a spatially varying diffusivity (harmonic mean of the two cells on
-    each face), times ``P_abs/P0`` on the face for the ideal-gas form eq:presseq
-    (``P_abs = P + P0``, arithmetic mean of the face's two pressures).
+    Parameters
+    ----------
+    shape, spacings : tuple
+        Grid ``(nx, ny)`` and spacings ``(dx, dy)`` [m].
+    p_in, p_out : float
+        Overpressures [Pa] on the inlet face (and in the channel) and on the outlet face.
+    mask : numpy.ndarray of bool, shape (nx, ny)
+        Live channel mask.
+    diffusivity_field, porosity_field : numpy.ndarray, shape (nx, ny)
+        Live buffers of D [m²/s] and φ [-] per cell.
+    nonlinear : bool
+        Multiply each face conductance by ``P_abs/P0 = 1 + P_face/P0`` (eq:presseq),
+        ``P_face`` the arithmetic mean of the face's two overpressures.
+    p0 : float
+        Absolute reference pressure P0 [Pa].
+
+    Notes
+    -----
+    eq:densityeq reads ``∂ρ_f/∂t = (1/(φμ)) ∇·(κ ρ_f ∇P) …``: the conserved flux is
+    ``(κ/μ) ρ_f ∇P``, so the face value is the harmonic mean (series conductance of the
+    two half cells) of ``K = κ P0/μ = φ D``, not of D, and ``1/φ`` of the cell is
+    applied after the divergence. A Dirichlet face uses the cell's own K over half a
+    cell.
     """
     nx, ny = shape
     dx, dy = spacings
     idx2, idy2 = 1.0 / dx**2, 1.0 / dy**2
     get_mask = make_array_constructor(mask)
     get_d = make_array_constructor(diffusivity_field)
+    get_phi = make_array_constructor(porosity_field)
     inv_p0 = 1.0 / p0
 
     @nb.njit(inline="always")
-    def face(d1, d2, p1, p2):
-        k = 2.0 * d1 * d2 / (d1 + d2) if d1 + d2 > 0 else 0.0
+    def face(k1, k2, p1, p2):
+        k = 2.0 * k1 * k2 / (k1 + k2) if k1 + k2 > 0 else 0.0
         if nonlinear:
             k *= 1.0 + 0.5 * (p1 + p2) * inv_p0
         return k
@@ -116,33 +151,34 @@ def make_flux_diffusion_kernel(
     def kernel(P: np.ndarray, out: np.ndarray) -> None:
         m = get_mask()
         dfield = get_d()
+        phi = get_phi()
         for i in nb.prange(nx):
             for j in range(ny):
                 if m[i, j]:
                     out[i, j] = 0.0
                     continue
                 c = P[i, j]
-                dc = dfield[i, j]
-                # x- face: the inlet face carries p_in with the cell's own D
+                kc = phi[i, j] * dfield[i, j]
+                # x- face: the inlet face carries p_in with the cell's own K
                 if i == 0:
-                    fl = face(dc, dc, p_in, p_in) * 2.0 * (p_in - c)
+                    fl = face(kc, kc, p_in, p_in) * 2.0 * (p_in - c)
                 else:
                     pl = p_in if m[i - 1, j] else P[i - 1, j]
-                    fl = face(dfield[i - 1, j], dc, pl, c) * (pl - c)
+                    fl = face(phi[i - 1, j] * dfield[i - 1, j], kc, pl, c) * (pl - c)
                 if i == nx - 1:
-                    fr = face(dc, dc, p_out, p_out) * 2.0 * (p_out - c)
+                    fr = face(kc, kc, p_out, p_out) * 2.0 * (p_out - c)
                 else:
                     pr = p_in if m[i + 1, j] else P[i + 1, j]
-                    fr = face(dfield[i + 1, j], dc, pr, c) * (pr - c)
+                    fr = face(phi[i + 1, j] * dfield[i + 1, j], kc, pr, c) * (pr - c)
                 fd = 0.0
                 if j > 0:
                     pd = p_in if m[i, j - 1] else P[i, j - 1]
-                    fd = face(dfield[i, j - 1], dc, pd, c) * (pd - c)
+                    fd = face(phi[i, j - 1] * dfield[i, j - 1], kc, pd, c) * (pd - c)
                 fu = 0.0
                 if j < ny - 1:
                     pu = p_in if m[i, j + 1] else P[i, j + 1]
-                    fu = face(dfield[i, j + 1], dc, pu, c) * (pu - c)
-                out[i, j] = (fl + fr) * idx2 + (fd + fu) * idy2
+                    fu = face(phi[i, j + 1] * dfield[i, j + 1], kc, pu, c) * (pu - c)
+                out[i, j] = ((fl + fr) * idx2 + (fd + fu) * idy2) / phi[i, j]
 
     return kernel
 
@@ -155,29 +191,46 @@ def make_advection_compaction_kernel(
     mask: np.ndarray,
     velocity: np.ndarray,
     divergence: np.ndarray,
-    porosity: np.ndarray,
+    porosity_field: np.ndarray,
     *,
     advection: bool,
     compaction: bool,
+    p0: float,
 ):
-    """``out += −v·∇P − (P/φ) ∇·v`` for the granular velocity ``v`` [m/s].
+    """``out += −v·∇P − ((P + P0)/φ) ∇·v`` for the granular velocity ``v`` [m/s].
 
-    Advection uses first-order upwinding, which keeps the scheme monotone at any
-    cell Péclet number; ``∇·v`` is read from a buffer filled when the velocity is set.
+    Parameters
+    ----------
+    velocity : numpy.ndarray, shape (2, nx, ny)
+        Live buffer of the granular velocity [m/s].
+    divergence : numpy.ndarray, shape (nx, ny)
+        Live buffer of ``∇·v`` [1/s], filled when the velocity is set.
+    porosity_field : numpy.ndarray, shape (nx, ny)
+        Live buffer of φ per cell.
+    p0 : float
+        Absolute reference pressure P0 [Pa]; the compaction source carries the
+        absolute pressure ``P + P0`` (eq:densityeq with ``ρ_f ∝ P_abs``).
+
+    Notes
+    -----
+    Advection uses first-order upwinding, which keeps the scheme monotone at any cell
+    Péclet number and is first-order accurate in Δx. The compaction term is affine in
+    P: ``−(P/φ)∇·v`` couples to the state, ``−(P0/φ)∇·v`` is a constant forcing that
+    raises the pressure of compacting beads (∇·v < 0) even where ``P = 0``.
     """
     nx, ny = shape
     dx, dy = spacings
     get_mask = make_array_constructor(mask)
     get_v = make_array_constructor(velocity)
     get_div = make_array_constructor(divergence)
-    get_phi = make_array_constructor(porosity)
+    get_phi = make_array_constructor(porosity_field)
 
     @_jit(nx * ny)
     def kernel(P: np.ndarray, out: np.ndarray) -> None:
         m = get_mask()
         v = get_v()
         div = get_div()
-        inv_phi = 1.0 / get_phi()[0]
+        phi = get_phi()
         for i in nb.prange(nx):
             for j in range(ny):
                 if m[i, j]:
@@ -206,7 +259,8 @@ def make_advection_compaction_kernel(
                         up = p_in if m[i, j + 1] else P[i, j + 1]
                         acc -= vy * (up - c) / dy
                 if compaction:
-                    acc -= c * inv_phi * div[i, j]
+                    # absolute pressure: the gas mass in the pore volume is ∝ P + P0
+                    acc -= (c + p0) / phi[i, j] * div[i, j]
                 out[i, j] += acc
 
     return kernel

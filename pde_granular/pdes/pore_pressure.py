@@ -1,15 +1,30 @@
 """The pore-pressure equation of the packing as a py-pde PDE (eq:airevolution).
 
-    ∂P/∂t = D ∇²P − v_g·∇P − (P/φ) ∇·v_g
+    ∂p/∂t = (1/φ) ∇·(φ D ∇p) − v_g·∇p − ((p + P0)/φ) ∇·v_g
 
-with P the overpressure above ``P0``, held at ``p_in`` on the inlet face and inside
-the air channel, ``0`` on the outlet face, and sealed on the long sides. Which terms
-are compiled follows from what the scene provides: without a velocity field the rate
-is a pure diffusion stencil and contains no advection or compaction work.
+with ``p = P_abs − P0`` the overpressure [Pa] above the atmospheric pressure ``P0``,
+held at ``p_in`` on the inlet face and inside the air channel, ``0`` on the outlet
+face, and sealed on the long sides. Which terms are compiled follows from what the
+scene provides: without a velocity field the rate is a pure diffusion stencil and
+contains no advection or compaction work.
+
+Which pressure each term carries (eq:densityeq with the ideal-gas density
+``ρ_f ∝ P_abs``, eq:presseq, eq:airevolution):
+
+* diffusion: the paper linearises only here, ``∇·(P_abs ∇P) ≈ P0 ∇²P``, which gives
+  ``D = κ P0/(φ μ)`` (eq:diffconst); ``nonlinear=True`` keeps ``P_abs`` (eq:presseq).
+  ``1/φ`` stands outside the divergence (eq:densityeq), so a porosity field enters as
+  ``(1/φ) ∇·(φ D ∇p)``; with a uniform φ this is ``∇·(D ∇p)``;
+* advection: ``∇P_abs = ∇p``, so overpressure and absolute pressure give the same term;
+* compaction: ``−(P_abs/φ) ∇·v_g`` is proportional to the gas density and is not
+  linearised, so for the overpressure it reads ``−((p + P0)/φ) ∇·v_g``. Its part
+  ``−(P0/φ) ∇·v_g`` does not depend on p: compacting beads raise the pressure even
+  where the overpressure is still zero, and it dominates whenever ``p ≪ P0``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import numba as nb
@@ -41,21 +56,28 @@ class PorePressurePDE(PDEBase):
         Injection overpressure [Pa], held on the inlet face x = 0 and in the channel.
     diffusivity : float, array_like or None
         Pore-pressure diffusivity D [m²/s]: a number (uniform), an ``(nx, ny)`` field
-        (flux form ``∇·(D∇P)`` with harmonic face means) or ``None`` to derive it from
-        ``porosity`` with the Carman–Kozeny law (eq:diffconst).
-    porosity : float, optional
-        Porosity φ of the packing; needed for the compaction term and for
-        ``diffusivity=None``. Defaults to 0.56, the paper's initial packing.
+        (flux form ``(1/φ) ∇·(φ D ∇P)``, harmonic face means of ``φ D``) or ``None``
+        to derive it from ``porosity`` with the Carman–Kozeny law (eq:diffconst).
+    porosity : float or array_like, optional
+        Porosity φ [-] of the packing; used by the compaction term, by the flux form
+        and by ``diffusivity=None``. A number, or an ``(nx, ny)`` field (then the
+        diffusion is in flux form, eq:densityeq). Defaults to 0.56, the paper's
+        initial packing.
     velocity : array_like, optional
         Granular velocity ``v_g`` [m/s], shape ``(2, nx, ny)``. Without it the
         advection and compaction terms are not compiled at all.
     advection, compaction : bool
-        Include ``−v·∇P`` and ``−(P/φ)∇·v`` when a velocity is given.
+        Include ``−v·∇P`` and ``−((P + P0)/φ)∇·v`` [Pa/s] when a velocity is given.
+        The compaction source carries the absolute pressure ``P + P0``: it is affine
+        in the overpressure P.
     nonlinear : bool
-        Use the ideal-gas form eq:presseq, ``∂P/∂t = (D/P0) ∇·((P + P0) ∇P) …``,
-        instead of replacing the absolute pressure by ``P0``.
+        Use the ideal-gas form eq:presseq, ``∂P/∂t = (1/(φ P0)) ∇·(φ D (P + P0) ∇P) …``,
+        instead of replacing the absolute pressure by ``P0`` in the diffusion term.
     p0 : float
-        Atmospheric (reference absolute) pressure P0 [Pa].
+        Atmospheric (reference absolute) pressure P0 [Pa]; defaults to
+        :data:`pde_granular.material.ATMOSPHERIC_PRESSURE` (1e5 Pa). It enters the
+        compaction source and the ideal-gas form; a given ``diffusivity`` is used as
+        it is (``diffusivity=None`` uses the material's P0 in eq:diffconst).
     channel_mask : array_like of bool, optional
         Initial channel mask in the grid layout ``[x, y]``.
     p_out : float
@@ -108,12 +130,26 @@ class PorePressurePDE(PDEBase):
 
         # live buffers: never reassigned, only written in place
         self._mask = np.zeros(shape, dtype=np.bool_)
-        self._porosity = np.array([0.56 if porosity is None else float(
-            check_open_unit_interval("porosity", porosity))])
+        if porosity is None:
+            porosity = 0.56
+        self._porosity_is_field = np.ndim(porosity) != 0
+        # φ per cell, read by the compaction and flux-form kernels; a uniform porosity
+        # is a constant field that set_porosity refills
+        self._phi = np.empty(shape)
+        if self._porosity_is_field:
+            np.copyto(self._phi, _check_porosity_field(porosity, shape))
+        else:
+            self._phi.fill(float(check_open_unit_interval("porosity", porosity)))
+        self._porosity = np.array([float(self._phi.mean())])
         self._diffusivity = np.zeros(1)
         self._diffusivity_field: np.ndarray | None = None
         if diffusivity is None:
-            self._diffusivity[0] = carman_kozeny_diffusivity(self._porosity[0])
+            if self._porosity_is_field:
+                self._diffusivity_field = np.ascontiguousarray(
+                    carman_kozeny_diffusivity(self._phi), dtype=float)
+                self._diffusivity[0] = float(self._diffusivity_field.max())
+            else:
+                self._diffusivity[0] = carman_kozeny_diffusivity(self._porosity[0])
         elif np.ndim(diffusivity) == 0:
             self._diffusivity[0] = check_positive("diffusivity", diffusivity)
         else:
@@ -122,10 +158,10 @@ class PorePressurePDE(PDEBase):
             )
             self._diffusivity_field = np.ascontiguousarray(field, dtype=float)
             self._diffusivity[0] = float(field.max())
-        # the flux-form kernel reads a field; a uniform D in the nonlinear form is
-        # kept as a constant field that set_diffusivity refills
+        # the flux-form kernel reads a field; a uniform D in the nonlinear form or with
+        # a porosity field is kept as a constant field that set_diffusivity refills
         self._flux_field: np.ndarray | None = self._diffusivity_field
-        if self._flux_field is None and self.nonlinear:
+        if self._flux_field is None and (self.nonlinear or self._porosity_is_field):
             self._flux_field = np.full(shape, self._diffusivity[0])
 
         self._velocity: np.ndarray | None = None
@@ -156,13 +192,20 @@ class PorePressurePDE(PDEBase):
 
     @property
     def expression(self) -> str:
-        diff = "(D/P0)∇·((P+P0)∇P)" if self.nonlinear else (
-            "∇·(D∇P)" if self._diffusivity_field is not None else "D∇²P")
+        """The compiled right-hand side, P the overpressure and P0 = :attr:`p0`."""
+        if self.nonlinear:
+            diff = "(1/(φP0))∇·(φD(P+P0)∇P)"
+        elif self._porosity_is_field:
+            diff = "(1/φ)∇·(φD∇P)"
+        elif self._diffusivity_field is not None:
+            diff = "∇·(D∇P)"
+        else:
+            diff = "D∇²P"
         parts = [diff]
         if self._advection:
             parts.append("v·∇P")
         if self._compaction:
-            parts.append("(P/φ)∇·v")
+            parts.append("((P+P0)/φ)∇·v")
         return " - ".join(parts)
 
     @property
@@ -184,8 +227,13 @@ class PorePressurePDE(PDEBase):
 
     @property
     def porosity(self) -> float:
-        """Current porosity φ used by the compaction term."""
+        """Current porosity φ [-]: the uniform value, or the mean of a porosity field."""
         return float(self._porosity[0])
+
+    @property
+    def porosity_field(self) -> np.ndarray | None:
+        """Spatially varying porosity [-], or None when it is uniform."""
+        return self._phi.copy() if self._porosity_is_field else None
 
     @property
     def velocity(self) -> np.ndarray | None:
@@ -233,12 +281,40 @@ class PorePressurePDE(PDEBase):
             np.copyto(self._diffusivity_field, field)
             self._diffusivity[0] = float(field.max())
 
-    def set_porosity(self, porosity: float, *, update_diffusivity: bool = True) -> None:
-        """Set the porosity (eq:porosity) and, by default, D from Carman–Kozeny."""
-        phi = float(check_open_unit_interval("porosity", porosity))
-        self._porosity[0] = phi
+    def set_porosity(self, porosity, *, update_diffusivity: bool = True) -> None:
+        """Set the porosity (eq:porosity) and, by default, D from Carman–Kozeny.
+
+        Parameters
+        ----------
+        porosity : float or array_like, shape (nx, ny)
+            New porosity φ [-], strictly between 0 and 1. A field needs a PDE built
+            with a porosity field (its diffusion is then in flux form).
+        update_diffusivity : bool
+            Also set D = eq:diffconst(φ) [m²/s]; for a porosity field this needs a
+            PDE built with a diffusivity field (or ``diffusivity=None``).
+        """
+        if np.ndim(porosity) == 0:
+            phi = float(check_open_unit_interval("porosity", porosity))
+            self._phi.fill(phi)
+            self._porosity[0] = phi
+            if update_diffusivity:
+                self.set_diffusivity(carman_kozeny_diffusivity(phi))
+            return
+        if not self._porosity_is_field:
+            raise ValueError(
+                "this PDE was built with a uniform porosity; pass a number, or build "
+                "the PDE with a porosity field to vary it in space"
+            )
+        field = _check_porosity_field(porosity, self.cell.shape)
+        if update_diffusivity and self._diffusivity_field is None:
+            raise ValueError(
+                "a porosity field with update_diffusivity=True needs a PDE built with a "
+                "diffusivity field (or diffusivity=None); pass update_diffusivity=False"
+            )
+        np.copyto(self._phi, field)
+        self._porosity[0] = float(field.mean())
         if update_diffusivity:
-            self.set_diffusivity(carman_kozeny_diffusivity(phi))
+            self.set_diffusivity(carman_kozeny_diffusivity(field))
 
     def set_velocity(self, velocity) -> None:
         """Replace the granular velocity [m/s], shape ``(2, nx, ny)``."""
@@ -257,7 +333,12 @@ class PorePressurePDE(PDEBase):
             raise ValueError("`velocity` contains NaN or infinite values")
         np.copyto(self._velocity, v)
         dx, dy = self.cell.spacings
-        div = np.gradient(v[0], dx, axis=0) + np.gradient(v[1], dy, axis=1)
+        # a single row or column has no gradient along it (np.gradient needs two
+        # points); its walls are sealed, so that part of ∇·v is taken as zero
+        div = np.zeros(self.cell.shape)
+        for axis, h in ((0, dx), (1, dy)):
+            if v.shape[1 + axis] > 1:
+                div += np.gradient(v[axis], h, axis=axis)
         np.copyto(self._divergence, div)
 
     # numerics -------------------------------------------------------------------------
@@ -265,14 +346,53 @@ class PorePressurePDE(PDEBase):
         """Gershgorin bound of the spectral radius of the rate's Jacobian [1/s]."""
         dx, dy = self.cell.spacings
         d = self.diffusivity_value
+        if self._porosity_is_field:
+            # each face conductance φD is at most max(φD), divided by the cell's φ
+            d = float((self._phi * self._flux_field).max() / self._phi.min())
         if self.nonlinear:
             d *= 1.0 + max(self.p_in, self.p_out) / self.p0
         rho = 4.0 * d * (1.0 / dx**2 + 1.0 / dy**2)
         if self._advection:
             rho += 2.0 * (np.abs(self._velocity[0]).max() / dx + np.abs(self._velocity[1]).max() / dy)
         if self._compaction:
-            rho += np.abs(self._divergence).max() / self.porosity
+            # only −(P/φ)∇·v couples to P; the P0 part is a forcing, not stiffness
+            rho += float(np.abs(self._divergence / self._phi).max())
         return float(rho)
+
+    def invariant_bounds(self, p_min: float, p_max: float) -> tuple[float, float]:
+        """Interval [Pa] that the exact semi-discrete solution cannot leave.
+
+        Parameters
+        ----------
+        p_min, p_max : float
+            Smallest and largest overpressure [Pa] of the current state.
+
+        Returns
+        -------
+        lo, hi : float
+            Bounds of the overpressure for all later times (``±inf`` where none holds).
+
+        Notes
+        -----
+        Diffusion and upwind advection satisfy the discrete maximum principle, so
+        without compaction P stays in ``[min(p_out, p_min), max(p_in, p_max)]``. The
+        compaction source acts on the absolute pressure ``P_abs = P + P0``
+        (eq:densityeq): the equation for ``P_abs`` is linear with non-negative
+        boundary data, so ``P_abs ≥ 0``, i.e. ``P ≥ −P0``, always holds; where every
+        free cell has ``∇·v ≥ 0`` (dilation only) the upper bound of pure diffusion
+        holds too, and where every one has ``∇·v ≤ 0`` (compaction only) the lower.
+        """
+        lo, hi = min(self.p_out, p_min), max(self.p_in, p_max)
+        if not self._compaction:
+            return lo, hi
+        div = self._divergence[~self._mask]
+        if p_min < -self.p0:
+            return -math.inf, (hi if div.size == 0 or div.min() >= 0 else math.inf)
+        if div.size == 0:
+            return lo, hi
+        lower = lo if div.max() <= 0 else -self.p0
+        upper = hi if div.min() >= 0 else math.inf
+        return lower, upper
 
     def make_rate_kernel(self) -> Callable[[np.ndarray, np.ndarray], None]:
         """Compiled ``rate(P, out)`` writing dP/dt [Pa/s] of the 2-D array P into out.
@@ -289,15 +409,15 @@ class PorePressurePDE(PDEBase):
         else:
             diffusion = _kernels.make_flux_diffusion_kernel(
                 shape, spacings, self.p_in, self.p_out, self._mask, self._flux_field,
-                nonlinear=self.nonlinear, p0=self.p0,
+                self._phi, nonlinear=self.nonlinear, p0=self.p0,
             )
         if not (self._advection or self._compaction):
             return diffusion
 
         transport = _kernels.make_advection_compaction_kernel(
             shape, spacings, self.p_in, self.p_out, self._mask, self._velocity,
-            self._divergence, self._porosity,
-            advection=self._advection, compaction=self._compaction,
+            self._divergence, self._phi,
+            advection=self._advection, compaction=self._compaction, p0=self.p0,
         )
 
         @nb.njit
@@ -356,8 +476,24 @@ class PorePressurePDE(PDEBase):
         return state
 
 
+def _check_porosity_field(porosity, shape) -> np.ndarray:
+    field = np.asarray(porosity, dtype=float)
+    if field.shape != tuple(shape):
+        raise ValueError(
+            f"`porosity` must be a number or an array of the grid shape {tuple(shape)} "
+            f"([x, y] like py-pde data), got shape {field.shape}"
+        )
+    return np.ascontiguousarray(check_open_unit_interval("porosity", field), dtype=float)
+
+
 def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
-    """Reference rate in numpy with ghost cells, used for the numpy backend and tests."""
+    """Reference rate dP/dt [Pa/s] in numpy with ghost cells (numpy backend and tests).
+
+    Written array-wise, separately from the compiled loops, so the two can check each
+    other: flux form ``(1/φ) ∇·(φD ∇P)`` (times ``P_abs/P0`` on the faces for the
+    ideal-gas form), upwind advection, and the compaction source with the absolute
+    pressure ``P + P0``.
+    """
     m = eq._mask
     dx, dy = eq.cell.spacings
     Pm = np.where(m, eq.p_in, P)
@@ -370,16 +506,18 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
     # the ghost of a boundary cell mirrors that cell's own value, not the p_in it would
     # get as a masked neighbour
     c = P
+    phi = eq._phi
     if eq._flux_field is None:
         d = eq.diffusivity_value
         lap = (g[:-2, 1:-1] - 2 * c + g[2:, 1:-1]) / dx**2 + (g[1:-1, :-2] - 2 * c + g[1:-1, 2:]) / dy**2
         rate = d * lap
     else:
-        D = eq._flux_field
-        Dg = np.pad(D, 1, mode="edge")
+        # conductance K = φD = κP0/μ: eq:densityeq has 1/φ outside the divergence
+        K = phi * eq._flux_field
+        Kg = np.pad(K, 1, mode="edge")
 
-        def k(d1, d2, p1, p2):
-            kk = 2 * d1 * d2 / (d1 + d2)
+        def k(k1, k2, p1, p2):
+            kk = 2 * k1 * k2 / (k1 + k2)
             if eq.nonlinear:
                 kk = kk * (1 + 0.5 * (p1 + p2) / eq.p0)
             return kk
@@ -387,13 +525,13 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
         gl, gr = g[:-2, 1:-1].copy(), g[2:, 1:-1].copy()
         gd, gu = g[1:-1, :-2], g[1:-1, 2:]
         # Dirichlet faces: half-cell distance, face value on both sides of the mean
-        fl = k(Dg[:-2, 1:-1], D, gl, c) * (gl - c)
-        fl[0] = k(D[0], D[0], eq.p_in, eq.p_in) * 2 * (eq.p_in - c[0])
-        fr = k(Dg[2:, 1:-1], D, gr, c) * (gr - c)
-        fr[-1] = k(D[-1], D[-1], eq.p_out, eq.p_out) * 2 * (eq.p_out - c[-1])
-        fd = k(Dg[1:-1, :-2], D, gd, c) * (gd - c)
-        fu = k(Dg[1:-1, 2:], D, gu, c) * (gu - c)
-        rate = (fl + fr) / dx**2 + (fd + fu) / dy**2
+        fl = k(Kg[:-2, 1:-1], K, gl, c) * (gl - c)
+        fl[0] = k(K[0], K[0], eq.p_in, eq.p_in) * 2 * (eq.p_in - c[0])
+        fr = k(Kg[2:, 1:-1], K, gr, c) * (gr - c)
+        fr[-1] = k(K[-1], K[-1], eq.p_out, eq.p_out) * 2 * (eq.p_out - c[-1])
+        fd = k(Kg[1:-1, :-2], K, gd, c) * (gd - c)
+        fu = k(Kg[1:-1, 2:], K, gu, c) * (gu - c)
+        rate = ((fl + fr) / dx**2 + (fd + fu) / dy**2) / phi
     if eq._advection or eq._compaction:
         v = eq._velocity
         if eq._advection:
@@ -404,6 +542,7 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
             rate = rate - np.where(v[0] > 0, v[0] * back_x, v[0] * fwd_x)
             rate = rate - np.where(v[1] > 0, v[1] * back_y, v[1] * fwd_y)
         if eq._compaction:
-            rate = rate - c / eq.porosity * eq._divergence
+            # the gas density, hence the source, is proportional to P_abs = P + P0
+            rate = rate - (c + eq.p0) / phi * eq._divergence
     rate[m] = 0.0
     return rate

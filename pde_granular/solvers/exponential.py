@@ -24,10 +24,23 @@ With ``method="auto"`` the Chebyshev propagator is used and its iterates are che
 against the a-priori bound; an interval on which they grow (a non-real or positive
 spectrum: strong advection, a compaction source) is redone by uniformisation.
 
+The constant part ``b`` collects everything that does not multiply P: the Dirichlet
+faces, the channel cells and, with a compaction term, the forcing ``−(P0/φ)∇·v`` of
+the absolute-pressure source ``−((P + P0)/φ)∇·v``. It is carried by the augmented
+component of ``(P, 1)`` (see :mod:`pde_granular.solvers._sweeps`), an eigenvector of
+eigenvalue 0 that both polynomials reproduce exactly because their coefficients are
+completed to sum to one; the forcing is therefore propagated exactly, like the
+boundary values, and needs no splitting. Measured against ``expm_multiply`` of the
+augmented system (``tests/test_compaction_source.py``) with ``∇·v`` from −2000 to
++50 1/s, the error stays below the tolerance (largest 4.2e-5 p_in at 1e-4).
+
 After each interval the pressure is projected onto the interval the exact solution
-cannot leave (``[min(p_out, P), max(p_in, P)]`` without a compaction term, ``P ≥ 0``
-with one); the exact solution lies in that set, so the projection never increases
-the error, and the size of the largest correction is reported in ``solver.info``.
+cannot leave, as the PDE reports it (:meth:`PorePressurePDE.invariant_bounds`):
+``[min(p_out, P), max(p_in, P)]`` without a compaction term; with one, the absolute
+pressure stays non-negative (``P ≥ −P0``) and the upper (lower) bound holds only where
+no cell compacts (dilates). The exact solution lies in that set, so the projection
+never increases the error; the size of the largest correction is reported in
+``solver.info``.
 """
 
 from __future__ import annotations
@@ -66,7 +79,9 @@ class ExponentialSolver(SolverBase):
     Parameters
     ----------
     pde : PorePressurePDE
-        The equation; its rate must be affine in P (``nonlinear=False``).
+        The equation; its rate must be affine in P (``nonlinear=False``). The
+        compaction source with the absolute pressure is affine (its ``P0`` part is a
+        constant forcing) and is integrated exactly; the ideal-gas form is refused.
     tolerance : float
         Max-norm error allowed for the whole run, relative to ``p_in``. The degree of
         each propagator is chosen so that the error accumulated over any number of
@@ -122,7 +137,8 @@ class ExponentialSolver(SolverBase):
         _check_state(eq, state)
         if dt is not None:
             check_positive("dt", dt)
-        fast = eq.terms == ("diffusion",) and eq.diffusivity_field is None
+        fast = (eq.terms == ("diffusion",) and eq.diffusivity_field is None
+                and getattr(eq, "porosity_field", None) is None)
         if fast:
             propagator = _DiffusionPropagator(eq, self.parallel)
         else:
@@ -167,8 +183,13 @@ class ExponentialSolver(SolverBase):
             p_hi = max(eq.p_in, float(P.max()))
             p_lo = min(eq.p_out, float(P.min()))
             value_range = max(p_hi - p_lo, 1e-300)
-            if "compaction" in eq.terms:
-                lo, hi = (0.0 if p_lo >= 0 else -math.inf), math.inf
+            # the exact solution cannot leave [lo, hi] (the PDE knows its physics: the
+            # compaction source with the absolute pressure allows P down to −P0)
+            bounds = getattr(eq, "invariant_bounds", None)
+            if bounds is not None:
+                lo, hi = bounds(float(P.min()), float(P.max()))
+            elif "compaction" in eq.terms:
+                lo, hi = -math.inf, math.inf
             else:
                 lo, hi = p_lo, p_hi
             use_cheb = self.method in ("auto", "chebyshev")
