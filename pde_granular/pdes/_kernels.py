@@ -48,7 +48,12 @@ def _jit(n_cells: int):
 def make_uniform_diffusion_kernel(
     shape, spacings, p_in: float, p_out: float, mask: np.ndarray, diffusivity: np.ndarray
 ):
-    """``out = D ∇²P`` with a uniform diffusivity read from the 1-element buffer."""
+    """``out = D ∇²P`` [Pa/s] with a uniform diffusivity D [m²/s] (1-element buffer).
+
+    The linearised diffusion of eq:airevolution (``P_abs ≈ P0`` inside the divergence);
+    with a uniform φ the ``1/φ`` of eq:densityeq cancels against the ``φ`` in
+    ``K = φ D``, so no porosity is read.
+    """
     nx, ny = shape
     dx, dy = spacings
     idx2, idy2 = 1.0 / dx**2, 1.0 / dy**2

@@ -31,8 +31,10 @@ component of ``(P, 1)`` (see :mod:`pde_granular.solvers._sweeps`), an eigenvecto
 eigenvalue 0 that both polynomials reproduce exactly because their coefficients are
 completed to sum to one; the forcing is therefore propagated exactly, like the
 boundary values, and needs no splitting. Measured against ``expm_multiply`` of the
-augmented system (``tests/test_compaction_source.py``) with ``∇·v`` from −2000 to
-+50 1/s, the error stays below the tolerance (largest 4.2e-5 p_in at 1e-4).
+augmented system on a 50 x 10 grid with ``∇·v`` from −50 to +2000 1/s (1 ms and
+50 ms from rest), the error stays below the tolerance (largest 4.2e-5 p_in at 1e-4,
+1.5e-8 at 1e-6); ``tests/test_compaction_source.py`` checks the compacting and the
+dilating case.
 
 After each interval the pressure is projected onto the interval the exact solution
 cannot leave, as the PDE reports it (:meth:`PorePressurePDE.invariant_bounds`):
