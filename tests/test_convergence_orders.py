@@ -117,8 +117,9 @@ def test_upwind_advection_first_order():
 def test_absolute_compaction_source_second_order():
     """Steady D p'' − ((p + P0)/φ)∇·v = 0 with ∇·v = −a: q = p + P0 = A cos kx + B sin kx.
 
-    The P0 part lifts the profile by 13 % of p_in; the overpressure-only source would
-    leave that as an error that does not converge.
+    The source lifts the profile 18 % of p_in above the linear one (4 % of it without
+    the P0 part); the overpressure-only source would leave the difference as an error
+    that does not converge.
     """
     p_in, d, phi, a = 50e3, 0.1, 0.38, 2.5
     k = np.sqrt(a / (phi * d))
