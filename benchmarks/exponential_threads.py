@@ -53,7 +53,7 @@ def main(argv=None) -> None:
     t_serial, p_serial = exponential_per_frame(cell, masks, parallel=False, tolerance=tol)
     t_parallel, p_parallel = exponential_per_frame(cell, masks, parallel=True, tolerance=tol)
     # accuracy against the same solver at tolerance 1e-10 (itself checked against
-    # scipy's expm_multiply to 1e-12 p_in in tests/test_solvers.py)
+    # scipy's expm_multiply to 1e-12 p_in in tests/solvers/test_solvers.py)
     _, p_exact = exponential_per_frame(cell, masks, parallel=False, tolerance=1e-10, repeats=1)
     err = float(np.abs(p_serial - p_exact).max() / P_IN)
     print(f"paper Crank-Nicolson (alpha = 1/2, scipy): {t_cn * 1e3:9.1f} ms per frame")

@@ -17,7 +17,7 @@ bounded by ``h²/8`` times the curvature of the *total* displacement, independen
 number of increments ``N``. (2) Correlation noise: independent errors of standard
 deviation ``σ`` per increment add up like a random walk, ``σ √N``. Frame-to-frame
 correlation at 1 ms therefore trades a small, bounded interpolation error for a noise
-that grows as ``√N``; ``tests/test_displacement.py`` measures both.
+that grows as ``√N``; ``tests/trackers/test_displacement.py`` measures both.
 """
 
 from __future__ import annotations

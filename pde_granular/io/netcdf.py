@@ -5,7 +5,7 @@ memory, so each tracker appends one record along an unlimited ``time`` dimension
 flushes the file after every frame: a run that dies keeps every frame it had
 finished, and the file opens with :func:`xarray.open_dataset` at any moment.
 
-Crash safety, as measured (``tests/test_netcdf_writer.py``, slow test
+Crash safety, as measured (``tests/io/test_netcdf_writer.py``, slow test
 ``test_sigkill_survival_statistics``): a process appending 350 × 160 records (f8 and
 i1, zlib-compressed in NETCDF4) with a flush after each was killed with SIGKILL at
 random moments, 100 times per format; all 100 NETCDF4 (HDF5) files opened with

@@ -31,7 +31,7 @@ coupling); it is a non-negative matrix, and the step monotone, only when both ar
 * ``α = 1/2`` (the paper): for the paper's sequence (P = 0 at t = 0, inlet switched
   on, channel cells set to ``p_in`` as the channel grows) the field stays in
   ``[0, p_in]`` and rises monotonically in time at every step (checked in
-  ``tests/test_references.py``); the highest x-mode is annihilated in one step and
+  ``tests/references/test_references.py``); the highest x-mode is annihilated in one step and
   the higher 2-D modes are multiplied by at least −1/3 per step. For a rough initial
   field, however, the negative diagonal at the face cells shows: a random 0/1 field
   over- and undershoots by a few per cent of ``p_in`` in the first step;

@@ -11,7 +11,7 @@ from pde_granular.io.checkpoint import ResumeError, read_manifest
 from pde_granular.app.pipeline import checkpoint_blockers, plan_components, run_scene
 from pde_granular.app.scenes import load_scene
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenes"
 SMALL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
          "cell__pixel_size": 0.0025, "time__n_frames": 12, "analyses__subset_radius": 8,
          "analyses__subset_step": 3, "analyses__figures": False}

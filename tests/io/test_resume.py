@@ -171,7 +171,7 @@ if __name__ == "__main__":
     # the driver needs only pde_granular.io; registering the package without running
     # its __init__ spares every killed process the import of py-pde and numba
     package = types.ModuleType("pde_granular")
-    package.__path__ = [str(Path(__file__).resolve().parents[1] / "pde_granular")]
+    package.__path__ = [str(Path(__file__).resolve().parents[2] / "pde_granular")]
     sys.modules.setdefault("pde_granular", package)
 
     parser = argparse.ArgumentParser()

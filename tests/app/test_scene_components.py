@@ -7,7 +7,7 @@ import pytest
 from pde_granular.app.pipeline import plan_components, run_scene
 from pde_granular.app.scenes import load_scene
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenes"
 
 
 def _forbid(monkeypatch, target: str, name: str):

@@ -28,7 +28,7 @@ from pde_granular.io.netcdf import FrameWriter, VariableSpec
 
 SHAPE = (48, 48)
 DIC = {"subset_radius": 8, "step": 6}
-TESTS = Path(__file__).resolve().parent
+TESTS = Path(__file__).resolve().parents[1] / "io"  # where test_resume.py lives
 # pressure only, from synthetic channel masks, no figures: the cheapest real run
 SMALL_SCENE = """
 [cell]
