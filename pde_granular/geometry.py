@@ -45,9 +45,17 @@ class HeleShawCell:
 
     Examples
     --------
-    >>> cell = HeleShawCell()
+    >>> cell = HeleShawCell()            # the paper's cell: 0.70 m × 0.32 m at 2 mm
     >>> cell.shape
     (350, 160)
+    >>> cell.x[:3]                       # cell centres [m]; the inlet face is x = 0
+    array([0.001, 0.003, 0.005])
+    >>> cell.image_shape()               # (rows, cols) of a frame at 0.7 mm/px
+    (457, 1000)
+    >>> HeleShawCell(length=0.70, spacing=3e-3)
+    Traceback (most recent call last):
+    ...
+    ValueError: `length` = 0.7 m is not a whole number of grid spacings (0.003 m); choose a spacing that divides it
     """
 
     length: float = 0.70

@@ -38,6 +38,11 @@ def permeability(porosity, grain_diameter: float = GRAIN_DIAMETER):
         Porosity φ, strictly between 0 and 1.
     grain_diameter : float
         Bead diameter d [m].
+
+    Examples
+    --------
+    >>> f"{permeability(0.56):.3e}"          # the paper's packing [m²]
+    '3.225e-11'
     """
     phi = check_open_unit_interval("porosity", porosity)
     d = check_positive("grain_diameter", grain_diameter)
@@ -69,6 +74,13 @@ def diffusivity(
     -------
     float or numpy.ndarray
         Diffusivity in m²/s. ``diffusivity(0.56)`` ≈ 0.32 m²/s.
+
+    Examples
+    --------
+    >>> round(float(diffusivity(0.56)), 3)   # the paper's packing [m²/s]
+    0.318
+    >>> diffusivity([0.5, 0.6]).round(3)     # arrays too; D grows with the porosity
+    array([0.196, 0.442])
     """
     phi = check_open_unit_interval("porosity", porosity)
     mu = check_positive("viscosity", viscosity)
@@ -98,6 +110,13 @@ def porosity_from_channel_area(
     float or numpy.ndarray
         Porosity φ. Raises ``ValueError`` if the channel is so large that the beads
         would have to be packed denser than space allows (φ ≤ 0).
+
+    Examples
+    --------
+    >>> porosity_from_channel_area(0.0, 0.224)              # no channel yet: 1 − ρ_s0
+    0.56
+    >>> round(porosity_from_channel_area(0.02, 0.224), 4)   # 0.02 m² opened in the paper's cell
+    0.5169
     """
     a0 = check_positive("initial_area", initial_area)
     rho0 = float(check_open_unit_interval("solid_fraction0", solid_fraction0))
@@ -117,14 +136,26 @@ def porosity_from_channel_area(
 
 
 def characteristic_time(length: float, diffusivity: float) -> float:
-    """Diffusive relaxation time ``τ = L² / (2 D)`` [s] (eq:chartime)."""
+    """Diffusive relaxation time ``τ = L² / (2 D)`` [s] (eq:chartime).
+
+    Examples
+    --------
+    >>> round(characteristic_time(0.70, diffusivity(0.56)), 2)   # the paper's cell [s]
+    0.77
+    """
     length = check_positive("length", length)
     diffusivity = check_positive("diffusivity", diffusivity)
     return length**2 / (2.0 * diffusivity)
 
 
 def characteristic_length(time, diffusivity: float):
-    """Diffusion length ``sqrt(2 D t)`` [m] reached after time ``t`` (eq:charlen)."""
+    """Diffusion length ``sqrt(2 D t)`` [m] reached after time ``t`` (eq:charlen).
+
+    Examples
+    --------
+    >>> round(characteristic_length(1e-3, diffusivity(0.56)) * 1e3, 1)   # [mm] after 1 ms
+    25.2
+    """
     diffusivity = check_positive("diffusivity", diffusivity)
     t = np.asarray(time, dtype=float)
     if np.any(t < 0):

@@ -94,6 +94,14 @@ def compacted_zone(
     The image is padded with not-displaced points before the closing, so the region
     outside the field of view is treated as empty and a zone touching the inlet
     keeps its edge.
+
+    Examples
+    --------
+    >>> yy, xx = np.mgrid[0:20, 0:30]
+    >>> moved = np.where(xx < 12, 1e-3, 0.0)     # 1 mm in the first 12 columns [m]
+    >>> zone = compacted_zone(moved, threshold=70e-6, closing_radius_px=2)
+    >>> int(zone.sum()), bool(zone[:, :12].all()), bool(zone[:, 12:].any())
+    (240, True, False)
     """
     mag = _as_image("total_displacement_magnitude", total_displacement_magnitude)
     threshold = check_positive("threshold", threshold)

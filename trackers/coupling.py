@@ -70,6 +70,13 @@ def direction_correlation(grad_x, grad_y, u, v, threshold: float = DISPLACEMENT_
     numpy.ndarray
         ``cos θ`` in [−1, 1]; NaN where ``|u|`` is at or below the threshold, where
         the gradient vanishes, or where an input is NaN.
+
+    Examples
+    --------
+    Beads moved 1 mm down the gradient, 1 mm up it, and 10 µm (below the threshold):
+
+    >>> direction_correlation([1.0, 1.0, 1.0], [0.0, 0.0, 0.0], [-1e-3, 1e-3, -1e-5], [0.0, 0.0, 0.0])
+    array([ 1., -1., nan])
     """
     gx, gy, u, v = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (grad_x, grad_y, u, v)))
     threshold = check_positive("threshold", threshold, allow_zero=True)
@@ -195,6 +202,13 @@ def bingham_fit(gradient_magnitude, speed, gap: float = 1e-3) -> BinghamFit:
         ``σ² = RSS / (n − 2)`` and ``σ² (AᵀA)⁻¹``; those of ``∇P_c = −c/α`` and
         ``μ_B = h²/α`` by first-order propagation including the α–c covariance.
         All NaN when fewer than 3 points remain or ``|∇P|`` does not vary.
+
+    Examples
+    --------
+    >>> grad = np.linspace(1e5, 1e6, 50)                  # |∇P| [Pa/m]
+    >>> fit = bingham_fit(grad, 2e-7 * (grad - 5e4))      # α = 2e-7, ∇P_c = 50 kPa/m
+    >>> round(fit.alpha, 12), round(fit.threshold_gradient, 3), round(fit.viscosity, 6)
+    (2e-07, 50000.0, 5.0)
     """
     g = np.asarray(gradient_magnitude, dtype=float).ravel()
     s = np.asarray(speed, dtype=float).ravel()

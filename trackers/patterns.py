@@ -247,6 +247,13 @@ def box_counting_dimension(
     1024 px Sierpinski triangle and of log 8/log 3 for a 729 px Sierpinski carpet.
     A compact shape with an elongated bounding box keeps an edge bias (a filled
     1:3 rectangle gives about 1.95), because only the longer side enters ``m``.
+
+    Examples
+    --------
+    >>> round(box_counting_dimension(np.ones((256, 256), dtype=bool)).dimension, 3)  # a square
+    2.0
+    >>> round(box_counting_dimension(np.eye(256, dtype=bool)).dimension, 3)          # a line
+    1.0
     """
     mask = _as_mask("pattern", pattern)
     if not mask.any():

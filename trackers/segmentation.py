@@ -55,6 +55,17 @@ def segment_channel(
     Returns
     -------
     ndarray of bool (rows, cols)
+
+    Examples
+    --------
+    >>> initial = np.full((4, 6), 200.0)            # the packing before injection
+    >>> frame = initial.copy()
+    >>> frame[1:3, :3] = 40.0                       # a channel from the inlet, 20 % as bright
+    >>> segment_channel(frame, initial).astype(int)
+    array([[0, 0, 0, 0, 0, 0],
+           [1, 1, 1, 0, 0, 0],
+           [1, 1, 1, 0, 0, 0],
+           [0, 0, 0, 0, 0, 0]])
     """
     f0 = np.asarray(initial_frame)
     f1 = np.asarray(frame)
@@ -105,6 +116,11 @@ def channel_area(mask, pixel_size: float) -> float:
     mask : array_like of bool
     pixel_size : float
         [m/px].
+
+    Examples
+    --------
+    >>> round(channel_area(np.ones((20, 50), dtype=bool), 0.7e-3), 10)   # 1000 px [m²]
+    0.00049
     """
     arr = np.asarray(mask)
     if arr.dtype != np.bool_:

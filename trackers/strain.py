@@ -139,6 +139,19 @@ def green_lagrange_strain(
     xarray.Dataset
         ``exx, eyy, exy`` (Green–Lagrange), ``epsilon_xx, epsilon_yy, gamma_xy``
         (small strain), ``volumetric`` and the four gradients, all dimensionless.
+
+    Examples
+    --------
+    A uniform 1 % stretch along x: the small strain is 0.01, the Green–Lagrange
+    strain adds half its square.
+
+    >>> x, y = np.arange(0.0, 0.02, 1e-3), np.arange(0.0, 0.01, 1e-3)   # [m]
+    >>> X, Y = np.meshgrid(x, y)
+    >>> field = xr.Dataset({"u": (("y", "x"), 0.01 * X), "v": (("y", "x"), 0.0 * X)},
+    ...                    coords={"x": x, "y": y})
+    >>> strain = green_lagrange_strain(field)
+    >>> round(float(strain.exx[5, 10]), 8), round(float(strain.epsilon_xx[5, 10]), 8)
+    (0.01005, 0.01)
     """
     if not isinstance(displacement, xr.Dataset):
         raise TypeError(f"`displacement` must be an xarray.Dataset, got {type(displacement).__name__}")

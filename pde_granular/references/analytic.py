@@ -45,6 +45,17 @@ def analytic_pressure_1d(x, t, length: float, diffusivity: float, p_in: float):
     -------
     numpy.ndarray
         P(x, t) [Pa], broadcast shape of x and t.
+
+    Examples
+    --------
+    At the characteristic time ``τ = L²/(2D)`` of the paper's cell the middle is within
+    1 % of its steady value ``p_in/2``; long after, the profile is linear:
+
+    >>> x = np.array([0.0, 0.175, 0.35])                  # depths [m], L = 0.70 m
+    >>> analytic_pressure_1d(x, 0.77, 0.70, 0.318, 1e5).round()
+    array([100000.,  74675.,  49541.])
+    >>> bool(np.allclose(analytic_pressure_1d(x, 100.0, 0.70, 0.318, 1e5), 1e5 * (1 - x / 0.70)))
+    True
     """
     length = check_positive("length", length)
     diffusivity = check_positive("diffusivity", diffusivity)

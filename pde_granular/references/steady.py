@@ -95,6 +95,14 @@ def steady_pressure(
     ValueError
         If part of the medium is cut off from every boundary by zero diffusivity, so
         that its steady pressure is undetermined.
+
+    Examples
+    --------
+    Without a channel the field is the linear profile between the faces:
+
+    >>> cell = HeleShawCell(length=0.1, width=0.02, spacing=0.01)
+    >>> steady_pressure(cell, 1e5).data[:4, 0].round(6)
+    array([95000., 85000., 75000., 65000.])
     """
     cell = _check_cell(cell)
     p_in = check_positive("p_in", p_in)
