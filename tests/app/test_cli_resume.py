@@ -59,7 +59,7 @@ def _kill_after_frame(scene, output, frame, timeout):
     if proc.poll() is not None:
         pytest.fail(f"the run ended before it could be killed: {proc.stderr.read().decode()}")
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    proc.communicate()  # waits and closes the stderr pipe
     return _last_frame(output)
 
 

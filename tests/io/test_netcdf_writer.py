@@ -224,8 +224,7 @@ def kill_and_check(tmp_path, fmt, n_kills, seed=0):
         assert first.strip() == "0", "the appender did not start"
         time.sleep(rng.uniform(0.0, 0.3))
         os.kill(proc.pid, signal.SIGKILL)
-        rest = proc.stdout.read()
-        proc.wait()
+        rest, _ = proc.communicate()  # the rest of the output; closes the pipe
         printed = [int(s) for s in (first + rest).split()]
         committed = printed[-1] + 1  # frames whose append (and flush) returned
         try:

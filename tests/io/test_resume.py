@@ -132,7 +132,7 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
             seen = int(line)
         time.sleep(float(rng.uniform(0, 0.01)))
         proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc.communicate()  # waits and closes the pipes
         assert read_manifest(out)["status"] == "running"  # killed: nobody marked it
         with xr.open_dataset(out / "results.nc") as partial:  # readable before resuming
             assert partial.sizes["time"] >= seen + 1
@@ -153,7 +153,7 @@ def test_sigkill_between_append_and_commit(tmp_path):
     ref = reference(tmp_path)
     out = tmp_path / "killed"
     proc = run_driver(out, "--die-after-append", "11")
-    proc.wait()
+    proc.communicate()  # waits and closes the pipes
     assert proc.returncode == -signal.SIGKILL
     assert load_checkpoint(out).frame == 10
     with xr.open_dataset(out / "results.nc") as partial:
