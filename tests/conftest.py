@@ -1,4 +1,5 @@
-"""Shared fixtures: a headless plotting backend and the location of shared data."""
+"""Shared fixtures: a headless plotting backend, one numba cache for the whole run and
+the location of shared data."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Compiled `cache=True` functions go to one folder that every xdist worker and every
+# subprocess of the run shares (and CI can keep between runs). It must be set before
+# numba is imported: a function's cache location is fixed when it is decorated.
+os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".numba_cache"))
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
