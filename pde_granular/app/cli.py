@@ -33,6 +33,13 @@ def _build_parser() -> argparse.ArgumentParser:
                           "(runs without per-frame checkpoints start over, reusing a finished "
                           "virtual experiment and DIC job; the scene is read from "
                           "DIR/manifest.json)")
+    study = sub.add_parser("study", help="run a study (several runs) and combine them into "
+                                         "study.nc, figures and study.md")
+    study.add_argument("study", help="study file (TOML, see pde_granular.app.study)")
+    study.add_argument("--output", "-o", required=True, help="study directory")
+    study.add_argument("--scheduler", default=None,
+                       help="run the members on Dask: 'local' or a scheduler address")
+    study.add_argument("--no-progress", action="store_true", help="hide progress bars")
     show = sub.add_parser("scene", help="print the embedded default scene")
     show.add_argument("--path", action="store_true", help="print its path instead")
     return parser
@@ -55,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from ..io.checkpoint import ResumeError, read_manifest
 
+    if args.command == "study":
+        return _study(args)
     overrides = {}
     if args.frames is not None:
         overrides["time__n_frames"] = args.frames
@@ -104,6 +113,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {fig}")
     print(f"wrote {result.summary}")
     return 0
+
+
+def _study(args) -> int:
+    from .study import StudyError, run_study
+
+    try:
+        result = run_study(args.study, args.output, scheduler=args.scheduler,
+                           progress=not args.no_progress)
+    except (StudyError, OSError, ValueError) as err:
+        print(f"pde-granular: {err}", file=sys.stderr)
+        return 2
+    failed = {name: r for name, r in result.items() if r["status"] != "complete"}
+    for name, r in failed.items():
+        print(f"pde-granular: run {name} failed: {r.get('error')}", file=sys.stderr)
+    reused = sum(1 for r in result.values() if r.get("reused"))
+    print(f"{len(result) - len(failed)} of {len(result)} runs complete ({reused} reused)")
+    for path in [result.study, *result.figures.values(), result.summary]:
+        print(f"wrote {path}")
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

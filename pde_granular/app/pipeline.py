@@ -189,6 +189,21 @@ def _derive(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], output: Pat
             pixel_size=cell.pixel_size, frame_interval=scene.time.frame_interval)
 
 
+def _compare_with_truth(film: Film, masks: ChannelMasks, output: Path, result: RunResult) -> None:
+    """The error of every stage against the forward model's truth, kept in the summary
+    and in ``truth_comparison.json`` (studies read it from there)."""
+    import json
+
+    from .compare import compare_with_truth
+
+    truth = compare_with_truth(film.experiment, result.files, result.results,
+                               image_masks=masks.image)
+    result.measurements["truth"] = truth
+    numbers = {k: v for k, v in truth.items() if isinstance(v, (int, float))}
+    result.files["truth_comparison"] = output / "truth_comparison.json"
+    result.files["truth_comparison"].write_text(json.dumps(numbers, indent=1) + "\n")
+
+
 def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, point,
          reuse: bool = False) -> RunResult:
     """One run; ``point`` continues a checkpoint, ``reuse`` reopens finished stages."""
@@ -222,11 +237,8 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
                                       scene.time.frame_interval)
         timings["figures"] = time.perf_counter() - t0
     if film.experiment is not None:
-        from .compare import compare_with_truth
-
         t0 = time.perf_counter()
-        result.measurements["truth"] = compare_with_truth(
-            film.experiment, result.files, result.results, image_masks=masks.image)
+        _compare_with_truth(film, masks, output, result)
         timings["comparison with truth"] = time.perf_counter() - t0
     result.summary = write_summary(output, scene, result)
     return result

@@ -31,7 +31,7 @@ __all__ = [
 
 LOCK_NAME = "run.lock"
 # what a run writes into its folder, besides the NetCDF files and figures
-_RUN_FILES = (MANIFEST_NAME, CHECKPOINT_NAME, "summary.md")
+_RUN_FILES = (MANIFEST_NAME, CHECKPOINT_NAME, "summary.md", "truth_comparison.json")
 _RUN_DIRS = ("virtual", "dic_job")
 
 
