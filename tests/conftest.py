@@ -50,3 +50,16 @@ def growing_finger_masks(shape, n_frames, *, width_cells=2, seed=0):
         tips = new_tips
         masks[k] = current
     return masks
+
+
+def storage_tolerance(name: str) -> float:
+    """How far a stored value may lie from the computed one [the variable's units]:
+    half a unit of the last decimal the file keeps (``io.schema``), 0 for full floats."""
+    from pde_granular.io import schema
+
+    for specs in (schema.DIC_VARIABLES, schema.STRAIN_VARIABLES, schema.STRAIN_RATE_VARIABLES,
+                  schema.TRUTH_VARIABLES):
+        spec = specs.get(name)
+        if spec is not None and spec.least_significant_digit is not None:
+            return 0.5 * 10.0 ** -spec.least_significant_digit
+    return 0.0

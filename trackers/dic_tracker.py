@@ -244,6 +244,7 @@ class DICSequence:
         }
         variables = dict(DIC_VARIABLES)
         base = {
+            "title": "subset DIC of the packing: displacements, velocities, correlation",
             "subset_radius_px": self.subset_radius,
             "step_px": self.step,
             "pixel_size_m": self.pixel_size,
@@ -430,7 +431,8 @@ class StrainTracker(TrackerBase):
             variables = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
             self._writer = FrameWriter(
                 self.output, coords, variables,
-                {"window_radius": self.window_radius, "equation": "eq:strain"},
+                {"title": "strains of the total displacement and strain rates of the increments",
+                 "window_radius": self.window_radius, "equation": "eq:strain"},
             )
         return super().initialize(field, info)
 

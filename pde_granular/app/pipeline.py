@@ -175,6 +175,20 @@ def _simulate(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], film: Fil
     result.measurements.update(solver=solver, dt=dt)
 
 
+def _stamp(scene: Scene, plan: dict[str, bool], result: RunResult) -> None:
+    """Every stored file carries the scene, the plan and the package versions."""
+    import json
+
+    from ..io.checkpoint import package_versions
+    from ..io.netcdf import CONVENTIONS, stamp_files
+
+    attrs = {"Conventions": CONVENTIONS, **scene.as_attrs(), "components": json.dumps(plan),
+             **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
+    paths = [result.results] if result.results is not None else []
+    paths += [p for p in result.files.values() if str(p).endswith(".nc")]
+    stamp_files([p for p in paths if p is not None and Path(p).exists()], attrs)
+
+
 def _derive(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], output: Path,
             result: RunResult) -> None:
     """Stage 5: the files computed from the stored ones."""
@@ -231,6 +245,7 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
     _simulate(scene, cell, plan, film, masks, dic, output, point, progress, result)
     timings["simulation and trackers"] = time.perf_counter() - t0
     _derive(scene, cell, plan, output, result)
+    _stamp(scene, plan, result)
     if plan["figures"]:
         t0 = time.perf_counter()
         result.figures = draw_figures(result.results, result.files, output,

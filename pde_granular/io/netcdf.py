@@ -52,6 +52,12 @@ class VariableSpec:
         NetCDF storage type (``"f8"``, ``"f4"``, ``"i1"``, ...).
     attrs : dict
         Further attributes (e.g. ``flag_meanings``).
+    least_significant_digit : int, optional
+        Keep this many decimal digits after the point (in the variable's units) and
+        round the rest away before compression (netCDF4's quantisation): the stored
+        value is within ``0.5 · 10**-least_significant_digit`` of the computed one.
+        Chosen per variable far below its own error budget (see the README's table of
+        stored files); None stores every bit.
     """
 
     dims: tuple[str, ...]
@@ -59,6 +65,7 @@ class VariableSpec:
     long_name: str
     dtype: str = "f8"
     attrs: Mapping[str, Any] = field(default_factory=dict)
+    least_significant_digit: int | None = None
 
 
 def _clean_attr(value: Any) -> Any:
@@ -67,6 +74,8 @@ def _clean_attr(value: Any) -> Any:
         return int(value)
     if isinstance(value, (int, float, str, np.integer, np.floating)):
         return value
+    if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+        return value
     if isinstance(value, (list, tuple, np.ndarray)) and all(
         isinstance(v, (int, float, np.integer, np.floating)) for v in np.ravel(value)
     ):
@@ -74,7 +83,60 @@ def _clean_attr(value: Any) -> Any:
     return str(value)
 
 
-_RESERVED = {"_FillValue", "units", "long_name", "_Netcdf4Dimid", "_Netcdf4Coordinates"}
+_RESERVED = {"_FillValue", "units", "long_name", "_Netcdf4Dimid", "_Netcdf4Coordinates",
+             "least_significant_digit"}
+
+
+#: the metadata conventions every stored file follows
+CONVENTIONS = "CF-1.8"
+
+
+def history_entry() -> str:
+    """A CF ``history`` entry naming the package version that wrote the file.
+
+    No time stamp: a resumed run must write the same file as an uninterrupted one
+    (the manifest records when a run started and finished).
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        ours = version("pde-granular")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        ours = "unknown"
+    return f"written by pde-granular {ours}"
+
+
+def write_dataset(ds, path: str | os.PathLike, *, attrs: Mapping[str, Any] | None = None) -> Path:
+    """Write a whole ``xarray.Dataset`` the way every file of the package is written.
+
+    CF metadata (``Conventions``, ``history``, ``attrs``), no ``_FillValue`` on
+    coordinates (CF §2.5.1), 64-bit integers stored as 32-bit (CF §2.2), and zlib
+    compression with byte shuffling for the data variables.
+    """
+    path = Path(path)
+    ds = ds.copy()
+    ds.attrs.update({"Conventions": CONVENTIONS, "history": history_entry(), **(attrs or {})})
+    encoding: dict[str, dict[str, Any]] = {}
+    for name, var in ds.variables.items():
+        if var.dtype == np.int64:
+            ds[name] = var.astype(np.int32)
+        if name in ds.coords:
+            encoding[name] = {"_FillValue": None}
+        elif ds[name].ndim:
+            encoding[name] = {"zlib": True, "complevel": 1, "shuffle": True}
+    ds.to_netcdf(path, encoding=encoding)
+    return path
+
+
+def stamp_files(paths, attrs: Mapping[str, Any]) -> None:
+    """Add global attributes (the scene, package versions) to finished NetCDF files,
+    keeping every attribute a file already has."""
+    for path in paths:
+        with netCDF4.Dataset(path, "a") as ds:
+            have = set(ds.ncattrs())
+            for key, value in attrs.items():
+                if key not in have:
+                    ds.setncattr(key, _clean_attr(value))
 
 
 def _reason(err: BaseException) -> str:
@@ -86,12 +148,14 @@ def _reason(err: BaseException) -> str:
 
 def _spec_from_file(var: netCDF4.Variable) -> VariableSpec:
     attrs = {k: var.getncattr(k) for k in var.ncattrs() if k not in _RESERVED}
+    lsd = getattr(var, "least_significant_digit", None)
     return VariableSpec(
         tuple(var.dimensions),
         str(getattr(var, "units", "")),
         str(getattr(var, "long_name", "")),
         var.dtype.str[1:],
         attrs,
+        None if lsd is None else int(lsd),
     )
 
 
@@ -190,12 +254,16 @@ class FrameWriter:
                 "output directory",
             ) from err
         ds = self._ds
+        ds.setncattr("Conventions", CONVENTIONS)
+        ds.setncattr("history", history_entry())
         ds.createDimension("time", None)
         tvar = ds.createVariable("time", "f8", ("time",))
         tvar.units = "s"
         tvar.long_name = "time since the start of injection"
         for name, (values, units, long_name) in coords.items():
             values = np.asarray(values)
+            if values.dtype == np.int64:
+                values = values.astype(np.int32)  # CF §2.2 knows no 64-bit integers
             ds.createDimension(name, values.size)
             var = ds.createVariable(name, values.dtype.str[1:], (name,))
             var[:] = values
@@ -219,8 +287,10 @@ class FrameWriter:
                 spec.dims,
                 zlib=compress and chunks is not None,
                 complevel=1,
+                shuffle=True,
                 chunksizes=chunks,
                 fill_value=np.nan if spec.dtype.startswith("f") else None,
+                least_significant_digit=spec.least_significant_digit,
             )
             var.units = spec.units
             var.long_name = spec.long_name

@@ -9,6 +9,8 @@ file's description (README, docstrings) and its contents cannot drift apart.
 
 from __future__ import annotations
 
+import numpy as np
+
 from .netcdf import VariableSpec
 
 __all__ = [
@@ -25,7 +27,13 @@ __all__ = [
 _GRID = ("time", "x", "y")
 _DIC = ("time", "y", "x")
 _IMAGE = ("time", "row", "col")
-_CHANNEL_FLAG = {"flag_values": [0, 1], "flag_meanings": "packing channel"}
+# flag values of the variable's own type (CF §3.5)
+_CHANNEL_FLAG = {"flag_values": np.array([0, 1], np.int8), "flag_meanings": "packing channel"}
+
+
+def _f4(dims, units, long_name, digits):
+    """A float32 variable rounded to ``digits`` decimals after the point before compression."""
+    return VariableSpec(dims, units, long_name, "f4", {}, digits)
 
 
 def select(specs: dict[str, VariableSpec], names, what: str = "variables") -> dict[str, VariableSpec]:
@@ -55,21 +63,24 @@ PROFILE_VARIABLES = {
     "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
 }
 
-#: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`)
+#: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`): float32 rounded far below the
+#: DIC's own error (~1e-3 px): displacements to 5e-8 m (7e-5 px at 0.7 mm/px),
+#: velocities to 5e-5 m/s, correlation to 5e-5
 DIC_VARIABLES = {
-    "u": VariableSpec(_DIC, "m", "incremental displacement along x since the previous frame"),
-    "v": VariableSpec(_DIC, "m", "incremental displacement along y since the previous frame"),
-    "u_total": VariableSpec(_DIC, "m", "total Lagrangian displacement along x since the first frame"),
-    "v_total": VariableSpec(_DIC, "m", "total Lagrangian displacement along y since the first frame"),
-    "vx": VariableSpec(_DIC, "m s-1", "granular velocity along x (increment / frame interval)"),
-    "vy": VariableSpec(_DIC, "m s-1", "granular velocity along y (increment / frame interval)"),
-    "correlation": VariableSpec(_DIC, "1", "zero-normalised cross-correlation of the subset"),
+    "u": _f4(_DIC, "m", "incremental displacement along x since the previous frame", 7),
+    "v": _f4(_DIC, "m", "incremental displacement along y since the previous frame", 7),
+    "u_total": _f4(_DIC, "m", "total Lagrangian displacement along x since the first frame", 7),
+    "v_total": _f4(_DIC, "m", "total Lagrangian displacement along y since the first frame", 7),
+    "vx": _f4(_DIC, "m s-1", "granular velocity along x (increment / frame interval)", 4),
+    "vy": _f4(_DIC, "m s-1", "granular velocity along y (increment / frame interval)", 4),
+    "correlation": _f4(_DIC, "1", "zero-normalised cross-correlation of the subset", 4),
     "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
 }
 
-#: ``strain.nc``: strains of the total displacement (eq:strain) ...
+#: ``strain.nc``: strains of the total displacement (eq:strain), to 5e-7 (the DIC's
+#: strain noise is ~1e-4) ...
 STRAIN_VARIABLES = {
-    name: VariableSpec(_DIC, "1", long_name) for name, long_name in {
+    name: _f4(_DIC, "1", long_name, 6) for name, long_name in {
         "exx": "Green-Lagrange strain E_xx of the total displacement",
         "eyy": "Green-Lagrange strain E_yy of the total displacement",
         "exy": "Green-Lagrange strain E_xy of the total displacement",
@@ -79,10 +90,10 @@ STRAIN_VARIABLES = {
         "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
     }.items()
 }
-#: ... and the strain rates of the latest increment
+#: ... and the strain rates of the latest increment, to 5e-4 s-1 (noise ~0.1 s-1)
 STRAIN_RATE_VARIABLES = {
-    "volumetric_rate": VariableSpec(_DIC, "s-1", "volumetric strain rate of the latest increment"),
-    "shear_rate": VariableSpec(_DIC, "s-1", "shear strain rate of the latest increment"),
+    "volumetric_rate": _f4(_DIC, "s-1", "volumetric strain rate of the latest increment", 3),
+    "shear_rate": _f4(_DIC, "s-1", "shear strain rate of the latest increment", 3),
 }
 
 #: ``compaction.nc`` (:class:`trackers.analysis_trackers.CompactionTracker`)
@@ -91,7 +102,8 @@ COMPACTION_VARIABLES = {
     "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
     "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
     "compacted_zone": VariableSpec(_DIC, "1", "compacted zone (1 = inside)", "i1",
-                                   {"flag_values": [0, 1], "flag_meanings": "outside inside"}),
+                                   {"flag_values": np.array([0, 1], np.int8),
+                                    "flag_meanings": "outside inside"}),
 }
 
 _LAGRANGIAN = "total Lagrangian {} displacement of the material that started at the {}"
@@ -120,10 +132,10 @@ TRUTH_VARIABLES = {
     "tracer_displacement_x": VariableSpec(_TRACER, "px", "total Lagrangian x displacement of the tracer"),
     "tracer_displacement_y": VariableSpec(_TRACER, "px", "total Lagrangian y displacement of the tracer"),
     "channel_mask_image": VariableSpec(_IMAGE, "1", "channel pixels of the frame", "i1", _CHANNEL_FLAG),
-    "velocity_x_image": VariableSpec(_IMAGE, "m s-1", "bead velocity along x at the pixel centre", "f4"),
-    "velocity_y_image": VariableSpec(_IMAGE, "m s-1", "bead velocity along y at the pixel centre", "f4"),
-    "displacement_x_image": VariableSpec(_IMAGE, "px", _INCREMENT.format("x (u)"), "f4"),
-    "displacement_y_image": VariableSpec(_IMAGE, "px", _INCREMENT.format("y (v)"), "f4"),
-    "total_displacement_x_image": VariableSpec(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), "f4"),
-    "total_displacement_y_image": VariableSpec(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), "f4"),
+    # image-resolution truth only where a check needs it (segmentation IoU, DIC error),
+    # rounded to 5e-5 px, far below the DIC error it is compared with
+    "displacement_x_image": _f4(_IMAGE, "px", _INCREMENT.format("x (u)"), 4),
+    "displacement_y_image": _f4(_IMAGE, "px", _INCREMENT.format("y (v)"), 4),
+    "total_displacement_x_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), 4),
+    "total_displacement_y_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), 4),
 }

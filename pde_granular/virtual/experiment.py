@@ -481,7 +481,6 @@ def run_virtual_experiment(
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
             channel_area=area[k], porosity=porosity[k], diffusivity=diffusivity[k],
             channel_mask_image=masks_img[k].astype(np.int8),
-            velocity_x_image=vel_img[0], velocity_y_image=vel_img[1],
             displacement_x_image=inc_img[0], displacement_y_image=inc_img[1],
             total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
             tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1],

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import storage_tolerance
 
 from pde_granular.app.client import get_client
 from pde_granular.app.distributed import DIC_FILE, correlate_sequence
@@ -59,8 +60,9 @@ def assert_same_results(a: xr.Dataset, b: xr.Dataset) -> None:
         assert a[name].attrs == b[name].attrs, name
         if x.dtype.kind == "f":
             np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=name)
-            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)),
-                                       err_msg=name)
+            # round-off of another process, and the file's rounding where one side is in memory
+            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x))
+                                       + storage_tolerance(name), err_msg=name)
         else:
             np.testing.assert_array_equal(x, y, err_msg=name)
 
@@ -73,7 +75,9 @@ def test_one_block_reproduces_run_dic(tmp_path):
     path = correlate_sequence(frames, tmp_path / "job", block_size=100, **DIC)
     got = load(path)
     for name in ("u", "v", "u_total", "v_total", "vx", "correlation", "converged"):
-        np.testing.assert_array_equal(got[name].values, expected[name].values, err_msg=name)
+        # the file keeps what its schema declares: equal to that rounding
+        np.testing.assert_allclose(got[name].values, expected[name].values, rtol=0,
+                                   atol=storage_tolerance(name) * 1.0001, err_msg=name)
     np.testing.assert_array_equal(got["time"].values, expected["time"].values)
     # and against the known motion: increment 0.03 (1 + 0.01 x) px, -0.02 px per frame
     xs_px = got["x"].values / 0.7e-3 - 0.5

@@ -1,6 +1,7 @@
 """DIC and strain trackers inside a py-pde run, and the PDE-free run_dic."""
 
 import numpy as np
+from conftest import storage_tolerance
 import pde
 import pytest
 from pde.trackers.base import TrackerBase
@@ -90,7 +91,10 @@ def test_run_dic_without_pde(tmp_path, film, cell):
     ds = run_dic(film[:3], DT_FRAME, cell, output=path, progress=False, subset_radius=12, step=6)
     assert ds.sizes["time"] == 2
     mem = run_dic(film[:3], DT_FRAME, cell, progress=False, subset_radius=12, step=6)
-    np.testing.assert_allclose(mem.u_total.values, ds.u_total.values, equal_nan=True)
+    # the file keeps the totals to its declared rounding (5e-8 m)
+    np.testing.assert_allclose(mem.u_total.values, ds.u_total.values, equal_nan=True, rtol=0,
+                               atol=storage_tolerance("u_total") * 1.0001)
+    assert np.nanmax(np.abs(mem.u_total.values - ds.u_total.values)) > 0  # it is rounded
     assert mem.u.attrs["units"] == "m"
     np.testing.assert_allclose(np.nanmedian(ds.v.values), SHIFT_V * cell.pixel_size, atol=0.005 * cell.pixel_size)
 

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ...io.netcdf import write_dataset
+
 __all__ = ["at_stored_frames", "write_patterns", "write_profiles", "write_rheology"]
 
 
@@ -32,7 +34,7 @@ def write_profiles(results: Path, path: Path) -> Path:
     analysis.attrs["title"] = "pressure profiles and characteristic depths"
     analysis["time"].attrs.update(units="s", long_name="time since the start of injection")
     analysis["x"].attrs.update(units="m", long_name="distance from the inlet along the flow")
-    analysis.to_netcdf(path)
+    write_dataset(analysis, path)
     return path
 
 
@@ -49,7 +51,8 @@ def write_rheology(results: Path, dic_path: Path, compaction_path: Path | None, 
         rheo = rheology_dataset(pressure, at_stored_frames(dic, pressure, frame_interval),
                                 threshold=pixel_size / 10,
                                 compaction_time=t_c if math.isfinite(t_c) else None)
-    rheo.to_netcdf(path)
+    rheo["time"].attrs.update(units="s", long_name="time since the start of injection")
+    write_dataset(rheo, path)
     return path
 
 
@@ -61,5 +64,5 @@ def write_patterns(results: Path, path: Path) -> Path:
         patterns = patterns_from_dataset(pressure)
     patterns["time"].attrs.update(units="s", long_name="time since the start of injection")
     patterns.attrs["title"] = "channel patterns: tip, length, fingers, box-counting dimension"
-    patterns.to_netcdf(path)
+    write_dataset(patterns, path)
     return path

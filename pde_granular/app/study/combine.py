@@ -134,10 +134,11 @@ def combine_study(spec: StudySpec, output: Path) -> Path:
     for key, dim in dims.items():
         combined[dim].attrs.update(long_name=f"scene value {key}",
                                    units=_units_of(key))
-    combined.attrs.update(title=f"study {spec.name}", Conventions="CF-1.8",
-                          study_file=str(spec.path or ""), runs=json.dumps(names))
-    path = output / STUDY_FILE
-    combined.to_netcdf(path)
+    from ...io.netcdf import write_dataset
+
+    path = write_dataset(combined, output / STUDY_FILE, attrs={
+        "title": f"study {spec.name}", "study_file": str(spec.path or ""),
+        "runs": json.dumps(names)})
     return path
 
 
