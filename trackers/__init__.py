@@ -35,6 +35,7 @@ from .coupling import (
     transverse_velocity_profile,
     velocity_profile_ahead,
 )
+from .progress import FrameProgressTracker
 from .patterns import (
     box_counting_dimension,
     channel_length,
@@ -55,6 +56,7 @@ __all__ = [
     "DICReplayTracker",
     "DICSequence",
     "DICTracker",
+    "FrameProgressTracker",
     "FrameSource",
     "LagrangianAccumulator",
     "StrainTracker",

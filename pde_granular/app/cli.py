@@ -40,6 +40,10 @@ def _build_parser() -> argparse.ArgumentParser:
     study.add_argument("--scheduler", default=None,
                        help="run the members on Dask: 'local' or a scheduler address")
     study.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    movie = sub.add_parser("movie", help="write DIR/movie.mp4: pressure and channel, DIC speed "
+                                         "and compacted zone side by side")
+    movie.add_argument("run", help="run directory")
+    movie.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     show = sub.add_parser("scene", help="print the embedded default scene")
     show.add_argument("--path", action="store_true", help="print its path instead")
     return parser
@@ -64,6 +68,15 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "study":
         return _study(args)
+    if args.command == "movie":
+        from .movie import write_movie
+
+        try:
+            print(f"wrote {write_movie(args.run, fps=args.fps, progress=True)}")
+        except (FileNotFoundError, OSError) as err:
+            print(f"pde-granular: {err}", file=sys.stderr)
+            return 2
+        return 0
     overrides = {}
     if args.frames is not None:
         overrides["time__n_frames"] = args.frames

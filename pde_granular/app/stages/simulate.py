@@ -3,6 +3,8 @@ scene without pressure, the same trackers driven frame by frame without a PDE.""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +16,25 @@ __all__ = ["SolverError", "drive_trackers", "solve_pressure"]
 
 class SolverError(RuntimeError):
     """The chosen py-pde solver could not integrate the scene; the message says what to change."""
+
+
+class _DropTrackerTime(logging.Filter):
+    """Drops py-pde's "Spent more time on handling trackers" notice: in this run the
+    trackers do the image correlation, so they are meant to take the time."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Spent more time on handling trackers")
+
+
+@contextlib.contextmanager
+def _quiet_tracker_time():
+    logger = logging.getLogger("pde.solvers.controller")
+    drop = _DropTrackerTime()
+    logger.addFilter(drop)
+    try:
+        yield
+    finally:
+        logger.removeFilter(drop)
 
 
 def drive_trackers(trackers: list, n_frames: int, frame_interval: float, progress: bool) -> None:
@@ -66,12 +87,15 @@ def solve_pressure(eq, scene: Scene, cell: HeleShawCell, trackers: list, *, stor
             solver_before=None if point is None else solver_stats_from_extra(point.extra),
             skip_until=None if point is None else point.t))
     if progress:
-        trackers.append("progress")
+        from trackers.progress import FrameProgressTracker
+
+        trackers.append(FrameProgressTracker(tm.n_frames, tm.frame_interval, "pressure and DIC"))
     from pde.solvers.base import ConvergenceError
 
     try:
-        eq.solve(state, t_range=(t_start, (tm.n_frames - 1) * tm.frame_interval), dt=dt,
-                 solver=solver, backend="numba", tracker=trackers, **options)
+        with _quiet_tracker_time():
+            eq.solve(state, t_range=(t_start, (tm.n_frames - 1) * tm.frame_interval), dt=dt,
+                     solver=solver, backend="numba", tracker=trackers, **options)
     except ConvergenceError as err:
         raise SolverError(
             f"the solver {solver!r} did not converge at step {dt} s ({err}); use [solver] "

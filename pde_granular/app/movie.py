@@ -1,0 +1,136 @@
+"""A movie of a run: the pressure with the channel, the DIC speed and the compacted zone
+side by side, one video frame per stored pressure frame, with its time stamp.
+
+Written as MP4 (H.264) through ``imageio-ffmpeg``, whose wheel carries ffmpeg; as an
+animated GIF (Pillow) where ffmpeg cannot run. Drawn from the stored files only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["write_movie"]
+
+
+def _open(path: Path):
+    return xr.open_dataset(path) if path.is_file() else None
+
+
+def _speed_at(dic: xr.Dataset | None, t: float):
+    if dic is None or "vx" not in dic:
+        return None
+    k = int(np.argmin(np.abs(dic["time"].values - t)))
+    if abs(float(dic["time"].values[k]) - t) > 1e-9 + 1e-6 * abs(t):
+        return None
+    return np.hypot(dic["vx"].values[k], dic["vy"].values[k])
+
+
+def _zone_at(comp: xr.Dataset | None, t: float):
+    if comp is None or "compacted_zone" not in comp:
+        return None
+    k = int(np.argmin(np.abs(comp["time"].values - t)))
+    if abs(float(comp["time"].values[k]) - t) > 1e-9 + 1e-6 * abs(t):
+        return None
+    return comp["compacted_zone"].values[k]
+
+
+def _frame(pressure: xr.Dataset, k: int, dic, comp, speed_max: float) -> np.ndarray:
+    t = float(pressure["time"].values[k])
+    p_in = float(pressure.attrs.get("p_in", np.nanmax(pressure["pressure"].values)))
+    x, y = pressure["x"].values, pressure["y"].values
+    panels = 1 + (dic is not None) + (comp is not None)
+    fig = Figure(figsize=(4.2 * panels, 2.6), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    axes = fig.subplots(1, panels, squeeze=False)[0]
+    extent = (x[0], x[-1], y[0], y[-1])
+    p = pressure["pressure"].values[k].T
+    axes[0].imshow(p / p_in, origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis")
+    axes[0].contour(x, y, pressure["channel_mask"].values[k].T, levels=[0.5], colors="w",
+                    linewidths=0.6)
+    axes[0].set_title("P / p_in and channel", fontsize=9)
+    i = 1
+    if dic is not None:
+        speed = _speed_at(dic, t)
+        dx, dy = dic["x"].values, dic["y"].values
+        axes[i].imshow(np.zeros((2, 2)) if speed is None else speed, origin="lower",
+                       extent=(dx[0], dx[-1], dy[0], dy[-1]), vmin=0, vmax=speed_max,
+                       cmap="magma")
+        axes[i].set_title("DIC speed (m/s)", fontsize=9)
+        i += 1
+    if comp is not None:
+        zone = _zone_at(comp, t)
+        cx, cy = comp["x"].values, comp["y"].values
+        axes[i].imshow(np.zeros((2, 2)) if zone is None else zone, origin="lower",
+                       extent=(cx[0], cx[-1], cy[0], cy[-1]), vmin=0, vmax=1, cmap="Greys")
+        axes[i].set_title("compacted zone", fontsize=9)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"t = {t * 1e3:7.1f} ms", fontsize=10)
+    fig.tight_layout()
+    canvas.draw()
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    # H.264 wants even sides
+    return np.ascontiguousarray(rgb[: rgb.shape[0] // 2 * 2, : rgb.shape[1] // 2 * 2])
+
+
+def write_movie(run: str | Path, path: str | Path | None = None, *, fps: float = 10.0,
+                progress: bool = False) -> Path:
+    """Write the movie of the run in folder ``run`` (default ``run/movie.mp4``).
+
+    Returns the path written: ``.mp4``, or ``.gif`` where ffmpeg is unavailable.
+    """
+    run = Path(run)
+    if not (run / "results.nc").is_file():
+        raise FileNotFoundError(f"{run} holds no results.nc: a movie needs a pressure run")
+    path = run / "movie.mp4" if path is None else Path(path)
+    with xr.open_dataset(run / "results.nc") as pressure:
+        dic, comp = _open(run / "dic.nc"), _open(run / "compaction.nc")
+        try:
+            speed_max = 1.0
+            if dic is not None and "vx" in dic:
+                speed = np.hypot(dic["vx"].values, dic["vy"].values)
+                speed_max = float(np.nanpercentile(speed, 99.5)) if np.isfinite(speed).any() else 1.0
+            from tqdm.auto import tqdm
+
+            frames = (_frame(pressure, k, dic, comp, max(speed_max, 1e-9))
+                      for k in tqdm(range(pressure.sizes["time"]), disable=not progress,
+                                    desc="movie", unit="frame"))
+            return _write(frames, path, fps)
+        finally:
+            for ds in (dic, comp):
+                if ds is not None:
+                    ds.close()
+
+
+def _write(frames, path: Path, fps: float) -> Path:
+    first = next(frames)
+    try:
+        import imageio_ffmpeg
+
+        writer = imageio_ffmpeg.write_frames(str(path.with_suffix(".mp4")), first.shape[1::-1],
+                                             fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                             macro_block_size=2, quality=7)
+        writer.send(None)
+    except (ImportError, OSError, RuntimeError):
+        return _write_gif([first, *frames], path.with_suffix(".gif"), fps)
+    try:
+        writer.send(first)
+        for frame in frames:
+            writer.send(frame)
+    finally:
+        writer.close()
+    return path.with_suffix(".mp4")
+
+
+def _write_gif(frames: list, path: Path, fps: float) -> Path:
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path
