@@ -1,18 +1,46 @@
 """Channel segmentation: air channels are dark where the packing used to be bright.
 
-A pixel belongs to the channel when its grey value has fallen below ``threshold``
-times its value in the first frame (paper: 30 %). The per-pixel ratio cancels the
-uneven illumination and bead colour of the initial packing.
+The paper's rule: a pixel belongs to the channel when its grey value has fallen below
+``threshold`` times its value in the first frame (30 %). The per-pixel ratio cancels
+the uneven illumination and the bead colour of the initial packing. On a film of the
+real experiment the bare ratio fails in four places, which the defaults of
+:func:`segment_channel` handle:
+
+* the light level flickers and drifts: every frame is divided by its light level
+  relative to frame 0, the median ratio over the packing (``normalise``);
+* the tracers are dyed black, as dark as the emptied channel, so where the channel
+  crosses a tracer of frame 0 the ratio stays near 1 and says nothing: those pixels
+  (dark in frame 0) take the vote of their informative neighbours (``tracers``);
+* beads stuck to the glass inside the channel leave bright specks in it: enclosed
+  holes up to the bead scale are filled (``hole_size``);
+* tracers that moved a pixel or two darken pixels that were white in frame 0:
+  small isolated specks are removed (``min_size``).
+
+:func:`segment_channels` segments a whole film and also uses what a film tells: the
+channel only grows (a pixel seen open stays open unless it is seen filled again for
+``refill_frames`` frames in a row), a single frame's noise is outvoted by its
+neighbours in time, and the channel is connected to the inlet face (image column 0,
+x = 0).
 """
 
 from __future__ import annotations
+
+import math
+from typing import Any, Iterable
 
 import numpy as np
 from scipy import ndimage
 
 from pde_granular.validation import check_positive
 
-__all__ = ["segment_channel", "channel_area"]
+__all__ = ["segment_channel", "segment_channels", "channel_area"]
+
+# A pixel whose first-frame value is below this fraction of the local packing
+# brightness is a tracer of frame 0: the emptied channel can darken it by less than
+# the 30 % rule needs, so its own ratio is not evidence.
+_TRACER_LEVEL = 0.5
+# smoothing [px] of frame 0 that gives the local packing brightness (vignetting scale)
+_LIGHT_SCALE = 10.0
 
 
 def _as_image(value, name: str) -> np.ndarray:
@@ -30,71 +58,358 @@ def _as_image(value, name: str) -> np.ndarray:
     return out
 
 
+def _disk(radius: float) -> np.ndarray:
+    r = max(int(math.floor(radius)), 0)
+    y, x = np.mgrid[-r:r + 1, -r:r + 1]
+    return x * x + y * y <= radius * radius + 1e-9
+
+
+def _check_size(name: str, value: Any) -> int:
+    size = int(value)
+    if size < 0 or size != value:
+        raise ValueError(f"`{name}` must be a non-negative integer [px], got {value!r}")
+    return size
+
+
+class _Reference:
+    """What frame 0 tells once for all frames: its grey values, where they are
+    informative (not a tracer) and the weights of the neighbour vote."""
+
+    def __init__(self, initial_frame, threshold: float, bead_size: float, tracers: bool,
+                 allow_dark: bool, edge_threshold: float | None = 0.5):
+        ref = _as_image(initial_frame, "initial_frame")
+        self.ref = ref
+        self.shape = ref.shape
+        self.dtype = np.asarray(initial_frame).dtype
+        self.threshold = threshold
+        self.edge = None if edge_threshold is None else max(edge_threshold, threshold)
+        self.bead_size = bead_size
+        bad = ref <= 0
+        if bad.any() and not allow_dark:
+            raise ValueError(
+                f"`initial_frame` has {int(np.count_nonzero(bad))} pixels <= 0, where the "
+                "brightness ratio is meaningless; subtract a smaller dark level or mask "
+                "those pixels first (or keep the default tracers=True, which treats them "
+                "as tracers of frame 0)"
+            )
+        self.safe = np.where(bad, 1.0, ref)
+        # local packing brightness: frame 0 smoothed at the scale of the lamp's
+        # unevenness; the tracers pull it down by their area fraction only
+        self.light = ndimage.gaussian_filter(self.safe, _LIGHT_SCALE, mode="nearest")
+        if tracers:
+            self.known = ~bad & (ref >= _TRACER_LEVEL * self.light)
+            if self.known.all() or not self.known.any():
+                self.nearest = None
+            else:
+                # every tracer pixel of frame 0 looks at its nearest informative pixel:
+                # a tracer inside the channel is surrounded by channel, one at its edge
+                # is split where the edge runs on
+                _, index = ndimage.distance_transform_edt(~self.known, return_indices=True)
+                self.nearest = (index[0][~self.known], index[1][~self.known])
+        else:
+            self.known = ~bad
+            self.nearest = None
+
+    def check(self, frame) -> np.ndarray:
+        f1 = np.asarray(frame)
+        if f1.shape != self.shape:
+            raise ValueError(f"`frame` and `initial_frame` must have the same shape, got "
+                             f"{f1.shape} and {self.shape}")
+        if f1.dtype != self.dtype:
+            raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
+                            f"{f1.dtype} and {self.dtype}")
+        return _as_image(f1, "frame")
+
+    def evidence(self, cur: np.ndarray, normalise: bool) -> np.ndarray:
+        """The ratio rule where it is informative, the neighbour vote elsewhere."""
+        ratio = cur / self.safe
+        gain = 1.0
+        if normalise:
+            # the packing's light level relative to frame 0; channel pixels (far below
+            # half) and tracers of frame 0 are left out of the median
+            packing = ratio[self.known & (ratio > 0.5)]
+            if packing.size:
+                gain = float(np.median(packing))
+                ratio = ratio / gain
+        mask = self.known & (ratio < self.threshold)
+        if self.edge is not None and mask.any():
+            # blur moves the 30 % line into the channel by about 0.6 σ: the pixels
+            # beside the channel that are darker than half their frame-0 value are
+            # channel cut by the blur (hysteresis, one pixel deep)
+            beside = ndimage.binary_dilation(mask) & ~mask
+            mask |= beside & self.known & (ratio < self.edge)
+        if self.nearest is not None:
+            unknown = ~self.known
+            vote = ndimage.median_filter(mask, size=3, mode="nearest")
+            # a tracer of frame 0 that is bright now has moved away: packing
+            dark = cur[unknown] < self.threshold * self.light[unknown] * gain
+            mask[unknown] = dark & vote[self.nearest]
+        return mask
+
+
+def _connected_to_inlet(mask: np.ndarray, bridge: float,
+                        accepted: np.ndarray | None = None) -> np.ndarray:
+    """The parts of ``mask`` connected to image column 0 (or overlapping ``accepted``),
+    across gaps up to ``2 bridge`` px."""
+    if not mask.any():
+        return mask
+    joined = ndimage.binary_closing(mask, structure=_disk(bridge)) | mask if bridge >= 1 else mask
+    labels, n = ndimage.label(joined, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return mask
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[np.unique(labels[:, 0])] = True
+    if accepted is not None and accepted.any():
+        keep[np.unique(labels[accepted])] = True
+    keep[0] = False
+    return mask & keep[labels]
+
+
+def _clean(mask: np.ndarray, hole_size: int, min_size: int, inlet_connected: bool,
+           bridge: float) -> np.ndarray:
+    """Specks removed, small holes filled, optionally only what reaches the inlet."""
+    eight = np.ones((3, 3), dtype=bool)
+    if min_size > 1 and mask.any():
+        labels, n = ndimage.label(mask, structure=eight)
+        if n:
+            counts = np.bincount(labels.ravel(), minlength=n + 1)
+            keep = counts >= min_size
+            # a piece at the inlet face is a channel being born, however small
+            keep[np.unique(labels[:, 0])] = True
+            keep[0] = False
+            mask = keep[labels]
+    if inlet_connected:
+        mask = _connected_to_inlet(mask, bridge)
+    if hole_size > 0 and mask.any():
+        # holes are packing pixels not connected to the image border through packing;
+        # 4-connected packing, since the channel is 8-connected
+        holes = ~mask
+        labels, n = ndimage.label(holes)
+        if n:
+            counts = np.bincount(labels.ravel(), minlength=n + 1)
+            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            fill = counts <= hole_size
+            fill[border] = False
+            fill[0] = False
+            mask = mask | fill[labels]
+    return mask
+
+
+def _defaults(bead_size: float, hole_size, min_size) -> tuple[float, int, int]:
+    bead = check_positive("bead_size", bead_size)
+    # a bead-scale spot: the disk of radius bead_size + 1/2 px
+    spot = int(math.ceil(math.pi * (bead + 0.5) ** 2))
+    holes = spot if hole_size is None else _check_size("hole_size", hole_size)
+    specks = spot if min_size is None else _check_size("min_size", min_size)
+    return bead, holes, specks
+
+
+def _check_threshold(threshold: float) -> float:
+    thr = check_positive("threshold", threshold)
+    if thr >= 1:
+        raise ValueError(f"`threshold` must lie in (0, 1), got {thr}")
+    return thr
+
+
 def segment_channel(
     frame,
     initial_frame,
     threshold: float = 0.3,
     *,
-    min_size: int = 0,
+    normalise: bool = True,
+    tracers: bool = True,
+    hole_size: int | None = None,
+    min_size: int | None = None,
     inlet_connected: bool = False,
+    bead_size: float = 2.0,
 ) -> np.ndarray:
-    """Binary channel image: True where ``frame < threshold · initial_frame``.
+    """Binary channel image by the paper's rule ``frame < threshold · initial_frame``,
+    made robust to the artefacts of a real film.
+
+    With ``normalise=False, tracers=False, hole_size=0, min_size=0`` this is the bare
+    per-pixel rule of the paper.
 
     Parameters
     ----------
     frame, initial_frame : array_like (rows, cols)
         Current and first grey-value images ``[row, col] = [y, x]``, same shape and
-        dtype. The initial frame must be positive wherever the ratio is evaluated.
+        dtype; the inlet is image column 0.
     threshold : float
         Fraction of the initial brightness below which a pixel counts as channel.
-    min_size : int
-        Remove connected channel pieces smaller than this many pixels (8-connected).
+    normalise : bool
+        Divide the ratio by the frame's light level relative to frame 0 (the median
+        ratio over the packing), which removes flicker and drift.
+    tracers : bool
+        Pixels dark in frame 0 (below half the local packing brightness: tracers, as
+        dark as the channel) take the majority of their informative neighbours
+        (Gaussian weights of radius ``bead_size``) instead of their own ratio. Pixels
+        <= 0 in frame 0 count as such; without this option they are an error.
+    hole_size : int, optional
+        Fill enclosed holes of at most this many pixels (beads stuck to the glass in
+        the channel). Default: a disk of radius ``bead_size + 1/2`` px; 0: none.
+    min_size : int, optional
+        Remove channel pieces (8-connected) smaller than this many pixels that do not
+        touch the inlet column. Default: as ``hole_size``; 0: none.
     inlet_connected : bool
-        Keep only channel connected to the inlet, image column 0 (x = 0).
+        Keep only channel connected to the inlet, image column 0 (x = 0), across gaps
+        of up to ``2 bead_size`` px.
+    bead_size : float
+        Radius of a tracer or stuck-bead spot in the image [px].
 
     Returns
     -------
     ndarray of bool (rows, cols)
     """
-    f0 = np.asarray(initial_frame)
-    f1 = np.asarray(frame)
-    if f0.shape != f1.shape:
-        raise ValueError(
-            f"`frame` and `initial_frame` must have the same shape, got {f1.shape} and {f0.shape}"
-        )
-    if f0.dtype != f1.dtype:
-        raise TypeError(
-            f"`frame` and `initial_frame` must have the same dtype, got {f1.dtype} and {f0.dtype}"
-        )
-    cur = _as_image(f1, "frame")
-    ref = _as_image(f0, "initial_frame")
-    thr = check_positive("threshold", threshold)
-    if thr >= 1:
-        raise ValueError(f"`threshold` must lie in (0, 1), got {thr}")
-    if np.any(ref <= 0):
-        n_bad = int(np.count_nonzero(ref <= 0))
-        raise ValueError(
-            f"`initial_frame` has {n_bad} pixels <= 0, where the brightness ratio is "
-            "meaningless; subtract a smaller dark level or mask those pixels first"
-        )
-    mask = cur < thr * ref
-    size = int(min_size)
-    if size < 0 or size != min_size:
-        raise ValueError(f"`min_size` must be a non-negative integer [px], got {min_size!r}")
-    if size > 1 or inlet_connected:
-        labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
-        if n:
-            keep = np.ones(n + 1, dtype=bool)
-            keep[0] = False
-            if size > 1:
-                counts = np.bincount(labels.ravel(), minlength=n + 1)
-                keep &= counts >= size
-            if inlet_connected:
-                at_inlet = np.zeros(n + 1, dtype=bool)
-                at_inlet[np.unique(labels[:, 0])] = True
-                keep &= at_inlet
-            mask = keep[labels]
-    return mask
+    thr = _check_threshold(threshold)
+    bead, holes, specks = _defaults(bead_size, hole_size, min_size)
+    first = np.asarray(initial_frame)
+    cur_arr = np.asarray(frame)
+    if first.shape != cur_arr.shape:
+        raise ValueError(f"`frame` and `initial_frame` must have the same shape, got "
+                         f"{cur_arr.shape} and {first.shape}")
+    if first.dtype != cur_arr.dtype:
+        raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
+                        f"{cur_arr.dtype} and {first.dtype}")
+    cur = _as_image(cur_arr, "frame")
+    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers)
+    mask = reference.evidence(cur, normalise)
+    return _clean(mask, holes, specks, inlet_connected, bead)
+
+
+def _frame_getter(frames) -> tuple[int, Any]:
+    if hasattr(frames, "raw") and hasattr(frames, "__len__"):
+        # a FrameSource: compare the stored values, as a camera wrote them
+        return len(frames), frames.raw
+    if isinstance(frames, np.ndarray):
+        if frames.ndim != 3:
+            raise ValueError(f"`frames` must be 3-D [frame, row, col], got shape {frames.shape}")
+        return frames.shape[0], frames.__getitem__
+    seq = list(frames)
+    return len(seq), seq.__getitem__
+
+
+def segment_channels(
+    frames,
+    threshold: float = 0.3,
+    *,
+    n_frames: int | None = None,
+    window: int = 3,
+    refill_frames: int = 5,
+    inlet_connected: bool = True,
+    normalise: bool = True,
+    tracers: bool = True,
+    hole_size: int | None = None,
+    min_size: int | None = None,
+    bead_size: float = 2.0,
+    bridge: float | None = None,
+    progress: bool = False,
+) -> np.ndarray:
+    """The channel of every frame of a film, ``[frame, row, col]`` booleans.
+
+    Each frame is segmented against frame 0 as by :func:`segment_channel` (same
+    options), then the film is made consistent in time:
+
+    1. a majority vote over ``window`` consecutive frames centred on each frame
+       outvotes one frame's noise or flicker (a pixel that opens at frame k is
+       still open from frame k on);
+    2. the channel only grows: a pixel once open stays open unless the vote finds it
+       filled in ``refill_frames`` consecutive frames (refilling is rare but real);
+    3. the channel reaches the inlet face (image column 0): pieces cut off from it
+       are dropped (``inlet_connected``).
+
+    Frame 0 is the reference and has no channel.
+
+    Parameters
+    ----------
+    frames : FrameSource, ndarray (n, rows, cols) or sequence of 2-D arrays
+        The film, frame 0 first (the undisturbed packing).
+    threshold : float
+        The paper's 30 % rule, see :func:`segment_channel`.
+    n_frames : int, optional
+        Segment only the first ``n_frames`` frames.
+    window : int
+        Odd number of frames of the majority vote (1: none).
+    refill_frames : int
+        Consecutive frames a pixel must be seen filled to close again (>= 1).
+    inlet_connected : bool
+        Keep only channel connected to the inlet column.
+    normalise, tracers, hole_size, bead_size
+        As in :func:`segment_channel`.
+    min_size : int, optional
+        As in :func:`segment_channel`; default twice the single frame's.
+    bridge : float, optional
+        Gaps of up to ``2 bridge`` px do not cut a piece off the inlet [px]
+        (default ``bead_size``).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (n_frames, rows, cols)
+    """
+    thr = _check_threshold(threshold)
+    bead, holes, specks = _defaults(bead_size, hole_size, min_size)
+    if min_size is None:
+        # a film has the inlet connection to reject what is isolated; what is left
+        # are tracers moved by up to two spot areas beside the channel
+        specks *= 2
+    bridge = bead if bridge is None else check_positive("bridge", bridge, allow_zero=True)
+    window = _check_size("window", window)
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"`window` must be an odd number of frames >= 1, got {window!r}")
+    refill = _check_size("refill_frames", refill_frames)
+    if refill < 1:
+        raise ValueError(f"`refill_frames` must be >= 1, got {refill_frames!r}")
+    total, get = _frame_getter(frames)
+    n = total if n_frames is None else _check_size("n_frames", n_frames)
+    if not 1 <= n <= total:
+        raise ValueError(f"`n_frames` = {n_frames} but the film holds {total} frames")
+    from tqdm.auto import tqdm
+
+    first = np.asarray(get(0))
+    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers)
+    seen = np.zeros((n,) + reference.shape, dtype=bool)
+    for k in tqdm(range(1, n), disable=not progress, desc="segmentation", unit="frame"):
+        cur = reference.check(get(k))
+        seen[k] = _clean(reference.evidence(cur, normalise), holes, specks, False, bridge)
+
+    # 1. majority over a centred window (shorter at the ends of the film)
+    half = window // 2
+    if half:
+        counts = np.cumsum(np.concatenate([np.zeros((1,) + seen.shape[1:], np.int32),
+                                           seen.astype(np.int32)]), axis=0)
+        lo = np.clip(np.arange(n) - half, 1, n)
+        hi = np.clip(np.arange(n) + half + 1, 1, n)
+        votes = np.empty_like(seen)
+        for k in range(n):
+            if k == 0:
+                votes[0] = False
+                continue
+            size = hi[k] - lo[k]
+            s = counts[hi[k]] - counts[lo[k]]
+            # ties (at the film's end) go to the frame itself
+            votes[k] = (2 * s > size) | ((2 * s == size) & seen[k])
+    else:
+        votes = seen
+    # 2. the channel only grows, unless it is seen filled for `refill` frames in a row
+    out = np.zeros_like(votes)
+    # run of frames from k on in which the vote says "filled": the run is long enough
+    # to close when a vote in frames k .. k + refill - 1 is open nowhere
+    any_open_ahead = np.zeros_like(votes)
+    counts = np.cumsum(np.concatenate([np.zeros((1,) + votes.shape[1:], np.int32),
+                                       votes.astype(np.int32)]), axis=0)
+    for k in range(n):
+        end = min(k + refill, n)
+        any_open_ahead[k] = (counts[end] - counts[k]) > 0
+    for k in range(1, n):
+        out[k] = votes[k] | (out[k - 1] & any_open_ahead[k])
+        if inlet_connected:
+            # connected to the inlet now, or part of the channel already accepted: a
+            # stuck-bead cluster across a neck must not cut off what grew beyond it
+            out[k] = _connected_to_inlet(out[k], bridge, out[k - 1])
+        if holes:
+            out[k] = _clean(out[k], holes, 0, False, bead)
+    return out
 
 
 def channel_area(mask, pixel_size: float) -> float:

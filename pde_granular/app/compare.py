@@ -139,6 +139,8 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
     with experiment.open_truth() as truth:
         if image_masks is not None:
             out.update(_mask_scores(image_masks, experiment.channel_masks_image))
+            table.append(("segmentation", "channel mask IoU (mean over frames, pixels)",
+                          f"{out['mask_iou_mean']:.4f}"))
             table.append(("segmentation", "channel mask IoU (min over frames, pixels)",
                           f"{out['mask_iou_min']:.4f}"))
         if results is not None and Path(results).exists():

@@ -68,11 +68,11 @@ from .granular_flow import (
     interpolate_field,
     pressure_gradient_with_channel,
 )
+from .camera import Camera
 from .speckle import SpecklePattern
 from .render import (
     ImageGeometry,
     channel_mask_image,
-    render_frame,
     tracer_pattern,
     write_tiff,
 )
@@ -268,6 +268,7 @@ def run_virtual_experiment(
     noise: float = 0.01,
     blur: float = 0.0,
     bit_depth: int = 8,
+    camera: Camera | None = None,
     seed: int = 0,
     pressure_method: str = "exponential",
     open_fraction: float = 0.2,
@@ -311,9 +312,14 @@ def run_virtual_experiment(
     tracer_fraction : float
         Area fraction of black tracer beads.
     noise, blur : float
-        Sensor noise (fraction of full scale) and optical blur [px].
+        Sensor noise (fraction of full scale) and optical blur [px] of the ideal
+        camera used when ``camera`` is None.
     bit_depth : int
-        Bits per pixel of the TIFF frames.
+        Bits per pixel of the TIFF frames (ideal camera).
+    camera : Camera, optional
+        Light, optics and sensor (:class:`~pde_granular.virtual.camera.Camera`; its
+        defaults are a realistic lab film). None: ``Camera.ideal(noise, blur,
+        bit_depth)``, the renderer on which the 30 % rule is exact.
     seed : int
         Seed of every random choice (threshold disorder, growth, tracers, noise).
     pressure_method : {"exponential", "euler"}
@@ -370,6 +376,11 @@ def run_virtual_experiment(
                 f"{expected}); give only one of them"
             )
     geometry = ImageGeometry(cell, image_shape)
+    if camera is None:
+        camera = Camera.ideal(noise=noise, blur=blur, bit_depth=bit_depth)
+    elif not isinstance(camera, Camera):
+        raise TypeError(f"`camera` must be a Camera, got {type(camera).__name__}")
+    noise, blur, bit_depth = camera.read_noise, camera.blur, camera.bit_depth
     rng = np.random.default_rng(seed)
     # independent streams, so that e.g. switching noise off keeps the same channel
     rng_threshold, rng_growth, rng_tracers, rng_noise = rng.spawn(4)
@@ -419,6 +430,8 @@ def run_virtual_experiment(
         "tracer": (np.arange(len(pattern)), "1", "index of the black tracer bead"),
     }
     attrs = dict(parameters)
+    attrs["bit_depth"] = "none" if bit_depth is None else bit_depth
+    attrs.update(camera.as_attrs())
     attrs.update(
         title="virtual pneumatic fracturing experiment: ground truth",
         model="thresholded dielectric breakdown growth (appendix A3), Bingham bead flow "
@@ -439,14 +452,13 @@ def run_virtual_experiment(
     porosity = np.zeros(n_frames)
     diffusivity = np.zeros(n_frames)
     area = np.zeros(n_frames)
-    frames = np.zeros((n_frames,) + geometry.shape, dtype=np.uint8 if bit_depth == 8
-                      else np.uint16) if keep_frames else None
+    frames = np.zeros((n_frames,) + geometry.shape, dtype=camera.dtype) if keep_frames else None
     frame_paths: list[Path] = []
     tracer_disp = np.zeros((n_frames, len(pattern), 2))
 
     rho = np.full(shape, float(solid_fraction0))
     mask = np.zeros(shape, dtype=bool)
-    render_kw = dict(blur=blur, noise=noise, bit_depth=bit_depth, rng=rng_noise)
+    exposure = camera.start(geometry.shape, n_frames, rng_noise)
 
     def record(k, vel, vel_img, inc_img):
         masks[k] = mask
@@ -486,7 +498,7 @@ def run_virtual_experiment(
             total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
             tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1],
         )
-        image = render_frame(pattern, geometry, disp_px, masks_img[k], **render_kw)
+        image = exposure.frame(k, pattern, disp_px, masks_img[k])
         if frames is not None:
             frames[k] = image
         if write_frames:

@@ -39,6 +39,8 @@ def _whole(value: Any) -> bool:
 # kind -> (test, how the error names it)
 _KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "positive": (lambda v: _number(v) and v > 0, "a positive number"),
+    "nonnegative": (lambda v: _number(v) and v >= 0, "a number >= 0"),
+    "level": (lambda v: _number(v) and 0 <= v < 1, "a number in [0, 1) (a relative level)"),
     "number": (_number, "a finite number"),
     "fraction": (lambda v: _number(v) and 0 < v < 1, "a number strictly between 0 and 1"),
     "count": (lambda v: _whole(v) and v >= 1, "a whole number >= 1"),
@@ -177,18 +179,48 @@ class FramesTable(_Table):
 
 @dataclass(frozen=True)
 class VirtualTable(_Table):
-    """``[virtual]``: the forward model's growth, camera and random seed."""
+    """``[virtual]``: the forward model's growth, camera and random seed.
+
+    ``camera = "realistic"`` films with the artefacts of a lab camera (black tracers,
+    stuck beads, uneven and flickering light, shot and read noise, blur), each level
+    a key below; ``"ideal"`` is the renderer on which the 30 % rule is exact (only
+    ``noise``, ``blur`` and ``bit_depth`` apply).
+    """
 
     table_name = "virtual"
     eta: float = _field(2.0, "positive")
     growth_rate: float = _field(4.0, "positive")
-    noise: float = _field(0.01, "number")
-    blur: float = _field(0.0, "number")
+    camera: str = _field("realistic", "text", choices=("realistic", "ideal"))
+    noise: float = _field(0.01, "nonnegative", what="a number >= 0 (read noise, fraction of full scale)")
+    blur: float = _field(0.7, "nonnegative", what="a number >= 0 [px]")
     bit_depth: int = _field(8, "count")
+    tracer_contrast: float = _field(1.3, "positive")
+    stuck_fraction: float = _field(0.05, "level")
+    vignetting: float = _field(0.2, "level")
+    gradient: float = _field(0.1, "level")
+    flicker: float = _field(0.02, "level")
+    drift: float = _field(0.02, "level")
+    full_well: float | None = _field(8000.0, "positive", optional=True)
     seed: int = _field(0, "whole")
     tracer_fraction: float = _field(0.1, "fraction")
     threshold_mean: float | None = _field(None, "positive", optional=True)
     threshold_width: float | None = _field(None, "positive", optional=True)
+
+    def problems(self) -> list[str]:
+        if self.bit_depth not in (8, 10, 12, 14, 16):
+            return [f"[virtual] bit_depth must be 8, 10, 12, 14 or 16, got {self.bit_depth!r}"]
+        return []
+
+    def make_camera(self):
+        """The :class:`~pde_granular.virtual.camera.Camera` these keys describe."""
+        from ...virtual.camera import Camera
+
+        if self.camera == "ideal":
+            return Camera.ideal(noise=self.noise, blur=self.blur, bit_depth=self.bit_depth)
+        return Camera(tracer_contrast=self.tracer_contrast, stuck_fraction=self.stuck_fraction,
+                      vignetting=self.vignetting, gradient=self.gradient, flicker=self.flicker,
+                      drift=self.drift, read_noise=self.noise, full_well=self.full_well,
+                      blur=self.blur, bit_depth=self.bit_depth)
 
     def thresholds(self) -> dict[str, float]:
         """The growth thresholds the scene sets (the forward model's defaults otherwise)."""

@@ -40,7 +40,7 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         length=cell.length, width=cell.width, spacing=cell.spacings[0],
         pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, eta=v.eta,
         growth_rate=v.growth_rate, gap=cell.gap, tracer_fraction=v.tracer_fraction,
-        noise=v.noise, blur=v.blur, bit_depth=v.bit_depth, seed=v.seed,
+        camera=v.make_camera(), seed=v.seed,
         progress=progress, **v.thresholds())
 
 

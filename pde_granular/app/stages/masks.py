@@ -46,14 +46,11 @@ def read_mask_folder(folder: Path, n_frames: int) -> list[np.ndarray]:
 
 
 def _segment_film(film: Film, n_frames: int, threshold: float) -> np.ndarray:
-    """Each frame against frame 0 by the paper's 30 % rule."""
-    from trackers.segmentation import segment_channel
+    """The paper's 30 % rule on the whole film, using what a film tells: the channel
+    only grows, one frame's noise is outvoted, the channel reaches the inlet."""
+    from trackers.segmentation import segment_channels
 
-    first = film.frames[0]
-    masks = np.empty((n_frames,) + first.shape, dtype=bool)
-    for k in range(n_frames):
-        masks[k] = segment_channel(film.frames[k], first, threshold)
-    return masks
+    return segment_channels(film.frames, threshold, n_frames=n_frames)
 
 
 def channel_masks(scene: Scene, cell: HeleShawCell, film: Film, *, grid: bool = True) -> ChannelMasks:
