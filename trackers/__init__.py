@@ -6,6 +6,7 @@ analyses.
 """
 
 from .analysis_trackers import CompactionTracker, PressureAnalysisTracker
+from .calibration import PackingRegion, packing_region, pixel_size_from_image
 from .channel_mask import ChannelMaskTracker, masks_on_grid
 from .compaction import (
     compacted_zone,
@@ -42,7 +43,7 @@ from .patterns import (
     finger_count,
     patterns_from_dataset,
 )
-from .segmentation import channel_area, segment_channel
+from .segmentation import channel_area, segment_channel, segment_channels
 from .storage import PressureStorageTracker
 from .strain import green_lagrange_strain
 from .velocity import VelocityTracker, dic_velocity_on_grid
@@ -57,6 +58,7 @@ __all__ = [
     "DICTracker",
     "FrameSource",
     "LagrangianAccumulator",
+    "PackingRegion",
     "StrainTracker",
     "VelocityTracker",
     "PressureAnalysisTracker",
@@ -81,12 +83,15 @@ __all__ = [
     "masks_on_grid",
     "mean_direction_correlation",
     "mean_front_speed",
+    "packing_region",
     "patterns_from_dataset",
+    "pixel_size_from_image",
     "rheology_from_datasets",
     "rheology_dataset",
     "speed_noise_floor",
     "run_dic",
     "segment_channel",
+    "segment_channels",
     "transverse_velocity_profile",
     "velocity_profile_ahead",
     "zone_area",

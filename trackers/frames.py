@@ -1,10 +1,27 @@
 """Frame sources: frame ``k`` of a film as a float64 image, whatever the storage.
 
 A :class:`FrameSource` reads from a folder of numbered TIFF/PNG files, a multi-page
-TIFF, or an in-memory array ``(n_frames, rows, cols)`` / list of 2-D arrays. All frames
-must share one shape and one dtype (a mixed folder is almost always a mistake), and
-a folder's numbers must be consecutive: a gap means a lost frame and would silently
-double the frame interval of one DIC increment.
+TIFF, a high-speed camera's own recording, a video file, or an in-memory array
+``(n_frames, rows, cols)`` / list of 2-D arrays. The kind of file follows from its
+extension, and every recording is read lazily, frame by frame, by a maintained
+reader:
+
+=====================================  ===========================================
+extension                              reader; frame interval from
+=====================================  ===========================================
+``.cih``, ``.cihx`` (+ ``.mraw``)      Photron, ``pyMRAW`` (memory-mapped 8/16 bit;
+                                       packed 12 bit is unpacked in memory);
+                                       ``Record Rate(fps)``
+``.cine``                              Phantom, ``pims.Cine``; the setup's frame rate
+``.avi``, ``.mp4``, ``.mkv``, ``.mov``  ``imageio`` with PyAV (grey conversion);
+                                       the stream's average rate
+``.tif``, ``.tiff`` (multi-page)       ``tifffile``; ImageJ ``finterval`` if written
+folder of ``.tif``/``.png``            ``tifffile``/Pillow; none
+=====================================  ===========================================
+
+All frames must share one shape and one dtype (a mixed folder is almost always a
+mistake), and a folder's numbers must be consecutive: a gap means a lost frame and
+would silently double the frame interval of one DIC increment.
 """
 
 from __future__ import annotations
@@ -19,6 +36,9 @@ import numpy as np
 __all__ = ["FrameSource"]
 
 _SUFFIXES = (".tif", ".tiff", ".png")
+_PHOTRON = (".cih", ".cihx", ".mraw")
+_CINE = (".cine",)
+_VIDEO = (".avi", ".mp4", ".mkv", ".mov", ".m4v", ".webm")
 _ALLOWED = (np.uint8, np.uint16, np.float32, np.float64)
 
 
@@ -94,8 +114,9 @@ class FrameSource:
     ----------
     source : str, Path, ndarray or sequence of ndarray
         A folder of numbered ``.tif``/``.tiff``/``.png`` files (sorted by the last
-        number in each name), a multi-page TIFF file, a 3-D array
-        ``(n_frames, rows, cols)``, or a list of 2-D arrays.
+        number in each name), a multi-page TIFF file, a Photron recording
+        (``.cih``/``.cihx`` header, or its ``.mraw``), a Phantom ``.cine`` file, a
+        video file, a 3-D array ``(n_frames, rows, cols)``, or a list of 2-D arrays.
     bit_depth : int, optional
         Declared bit depth of integer data (e.g. 12 for a 12-bit camera stored in
         16 bits); frames with larger values are rejected.
@@ -115,14 +136,29 @@ class FrameSource:
         self._files: list[Path] | None = None
         self._array: np.ndarray | Sequence[np.ndarray] | None = None
         self._tiff_path: Path | None = None
+        self._reader = None  # a recording's frame reader: k -> stored image
+        self.path: Path | None = None
+        #: time between frames [s] from the recording's metadata; None where the
+        #: format has none (folders, arrays, plain TIFF)
+        self.frame_interval: float | None = None
+        #: what the recording's header says, for the record (e.g. camera, rate)
+        self.metadata: dict = {}
         if isinstance(source, (str, os.PathLike)):
             path = Path(source)
+            self.path = path
+            suffix = path.suffix.lower()
             if path.is_dir():
                 self._init_folder(path)
-            elif path.is_file():
-                self._init_tiff(path)
-            else:
+            elif not path.is_file():
                 raise FileNotFoundError(f"frame source {str(path)!r} does not exist")
+            elif suffix in _PHOTRON:
+                self._init_photron(path)
+            elif suffix in _CINE:
+                self._init_cine(path)
+            elif suffix in _VIDEO:
+                self._init_video(path)
+            else:
+                self._init_tiff(path)
         elif isinstance(source, np.ndarray):
             if source.ndim != 3:
                 raise ValueError(
@@ -192,7 +228,10 @@ class FrameSource:
         import tifffile
 
         if path.suffix.lower() not in (".tif", ".tiff"):
-            raise ValueError(f"a single-file frame source must be a TIFF, got {path.name!r}")
+            raise ValueError(
+                f"{path.name!r} is not a film this reader knows: expected a folder, a "
+                "multi-page TIFF, a Photron .cih/.cihx + .mraw, a Phantom .cine or a "
+                f"video ({', '.join(_VIDEO)})")
         with tifffile.TiffFile(path) as tif:
             pages = tif.pages
             shape = tuple(pages[0].shape)
@@ -204,6 +243,10 @@ class FrameSource:
                         f"{page.dtype}, page 0 has {shape} and {dtype}"
                     )
             n = len(pages)
+            imagej = tif.imagej_metadata or {}
+        interval = imagej.get("finterval")
+        if isinstance(interval, (int, float)) and interval > 0:
+            self.frame_interval = float(interval)
         if n == 1 and len(shape) == 3:
             # a whole stack stored as one 3-D page (some writers do this for floats):
             # it has to be read in one piece, so keep it in memory
@@ -222,6 +265,98 @@ class FrameSource:
         self.shape = shape
         self.dtype = dtype
 
+    def _init_photron(self, path: Path) -> None:
+        import pyMRAW
+
+        header = path
+        if path.suffix.lower() == ".mraw":
+            candidates = [path.with_suffix(e) for e in (".cihx", ".cih")]
+            found = [c for c in candidates if c.is_file()]
+            if not found:
+                raise FileNotFoundError(
+                    f"the Photron recording {path.name} has no header: expected "
+                    f"{candidates[0].name} or {candidates[1].name} beside it")
+            header = found[0]
+        raw_file = header.with_suffix(".mraw")
+        if not raw_file.is_file():
+            raise FileNotFoundError(f"the Photron header {header.name} has no image file "
+                                    f"{raw_file.name} beside it")
+        try:
+            images, cih = pyMRAW.load_video(str(header))
+        except Exception as err:
+            raise ValueError(f"cannot read the Photron recording {header}: {err}") from err
+        if images.ndim != 3:
+            raise ValueError(f"{header.name}: expected grey-scale frames, got shape {images.shape}")
+        size = images.shape[0] * images.shape[1] * images.shape[2] * images.dtype.itemsize
+        if int(cih.get("Color Bit", 0)) in (8, 16) and raw_file.stat().st_size < size:
+            raise ValueError(f"{raw_file.name} holds {raw_file.stat().st_size} bytes, fewer than "
+                             f"the {size} its header announces: the recording is truncated")
+        _check_dtype(images.dtype, header.name)
+        self.metadata = dict(cih)
+        rate = cih.get("Record Rate(fps)")
+        if isinstance(rate, (int, float)) and rate > 0:
+            self.frame_interval = 1.0 / float(rate)
+        effective = cih.get("EffectiveBit Depth")
+        if self.bit_depth is None and isinstance(effective, int) and images.dtype == np.uint16:
+            # a 12-bit sensor stored in 16 bits: values above 4095 are an error
+            self.bit_depth = effective if effective in range(9, 17) else None
+        self._array = images
+        self._n = images.shape[0]
+        self.shape = tuple(images.shape[1:])
+        self.dtype = images.dtype
+
+    def _init_cine(self, path: Path) -> None:
+        import pims
+
+        try:
+            cine = pims.Cine(str(path))
+        except Exception as err:
+            raise ValueError(f"cannot read the CINE file {path}: {err}") from err
+        if cine.cfa != 0:
+            raise ValueError(f"{path.name} is a colour recording (CFA {cine.cfa}); only "
+                             "grey-scale films are supported")
+        width, height = cine.frame_shape
+        self._cine = cine  # keeps the file open for lazy reads
+        self._reader = lambda k: cine.get_frame(k)
+        self._n = len(cine)
+        self.shape = (int(height), int(width))
+        self.dtype = np.dtype(cine.pixel_type)
+        _check_dtype(self.dtype, path.name)
+        rate = cine.frame_rate
+        if rate:
+            self.frame_interval = 1.0 / float(rate)
+        real_bpp = cine.setup_fields_dict.get("real_bpp")
+        if self.bit_depth is None and self.dtype == np.uint16 and real_bpp in range(9, 17):
+            self.bit_depth = int(real_bpp)
+        self.metadata = {"frame_rate": rate, "real_bpp": real_bpp,
+                         "image_count": cine.image_count}
+
+    def _init_video(self, path: Path) -> None:
+        import av
+        import imageio.v3 as iio
+
+        try:
+            with av.open(str(path)) as container:
+                stream = container.streams.video[0]
+                rate = stream.average_rate or stream.base_rate
+                pix_fmt = stream.codec_context.pix_fmt or ""
+                # count the frames from the packets, without decoding them
+                n = sum(1 for packet in container.demux(stream) if packet.size)
+                width, height = stream.codec_context.width, stream.codec_context.height
+        except Exception as err:
+            raise ValueError(f"cannot read the video {path}: {err}") from err
+        fmt = "gray16le" if pix_fmt.startswith(("gray16", "gray12", "gray10")) else "gray"
+        reader = iio.imopen(str(path), "r", plugin="pyav")
+        self._video = reader
+        self._reader = lambda k: reader.read(index=k, format=fmt)
+        self._n = n
+        self.shape = (int(height), int(width))
+        self.dtype = np.dtype(np.uint16 if fmt == "gray16le" else np.uint8)
+        if rate:
+            self.frame_interval = 1.0 / float(rate)
+        self.metadata = {"codec": stream.codec_context.name, "pix_fmt": pix_fmt,
+                         "frame_rate": float(rate) if rate else None}
+
     def __len__(self) -> int:
         return self._n
 
@@ -230,7 +365,12 @@ class FrameSource:
         k = int(k)
         if not 0 <= k < self._n:
             raise IndexError(f"frame index {k} out of range for {self._n} frames")
-        if self._files is not None:
+        if self._reader is not None:
+            try:
+                data = np.asarray(self._reader(k))
+            except Exception as err:
+                raise _named(self.path, err) from err
+        elif self._files is not None:
             data = _read_file(self._files[k])
         elif self._tiff_path is not None:
             import tifffile

@@ -102,31 +102,75 @@ def scene_from_tables(tables: dict[str, Any], origin: str | Path = "stored scene
     return _validate(copy.deepcopy(dict(tables)), Path(origin), None)
 
 
-def _check_frames(folder: Path, n_frames: int, source: str) -> list[str]:
-    """Open the film (headers only) so that size and count errors come up front."""
+# how far the pixel size given in [cell] may differ from the one the image implies
+PIXEL_SIZE_TOLERANCE = 0.03
+
+
+def _check_frames(folder: Path, n_frames: int, source: str):
+    """Open the film (headers only) so that size and count errors come up front;
+    returns the opened source (None when it cannot be used) and the problems."""
     from trackers.frames import FrameSource
 
     try:
         frames = FrameSource(folder)
     except (OSError, ValueError, TypeError) as err:
-        return [f"[frames] path: {err}"]
+        return None, [f"[frames] path: {err}"]
     if len(frames) < n_frames:
-        return [f"[time] n_frames = {n_frames} exceeds the {len(frames)} {source} in {folder}"]
-    return []
+        return frames, [f"[time] n_frames = {n_frames} exceeds the {len(frames)} {source} in {folder}"]
+    return frames, []
 
 
-def _resolve_frames_path(frames: FramesTable, base: Path, n_frames: int) -> tuple[FramesTable, list[str]]:
-    """A masks or images path made absolute (relative to the scene file) and checked."""
+def _resolve_frames_path(frames: FramesTable, base: Path, n_frames: int):
+    """A masks or images path made absolute (relative to the scene file) and checked;
+    returns the table, the opened film (or None) and the problems."""
     if frames.source not in ("masks", "images"):
-        return frames, []
+        return frames, None, []
     given = frames.path
     folder = Path(given)
     if not folder.is_absolute():
         folder = base.parent / folder
     frames = replace(frames, path=str(folder))
     if not given or not folder.exists():
-        return frames, [f"[frames] path: the {frames.source} folder {folder} does not exist"]
-    return frames, _check_frames(folder, n_frames, frames.source)
+        return frames, None, [f"[frames] path: the {frames.source} folder or file {folder} "
+                              "does not exist"]
+    film, problems = _check_frames(folder, n_frames, frames.source)
+    return frames, film, problems
+
+
+def _film_calibration(tables: dict[str, Any], raw: dict[str, Any], film) -> list[str]:
+    """Frame interval and pixel size from the film where the scene leaves them out,
+    and a check of those it gives against the image, before any work starts."""
+    from trackers.calibration import packing_region
+
+    problems = []
+    given_time = raw.get("time", {}) if isinstance(raw.get("time"), dict) else {}
+    if "frame_interval" not in given_time and film.frame_interval is not None:
+        # the recording's own rate; a scene that gives frame_interval overrides it
+        tables["time"] = replace(tables["time"], frame_interval=float(film.frame_interval))
+    cell = tables["cell"]
+    try:
+        region = packing_region(film.raw(0))
+    except ValueError as err:
+        return [f"[frames] path: frame 0 of {film.path}: {err}"]
+    cols = region.cols
+    measured = cell.length / cols
+    given_cell = raw.get("cell", {}) if isinstance(raw.get("cell"), dict) else {}
+    if "pixel_size" not in given_cell:
+        tables["cell"] = replace(cell, pixel_size=measured)
+    elif abs(cell.pixel_size / measured - 1) > PIXEL_SIZE_TOLERANCE:
+        problems.append(
+            f"[cell] pixel_size = {cell.pixel_size} m/px disagrees with the film: its packing "
+            f"spans {cols} px along x (columns {region.col_start}-{region.col_stop - 1} of "
+            f"frame 0), so the cell's length {cell.length} m gives {measured:.4g} m/px "
+            f"({100 * (cell.pixel_size / measured - 1):+.1f} %, more than "
+            f"{100 * PIXEL_SIZE_TOLERANCE:.0f} %); correct pixel_size or [cell] length, or "
+            "leave pixel_size out to take it from the image")
+    if not region.is_whole(film.shape):
+        problems.append(
+            f"[frames] the packing fills rows {region.row_start}-{region.row_stop - 1} and "
+            f"columns {region.col_start}-{region.col_stop - 1} of the {film.shape} px frames; "
+            "the analysis needs frames cropped to the packing (inlet at column 0)")
+    return problems
 
 
 def _across_tables(tables: dict[str, Any]) -> list[str]:
@@ -156,8 +200,12 @@ def _validate(raw: dict[str, Any], origin: Path, path: Path | None) -> Scene:
         values = raw.get(name, {})
         tables[name], found = table_from_dict(cls, values if isinstance(values, dict) else {})
         problems += found
-    tables["frames"], found = _resolve_frames_path(tables["frames"], origin, tables["time"].n_frames)
-    problems += found + _across_tables(tables)
+    tables["frames"], film, found = _resolve_frames_path(tables["frames"], origin,
+                                                          tables["time"].n_frames)
+    problems += found
+    if film is not None and not found and tables["frames"].source == "images":
+        problems += _film_calibration(tables, raw, film)
+    problems += _across_tables(tables)
     if problems:
         raise SceneError(f"scene {origin} cannot run:\n  - " + "\n  - ".join(problems))
     return Scene(**tables, path=path)

@@ -70,7 +70,12 @@ def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = F
                          f"asks for {n_frames}")
     expected = cell.image_shape()
     if film.frames.shape != expected and film.experiment is None:
-        # the scale follows from the image, so only warn through the summary
+        # the scene check held the pixel size along x to the image; what is left is
+        # the aspect ratio (e.g. a cell width that differs a little from the drawing)
         film.note = (f"frames are {film.frames.shape} px; the cell at pixel_size "
-                     f"{cell.pixel_size} m/px spans {expected} px")
+                     f"{cell.pixel_size:.4g} m/px spans {expected} px")
+    if film.frames.frame_interval is not None:
+        film.note = ((film.note + "; ") if film.note else "") + (
+            f"the recording's frame interval is {film.frames.frame_interval:.6g} s, the run "
+            f"uses {scene.time.frame_interval:.6g} s")
     return film
