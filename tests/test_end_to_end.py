@@ -1,8 +1,10 @@
 """End to end on a virtual experiment: every stage against the forward model's truth.
 
-The targets are those of the main job: channel mask IoU ≥ 0.98, DIC displacement
-RMS ≤ 0.02 px where the beads rest, pressure within 1e-3 p_in of a direct simulation
-on the true masks, compaction front within 1 cm of the true one.
+The targets are those of the main job, on frames of the ideal camera (on which the
+30 % rule is exact): channel mask IoU ≥ 0.98, DIC displacement RMS ≤ 0.02 px where
+the beads rest, pressure within 1e-3 p_in of a direct simulation on the true masks,
+compaction front within 1 cm of the true one. The default scene films with the
+realistic camera, so its errors include the segmentation's.
 """
 
 import pytest
@@ -19,17 +21,33 @@ def _check_targets(truth: dict) -> None:
     assert truth["front_error_max_m"] <= 0.01
 
 
+# the ideal camera of the earlier default scene
+IDEAL = dict(virtual__camera="ideal", virtual__noise=0.005, virtual__blur=0.0)
+SMALL = dict(cell__length=0.3, cell__width=0.16, time__n_frames=40,
+             analyses__figures=False, analyses__laplace=False,
+             analyses__profiles=False, analyses__rheology=False)
+
+
 def test_small_virtual_experiment_meets_every_target(tmp_path):
-    # the default scene's camera and subsets on a shorter cell and film
-    scene = load_scene(None, cell__length=0.3, cell__width=0.16, time__n_frames=40,
-                       analyses__figures=False, analyses__laplace=False,
-                       analyses__profiles=False, analyses__rheology=False)
-    result = run_scene(scene, tmp_path, progress=False)
+    # the default scene's subsets on a shorter cell and film, ideal camera
+    result = run_scene(load_scene(None, **SMALL, **IDEAL), tmp_path, progress=False)
     _check_targets(result.measurements["truth"])
+
+
+def test_realistic_camera_errors_include_the_segmentation(tmp_path):
+    scene = load_scene(None, **SMALL, analyses__dic=False, analyses__strain=False,
+                       analyses__compaction=False)
+    assert scene.virtual.camera == "realistic"
+    result = run_scene(scene, tmp_path, progress=False)
+    truth = result.measurements["truth"]
+    # measured 0.86 mean, 0.80 worst frame (README, "Channel segmentation")
+    assert 0.8 <= truth["mask_iou_mean"] < 1.0 and 0.75 <= truth["mask_iou_min"] < 1.0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "channel mask IoU (mean over frames, pixels)" in summary
 
 
 @pytest.mark.slow
 def test_default_scene_meets_every_target(tmp_path):
-    result = run_scene(load_scene(None), tmp_path, progress=False)
+    result = run_scene(load_scene(None, **IDEAL), tmp_path, progress=False)
     _check_targets(result.measurements["truth"])
 

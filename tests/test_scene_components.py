@@ -45,7 +45,9 @@ def test_plan_lists_exactly_the_needed_components(name):
 
 SMALL_VIRTUAL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
                  "cell__pixel_size": 0.0025, "time__n_frames": 5, "analyses__subset_radius": 6,
-                 "analyses__subset_step": 4, "analyses__figures": False}
+                 "analyses__subset_step": 4, "analyses__figures": False,
+                 # the ideal camera: these tests hold the stages to the exact truth
+                 "virtual__camera": "ideal", "virtual__noise": 0.005, "virtual__blur": 0.0}
 
 
 @pytest.mark.parametrize("name", ["pressure_synthetic", "pressure_from_masks"])

@@ -5,6 +5,9 @@ import pytest
 
 from trackers.segmentation import channel_area, segment_channel
 
+# the paper's bare per-pixel rule, every artefact handling switched off
+PLAIN = dict(normalise=False, tracers=False, hole_size=0, min_size=0, edge_threshold=None)
+
 
 @pytest.fixture
 def frames():
@@ -18,7 +21,7 @@ def frames():
 
 def test_threshold_rule_per_pixel(frames):
     frame, initial = frames
-    mask = segment_channel(frame, initial, 0.3)
+    mask = segment_channel(frame, initial, 0.3, **PLAIN)
     expected = frame.astype(float) < 0.3 * initial.astype(float)
     np.testing.assert_array_equal(mask, expected)
     assert mask[20:30, 0:50].all() and mask[45:47, 60:62].all()
@@ -27,8 +30,10 @@ def test_threshold_rule_per_pixel(frames):
 
 def test_cleanup(frames):
     frame, initial = frames
-    assert segment_channel(frame, initial, min_size=5).sum() == 500
-    only_inlet = segment_channel(frame, initial, inlet_connected=True)
+    assert segment_channel(frame, initial, **dict(PLAIN, min_size=5)).sum() == 500
+    # the default removes specks of a bead's size (the 4-px one is a moved tracer)
+    assert segment_channel(frame, initial).sum() == 500
+    only_inlet = segment_channel(frame, initial, **dict(PLAIN, inlet_connected=True))
     assert only_inlet.sum() == 500 and not only_inlet[45:47, 60:62].any()
 
 
@@ -54,7 +59,8 @@ def test_bad_input(frames):
     dark = initial.copy()
     dark[5, 5] = 0
     with pytest.raises(ValueError, match="<= 0"):
-        segment_channel(frame, dark)
+        segment_channel(frame, dark, tracers=False)
+    segment_channel(frame, dark)  # by default a black pixel of frame 0 is a tracer
     with pytest.raises(ValueError, match="threshold"):
         segment_channel(frame, initial, 1.5)
     with pytest.raises(ValueError, match="min_size"):

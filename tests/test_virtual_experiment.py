@@ -150,9 +150,14 @@ def test_project_segmentation_recovers_the_grid_masks(experiment):
     from trackers.channel_mask import masks_on_grid
 
     ex = experiment
+    plain = dict(normalise=False, tracers=False, hole_size=0, min_size=0, edge_threshold=None)
     for k in (10, 24):
-        found = segmentation.segment_channel(ex.frames[k], ex.frames[0])
+        # the ideal camera: the paper's bare rule is exact
+        found = segmentation.segment_channel(ex.frames[k], ex.frames[0], **plain)
         np.testing.assert_array_equal(found, ex.channel_masks_image[k])
+        # the defaults fill holes of a bead's size, here a third of a grid cell
+        robust = segmentation.segment_channel(ex.frames[k], ex.frames[0])
+        assert iou(robust, ex.channel_masks_image[k]) >= 0.98
     grid = masks_on_grid(ex.frames, ex.cell, source="frames")
     np.testing.assert_array_equal(grid, ex.channel_masks)
 

@@ -9,8 +9,8 @@ real experiment the bare ratio fails in four places, which the defaults of
 * the light level flickers and drifts: every frame is divided by its light level
   relative to frame 0, the median ratio over the packing (``normalise``);
 * the tracers are dyed black, as dark as the emptied channel, so where the channel
-  crosses a tracer of frame 0 the ratio stays near 1 and says nothing: those pixels
-  (dark in frame 0) take the vote of their informative neighbours (``tracers``);
+  crosses a tracer of frame 0 the ratio stays near 1 and says nothing: a hole in the
+  channel made of such pixels (dark in frame 0 and now) is filled (``tracers``);
 * beads stuck to the glass inside the channel leave bright specks in it: enclosed
   holes up to the bead scale are filled (``hole_size``);
 * tracers that moved a pixel or two darken pixels that were white in frame 0:
@@ -38,9 +38,17 @@ __all__ = ["segment_channel", "segment_channels", "channel_area"]
 # A pixel whose first-frame value is below this fraction of the local packing
 # brightness is a tracer of frame 0: the emptied channel can darken it by less than
 # the 30 % rule needs, so its own ratio is not evidence.
-_TRACER_LEVEL = 0.5
+_TRACER_LEVEL = 0.2
 # smoothing [px] of frame 0 that gives the local packing brightness (vignetting scale)
 _LIGHT_SCALE = 10.0
+# a hole in the channel is a tracer of frame 0 when this share of it is such tracer
+# pixels that are dark now
+_TRACER_HOLE = 0.8
+
+
+def _border_labels(labels: np.ndarray) -> np.ndarray:
+    """Labels that touch the image border (open to the outside, not holes)."""
+    return np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
 
 
 def _as_image(value, name: str) -> np.ndarray:
@@ -96,19 +104,8 @@ class _Reference:
         # local packing brightness: frame 0 smoothed at the scale of the lamp's
         # unevenness; the tracers pull it down by their area fraction only
         self.light = ndimage.gaussian_filter(self.safe, _LIGHT_SCALE, mode="nearest")
-        if tracers:
-            self.known = ~bad & (ref >= _TRACER_LEVEL * self.light)
-            if self.known.all() or not self.known.any():
-                self.nearest = None
-            else:
-                # every tracer pixel of frame 0 looks at its nearest informative pixel:
-                # a tracer inside the channel is surrounded by channel, one at its edge
-                # is split where the edge runs on
-                _, index = ndimage.distance_transform_edt(~self.known, return_indices=True)
-                self.nearest = (index[0][~self.known], index[1][~self.known])
-        else:
-            self.known = ~bad
-            self.nearest = None
+        self.tracers = tracers
+        self.known = ~bad & (ref >= _TRACER_LEVEL * self.light) if tracers else ~bad
 
     def check(self, frame) -> np.ndarray:
         f1 = np.asarray(frame)
@@ -138,12 +135,20 @@ class _Reference:
             # channel cut by the blur (hysteresis, one pixel deep)
             beside = ndimage.binary_dilation(mask) & ~mask
             mask |= beside & self.known & (ratio < self.edge)
-        if self.nearest is not None:
-            unknown = ~self.known
-            vote = ndimage.median_filter(mask, size=3, mode="nearest")
-            # a tracer of frame 0 that is bright now has moved away: packing
-            dark = cur[unknown] < self.threshold * self.light[unknown] * gain
-            mask[unknown] = dark & vote[self.nearest]
+        if self.tracers and mask.any():
+            # a tracer of frame 0 under the channel is a hole in the channel made of
+            # pixels that were dark in frame 0 and are dark now; one at the channel's
+            # edge stays packing (it may be one the packing still holds). A tracer of
+            # frame 0 that is bright now has moved away: packing.
+            candidates = ~self.known & (cur < self.threshold * self.light * gain)
+            holes, n = ndimage.label(~mask)
+            if n:
+                size = np.bincount(holes.ravel(), minlength=n + 1)
+                dark = np.bincount(holes.ravel(), weights=candidates.ravel(), minlength=n + 1)
+                fill = dark >= _TRACER_HOLE * size
+                fill[_border_labels(holes)] = False
+                fill[0] = False
+                mask = mask | fill[holes]
         return mask
 
 
@@ -187,9 +192,8 @@ def _clean(mask: np.ndarray, hole_size: int, min_size: int, inlet_connected: boo
         labels, n = ndimage.label(holes)
         if n:
             counts = np.bincount(labels.ravel(), minlength=n + 1)
-            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
             fill = counts <= hole_size
-            fill[border] = False
+            fill[_border_labels(labels)] = False
             fill[0] = False
             mask = mask | fill[labels]
     return mask
@@ -202,6 +206,15 @@ def _defaults(bead_size: float, hole_size, min_size) -> tuple[float, int, int]:
     holes = spot if hole_size is None else _check_size("hole_size", hole_size)
     specks = spot if min_size is None else _check_size("min_size", min_size)
     return bead, holes, specks
+
+
+def _check_edge(edge_threshold: float | None) -> float | None:
+    if edge_threshold is None:
+        return None
+    edge = check_positive("edge_threshold", edge_threshold)
+    if edge >= 1:
+        raise ValueError(f"`edge_threshold` must lie in (0, 1) or be None, got {edge}")
+    return edge
 
 
 def _check_threshold(threshold: float) -> float:
@@ -222,12 +235,13 @@ def segment_channel(
     min_size: int | None = None,
     inlet_connected: bool = False,
     bead_size: float = 2.0,
+    edge_threshold: float | None = 0.5,
 ) -> np.ndarray:
     """Binary channel image by the paper's rule ``frame < threshold · initial_frame``,
     made robust to the artefacts of a real film.
 
-    With ``normalise=False, tracers=False, hole_size=0, min_size=0`` this is the bare
-    per-pixel rule of the paper.
+    With ``normalise=False, tracers=False, hole_size=0, min_size=0,
+    edge_threshold=None`` this is the bare per-pixel rule of the paper.
 
     Parameters
     ----------
@@ -241,9 +255,9 @@ def segment_channel(
         ratio over the packing), which removes flicker and drift.
     tracers : bool
         Pixels dark in frame 0 (below half the local packing brightness: tracers, as
-        dark as the channel) take the majority of their informative neighbours
-        (Gaussian weights of radius ``bead_size``) instead of their own ratio. Pixels
-        <= 0 in frame 0 count as such; without this option they are an error.
+        dark as the channel) say nothing by their ratio; a hole in the channel made
+        mostly of such pixels that are dark now is filled whatever its size. Pixels
+        <= 0 in frame 0 count as tracers; without this option they are an error.
     hole_size : int, optional
         Fill enclosed holes of at most this many pixels (beads stuck to the glass in
         the channel). Default: a disk of radius ``bead_size + 1/2`` px; 0: none.
@@ -255,6 +269,11 @@ def segment_channel(
         of up to ``2 bead_size`` px.
     bead_size : float
         Radius of a tracer or stuck-bead spot in the image [px].
+    edge_threshold : float or None
+        Blur moves the ``threshold`` line into the channel by about 0.6 σ of the
+        blur; a pixel beside the channel below this fraction of its frame-0 value is
+        channel too (one pixel deep; 0.5: the middle between channel and packing).
+        None: off.
 
     Returns
     -------
@@ -271,7 +290,8 @@ def segment_channel(
         raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
                         f"{cur_arr.dtype} and {first.dtype}")
     cur = _as_image(cur_arr, "frame")
-    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers)
+    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers,
+                           edge_threshold=_check_edge(edge_threshold))
     mask = reference.evidence(cur, normalise)
     return _clean(mask, holes, specks, inlet_connected, bead)
 
@@ -302,6 +322,7 @@ def segment_channels(
     min_size: int | None = None,
     bead_size: float = 2.0,
     bridge: float | None = None,
+    edge_threshold: float | None = 0.5,
     progress: bool = False,
 ) -> np.ndarray:
     """The channel of every frame of a film, ``[frame, row, col]`` booleans.
@@ -333,7 +354,7 @@ def segment_channels(
         Consecutive frames a pixel must be seen filled to close again (>= 1).
     inlet_connected : bool
         Keep only channel connected to the inlet column.
-    normalise, tracers, hole_size, bead_size
+    normalise, tracers, hole_size, bead_size, edge_threshold
         As in :func:`segment_channel`.
     min_size : int, optional
         As in :func:`segment_channel`; default twice the single frame's.
@@ -367,7 +388,8 @@ def segment_channels(
     from tqdm.auto import tqdm
 
     first = np.asarray(get(0))
-    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers)
+    reference = _Reference(first, thr, bead, tracers, allow_dark=tracers,
+                           edge_threshold=_check_edge(edge_threshold))
     seen = np.zeros((n,) + reference.shape, dtype=bool)
     for k in tqdm(range(1, n), disable=not progress, desc="segmentation", unit="frame"):
         cur = reference.check(get(k))

@@ -137,6 +137,28 @@ class Camera:
                    vignetting=0.0, gradient=0.0, flicker=0.0, drift=0.0,
                    read_noise=noise, full_well=None, blur=blur, bit_depth=bit_depth)
 
+    def scaled(self, level: float) -> "Camera":
+        """The same camera with every artefact scaled by ``level`` (0: none but black
+        tracers, 1: this camera, 2: twice as bad): stuck beads, vignetting, gradient,
+        flicker, drift, read noise, blur and the tracers' extra darkness scale
+        linearly, the shot noise through ``full_well / level²``."""
+        level = check_positive("level", level, allow_zero=True)
+
+        def cap(value: float) -> float:
+            return min(value * level, 0.95)
+
+        full_well = None
+        if self.full_well is not None and level > 0:
+            full_well = self.full_well / level**2
+        return Camera(
+            white=self.white, channel_level=self.channel_level,
+            tracer_contrast=1.0 + (self.tracer_contrast - 1.0) * level,
+            max_darkening=self.max_darkening, stuck_fraction=cap(self.stuck_fraction),
+            vignetting=cap(self.vignetting), gradient=cap(self.gradient),
+            flicker=cap(self.flicker), drift=cap(self.drift),
+            read_noise=self.read_noise * level, full_well=full_well,
+            blur=self.blur * level, bit_depth=self.bit_depth)
+
     @property
     def darkening(self) -> float:
         """The largest relative darkening by a tracer actually used."""
