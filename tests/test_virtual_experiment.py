@@ -155,10 +155,12 @@ def test_project_segmentation_recovers_the_grid_masks(experiment):
         # the ideal camera: the paper's bare rule is exact
         found = segmentation.segment_channel(ex.frames[k], ex.frames[0], **plain)
         np.testing.assert_array_equal(found, ex.channel_masks_image[k])
-        # the defaults fill holes of a bead's size, here a third of a grid cell
+        # the defaults fill holes and drop specks of a bead's size (about 20 px), here
+        # two grid cells of 3.2 x 3.2 px: one-cell packing islands are filled (0.971)
         robust = segmentation.segment_channel(ex.frames[k], ex.frames[0])
-        assert iou(robust, ex.channel_masks_image[k]) >= 0.98
-    grid = masks_on_grid(ex.frames, ex.cell, source="frames")
+        assert iou(robust, ex.channel_masks_image[k]) >= 0.95
+    grid = masks_on_grid([segmentation.segment_channel(f, ex.frames[0], **plain)
+                          for f in ex.frames], ex.cell)
     np.testing.assert_array_equal(grid, ex.channel_masks)
 
 
