@@ -150,10 +150,17 @@ def test_project_segmentation_recovers_the_grid_masks(experiment):
     from trackers.channel_mask import masks_on_grid
 
     ex = experiment
+    plain = dict(normalise=False, tracers=False, hole_size=0, min_size=0, edge_threshold=None)
     for k in (10, 24):
-        found = segmentation.segment_channel(ex.frames[k], ex.frames[0])
+        # the ideal camera: the paper's bare rule is exact
+        found = segmentation.segment_channel(ex.frames[k], ex.frames[0], **plain)
         np.testing.assert_array_equal(found, ex.channel_masks_image[k])
-    grid = masks_on_grid(ex.frames, ex.cell, source="frames")
+        # the defaults fill holes and drop specks of a bead's size (about 20 px), here
+        # two grid cells of 3.2 x 3.2 px: one-cell packing islands are filled (0.971)
+        robust = segmentation.segment_channel(ex.frames[k], ex.frames[0])
+        assert iou(robust, ex.channel_masks_image[k]) >= 0.95
+    grid = masks_on_grid([segmentation.segment_channel(f, ex.frames[0], **plain)
+                          for f in ex.frames], ex.cell)
     np.testing.assert_array_equal(grid, ex.channel_masks)
 
 
