@@ -82,6 +82,41 @@ def _cho_solve(L, b, x, n):
         x[i] = s / L[i, i]
 
 
+@nb.njit(cache=True, fastmath=True, inline="always")
+def _gather_subset(ref, grad_x, grad_y, roi, cx, cy, off_x, off_y, ws_f, ws_gx, ws_gy, ws_dx, ws_dy):
+    """Copy the subset's ROI pixels (grey value, gradient, offset) into the work arrays;
+    returns their number and the largest offset [px]. Shared by both shape orders."""
+    rows, cols = ref.shape
+    n = 0
+    rmax = 0.0
+    for k in range(off_x.size):
+        x = cx + off_x[k]
+        y = cy + off_y[k]
+        if 0 <= x < cols and 0 <= y < rows and roi[y, x]:
+            ws_f[n] = ref[y, x]
+            ws_gx[n] = grad_x[y, x]
+            ws_gy[n] = grad_y[y, x]
+            ws_dx[n] = off_x[k]
+            ws_dy[n] = off_y[k]
+            rmax = max(rmax, abs(off_x[k]), abs(off_y[k]))
+            n += 1
+    return n, rmax
+
+
+@nb.njit(cache=True, fastmath=True, inline="always")
+def _zero_mean(values, n):
+    """Subtract the mean of ``values[:n]`` in place; returns the sum of squares left."""
+    mean = 0.0
+    for k in range(n):
+        mean += values[k]
+    mean /= n
+    squares = 0.0
+    for k in range(n):
+        values[k] -= mean
+        squares += values[k] * values[k]
+    return squares
+
+
 @nb.njit(cache=True, fastmath=True)
 def solve_subset(
     ref, grad_x, grad_y, roi, coef, order, cx, cy, off_x, off_y, min_points,
@@ -115,29 +150,11 @@ def solve_subset(
     iterations : int
     """
     rows, cols = ref.shape
-    n = 0
-    rmax = 0.0
-    for k in range(off_x.size):
-        x = cx + off_x[k]
-        y = cy + off_y[k]
-        if 0 <= x < cols and 0 <= y < rows and roi[y, x]:
-            ws_f[n] = ref[y, x]
-            ws_gx[n] = grad_x[y, x]
-            ws_gy[n] = grad_y[y, x]
-            ws_dx[n] = off_x[k]
-            ws_dy[n] = off_y[k]
-            rmax = max(rmax, abs(off_x[k]), abs(off_y[k]))
-            n += 1
+    n, rmax = _gather_subset(ref, grad_x, grad_y, roi, cx, cy, off_x, off_y,
+                             ws_f, ws_gx, ws_gy, ws_dx, ws_dy)
     if n < min_points:
         return TOO_FEW_POINTS, np.nan, 0
-    fmean = 0.0
-    for k in range(n):
-        fmean += ws_f[k]
-    fmean /= n
-    df2 = 0.0
-    for k in range(n):
-        ws_f[k] -= fmean
-        df2 += ws_f[k] * ws_f[k]
+    df2 = _zero_mean(ws_f, n)
     if df2 < min_variance * n:
         return LOW_TEXTURE, np.nan, 0
     df = math.sqrt(df2)
@@ -484,29 +501,11 @@ def solve_subset2(
     ``H, L`` 12 × 12, ``sums`` (24,), ``b, dp`` (12,).
     """
     rows, cols = ref.shape
-    n = 0
-    rmax = 0.0
-    for k in range(off_x.size):
-        x = cx + off_x[k]
-        y = cy + off_y[k]
-        if 0 <= x < cols and 0 <= y < rows and roi[y, x]:
-            ws_f[n] = ref[y, x]
-            ws_gx[n] = grad_x[y, x]
-            ws_gy[n] = grad_y[y, x]
-            ws_dx[n] = off_x[k]
-            ws_dy[n] = off_y[k]
-            rmax = max(rmax, abs(off_x[k]), abs(off_y[k]))
-            n += 1
+    n, rmax = _gather_subset(ref, grad_x, grad_y, roi, cx, cy, off_x, off_y,
+                             ws_f, ws_gx, ws_gy, ws_dx, ws_dy)
     if n < min_points:
         return TOO_FEW_POINTS, np.nan, 0
-    fmean = 0.0
-    for k in range(n):
-        fmean += ws_f[k]
-    fmean /= n
-    df2 = 0.0
-    for k in range(n):
-        ws_f[k] -= fmean
-        df2 += ws_f[k] * ws_f[k]
+    df2 = _zero_mean(ws_f, n)
     if df2 < min_variance * n:
         return LOW_TEXTURE, np.nan, 0
     df = math.sqrt(df2)
