@@ -8,6 +8,13 @@
   the threshold gradient is ``∇P_c = −c/α`` and the Bingham viscosity
   ``μ_B = h² / α`` with the cell gap ``h``. The paper's ``∇P_c ≈ ∇P_c,min
   sqrt(t_c / t)`` (eq:thresh) is a description of the fitted thresholds over time.
+  The velocities are averaged over 10 ms windows as in the paper (Figs. CD, frontC,
+  :func:`windowed_velocity`). The paper says only "linear fits to the average
+  velocity magnitude as function of pressure gradient"; which points enter is the
+  project's reading: every point of the region (the *all-points fit*) or only the
+  points moving faster than the DIC noise (the *mobilised-points fit*).
+* Direction correlation averaged over the intervals in which the channel grows by
+  2.5 % of its final length (paper Fig. G bottom, :func:`direction_correlation_by_growth`).
 * Velocity profiles ahead of the tip (paper Figs. frontA, frontB).
 
 Pressure fields come on the py-pde grid (layout ``[x, y]``, cell centres in
@@ -27,11 +34,16 @@ from scipy.interpolate import RegularGridInterpolator
 from pde_granular.validation import check_positive
 from pde_granular.analysis.profiles import pressure_gradient
 
-from .patterns import channel_tip
+from .patterns import channel_length, channel_tip
 
 __all__ = [
     "direction_correlation",
     "mean_direction_correlation",
+    "growth_intervals",
+    "direction_correlation_by_growth",
+    "PAPER_VELOCITY_WINDOW",
+    "velocity_window_frames",
+    "windowed_velocity",
     "interpolate_to_points",
     "BinghamFit",
     "bingham_fit",
@@ -51,6 +63,20 @@ NOISE_FLOOR_FACTOR = 5.0
 
 #: paper's noise level of the displacement: one tenth of a 0.7 mm pixel [m]
 DISPLACEMENT_THRESHOLD = 70e-6
+
+#: the paper's averaging window of the granular velocity (Figs. CD, frontA, frontC) [s]
+PAPER_VELOCITY_WINDOW = 10e-3
+
+#: the paper's step of channel growth for the averaged C_dir (Fig. G bottom), as a
+#: fraction of the final channel length
+PAPER_GROWTH_STEP = 0.025
+
+#: which points each stored fit uses (the paper does not say; see the module notes)
+FIT_ALL_POINTS = ("all-points fit: every DIC point of the region ahead of the tip over "
+                  "the central half of the width (the project's reading of the paper's "
+                  "'linear fits to the average velocity magnitude')")
+FIT_MOBILISED = ("mobilised-points fit: the points of the same region faster than five "
+                 "times the DIC velocity noise of the resting points")
 
 
 def direction_correlation(grad_x, grad_y, u, v, threshold: float = DISPLACEMENT_THRESHOLD):
@@ -93,6 +119,210 @@ def mean_direction_correlation(c_dir) -> tuple[float, int]:
     c = np.asarray(c_dir, dtype=float)
     n = int(np.isfinite(c).sum())
     return (float(np.nanmean(c)) if n else float("nan")), n
+
+
+def growth_intervals(channel_length, fraction: float = PAPER_GROWTH_STEP) -> np.ndarray:
+    """Index of the growth interval of every frame (paper Fig. G bottom).
+
+    An interval holds the frames in which the channel length lies between ``k ΔL``
+    and ``(k + 1) ΔL`` with ``ΔL = fraction · L_final``; the frames at the final
+    length join the last interval, so there are at most ``ceil(1 / fraction)``.
+
+    Parameters
+    ----------
+    channel_length : array_like
+        Channel length per frame [m], in time order; NaN counts as no channel. A
+        length that drops (segmentation noise) keeps its running maximum, since a
+        channel does not close again in this experiment.
+    fraction : float
+        Growth step as a fraction of the final length (paper: 2.5 %).
+
+    Returns
+    -------
+    numpy.ndarray of int
+        Interval index per frame, non-decreasing; intervals without frames (a jump
+        of more than ``ΔL`` in one frame) are skipped, not renumbered. All 0 when
+        the channel never grows.
+
+    Examples
+    --------
+    >>> growth_intervals([0.0, 0.1, 0.2, 0.25, 0.4, 0.4], fraction=0.25)
+    array([0, 1, 2, 2, 3, 3])
+    """
+    length = np.fmax.accumulate(np.nan_to_num(np.asarray(channel_length, dtype=float), nan=0.0))
+    if not 0 < fraction <= 1:
+        raise ValueError(f"`fraction` must lie in (0, 1], got {fraction}")
+    if length.size == 0 or length[-1] <= 0:
+        return np.zeros(length.size, dtype=int)
+    n = int(math.ceil(1.0 / fraction - 1e-9))
+    # the small relative tolerance keeps exact multiples of ΔL in the upper interval
+    index = np.floor(length / (fraction * length[-1]) * (1 + 1e-12)).astype(int)
+    return np.clip(index, 0, n - 1)
+
+
+def direction_correlation_by_growth(times, c_mean, c_count, channel_length,
+                                    fraction: float = PAPER_GROWTH_STEP) -> xr.Dataset:
+    """Mean ``C_dir`` over the intervals of 2.5 % channel growth (paper Fig. G bottom).
+
+    The paper plots "the average C_dir (taken over the zones where |u_g| is larger
+    than one tenth of the pixel size) as function of time calculated for intervals
+    where the channel length grows by 2.5 % increments of the final channel length".
+    Here the 1 ms maps of the frames of one interval (:func:`growth_intervals`) are
+    pooled: the interval mean weights every frame by its number of evaluated points.
+
+    Parameters
+    ----------
+    times : array_like
+        Frame times [s].
+    c_mean, c_count : array_like
+        Mean ``C_dir`` per frame (NaN without points) and its number of points.
+    channel_length : array_like
+        Channel length per frame [m].
+    fraction : float
+        Growth step, fraction of the final length.
+
+    Returns
+    -------
+    xarray.Dataset
+        On ``growth_interval``: ``interval_time`` (s, midpoint of the interval's first
+        and last frame), ``interval_start``, ``interval_end`` (s),
+        ``interval_channel_length`` (m, at the interval's last frame),
+        ``direction_correlation_interval_mean`` (1) and
+        ``direction_correlation_interval_points`` (1); attribute ``growth_step``.
+
+    Examples
+    --------
+    Lengths 0.1, 0.2, 0.3 m in steps of half the final length: the first frame alone,
+    then the other two pooled, (0 · 10 + 0.5 · 30) / 40:
+
+    >>> out = direction_correlation_by_growth([1e-3, 2e-3, 3e-3], [1.0, 0.0, 0.5],
+    ...                                       [10, 10, 30], [0.1, 0.2, 0.3], fraction=0.5)
+    >>> out["direction_correlation_interval_mean"].values.round(3).tolist()
+    [1.0, 0.375]
+    """
+    times = np.asarray(times, dtype=float)
+    c_mean = np.asarray(c_mean, dtype=float)
+    c_count = np.asarray(c_count, dtype=float)
+    if not times.shape == c_mean.shape == c_count.shape == np.shape(channel_length):
+        raise ValueError("`times`, `c_mean`, `c_count` and `channel_length` must have one "
+                         "entry per frame")
+    index = growth_intervals(channel_length, fraction)
+    length = np.fmax.accumulate(np.nan_to_num(np.asarray(channel_length, float), nan=0.0))
+    weight = np.where(np.isfinite(c_mean), c_count, 0.0)
+    labels = np.unique(index)
+    rows = []
+    for k in labels:
+        sel = index == k
+        points = weight[sel].sum()
+        mean = float((np.nan_to_num(c_mean[sel]) * weight[sel]).sum() / points) if points else math.nan
+        t = times[sel]
+        rows.append((0.5 * (t[0] + t[-1]), t[0], t[-1], length[sel][-1], mean, points))
+    cols = np.array(rows, dtype=float).reshape(-1, 6).T
+    dim = "growth_interval"
+    meta = [("interval_time", "s", "midpoint of the growth interval"),
+            ("interval_start", "s", "time of the interval's first frame"),
+            ("interval_end", "s", "time of the interval's last frame"),
+            ("interval_channel_length", "m", "channel length at the interval's last frame"),
+            ("direction_correlation_interval_mean", "1",
+             "mean cos angle between -grad P and displacement over the growth interval"),
+            ("direction_correlation_interval_points", "1",
+             "points with displacement above the threshold in the interval")]
+    data = {name: (dim, values, {"units": units, "long_name": long_name})
+            for (name, units, long_name), values in zip(meta, cols)}
+    data["direction_correlation_interval_points"] = (
+        dim, cols[5].astype(np.int64), data["direction_correlation_interval_points"][2])
+    return xr.Dataset(data, coords={dim: (dim, labels.astype(np.int64), {
+        "units": "1", "long_name": f"channel growth interval of {fraction:g} of the final length"})},
+        attrs={"growth_step": fraction})
+
+
+def _frame_interval(dic_ds: xr.Dataset) -> float:
+    """Time between DIC frames [s]: the file's attribute, else the smallest time step."""
+    for key in ("frame_interval_s", "frame_interval"):
+        if key in dic_ds.attrs:
+            return check_positive(key, float(dic_ds.attrs[key]))
+    t = np.asarray(dic_ds["time"], dtype=float)
+    return float(np.min(np.diff(t))) if t.size > 1 else 1e-3
+
+
+def velocity_window_frames(dic_ds: xr.Dataset, window: int | None = None) -> int:
+    """Frames per velocity window: ``window``, or the paper's 10 ms in DIC frames.
+
+    >>> ds = xr.Dataset(coords={"time": np.arange(1, 30) * 1e-3})
+    >>> velocity_window_frames(ds), velocity_window_frames(ds, 1)
+    (10, 1)
+    """
+    if window is None:
+        return max(1, int(round(PAPER_VELOCITY_WINDOW / _frame_interval(dic_ds))))
+    if int(window) != window or window < 1:
+        raise ValueError(f"`window` must be a whole number of frames >= 1, got {window}")
+    return int(window)
+
+
+def windowed_velocity(dic_ds: xr.Dataset, window: int | None = None) -> xr.Dataset:
+    """``vx``, ``vy`` averaged over windows of ``window`` frames centred on each frame.
+
+    The paper fits and maps the velocity "during 10 ms time windows" (Figs. CD,
+    frontA, frontC): the displacement over the window divided by its duration. The
+    velocity of DIC frame j is the increment over ``(t_{j−1}, t_j]``, so the window
+    of frame k takes frames ``k − ⌊(w−1)/2⌋ … k − ⌊(w−1)/2⌋ + w − 1``: for an even
+    ``w`` (10 ms at 1 ms frames) it spans exactly ``[t_k − w Δt/2, t_k + w Δt/2]``,
+    centred on the pressure record at ``t_k``; for an odd ``w`` it is centred half a
+    frame earlier. Windows are shortened at the ends of the run, and each point
+    averages its finite values only (a point that enters the channel stops counting).
+
+    Parameters
+    ----------
+    dic_ds : xarray.Dataset
+        DIC file with ``vx``, ``vy`` [m/s] on consecutive frames (dim ``time``).
+    window : int, optional
+        Frames per window; default the paper's 10 ms (:func:`velocity_window_frames`).
+
+    Returns
+    -------
+    xarray.Dataset
+        A copy with the averaged ``vx``, ``vy`` and the attributes
+        ``velocity_window_frames`` and ``velocity_window_s``. A dataset already
+        averaged over the same window is returned unchanged; over another, an error.
+
+    Raises
+    ------
+    ValueError
+        When the frames are not consecutive (e.g. only every n-th frame kept): the
+        window must be taken before frames are selected.
+    """
+    done = dic_ds.attrs.get("velocity_window_frames")
+    if done is not None:
+        if window is not None and int(done) != int(window):
+            raise ValueError(f"the velocities are already averaged over {done} frames, "
+                             f"not the {window} asked for")
+        return dic_ds
+    w = velocity_window_frames(dic_ds, window)
+    dt = _frame_interval(dic_ds)
+    t = np.asarray(dic_ds["time"], dtype=float)
+    if w > 1 and t.size > 1 and np.max(np.diff(t)) > 1.5 * dt:
+        raise ValueError(
+            f"the DIC frames are not consecutive (steps up to {np.max(np.diff(t)):g} s at a "
+            f"frame interval of {dt:g} s); average the velocities over the full DIC file "
+            "before selecting frames")
+    out = dic_ds.copy()
+    start = np.arange(t.size) - (w - 1) // 2
+    lo, hi = np.clip(start, 0, t.size), np.clip(start + w, 0, t.size)
+    for key in ("vx", "vy"):
+        da = dic_ds[key].transpose("time", ...)
+        values = np.asarray(da.values, dtype=float)
+        finite = np.isfinite(values)
+        csum = np.concatenate([np.zeros((1,) + values.shape[1:]),
+                               np.cumsum(np.where(finite, values, 0.0), axis=0)])
+        ccount = np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(finite, axis=0)])
+        total, count = csum[hi] - csum[lo], ccount[hi] - ccount[lo]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        attrs = dict(da.attrs)
+        attrs["long_name"] = attrs.get("long_name", key) + f", mean over {w} frames"
+        out[key] = (da.dims, mean, attrs)
+    out.attrs.update(velocity_window_frames=w, velocity_window_s=w * dt)
+    return out
 
 
 def interpolate_to_points(values, grid_x, grid_y, x, y) -> np.ndarray:
@@ -467,8 +697,9 @@ def rheology_from_datasets(
     fraction: float = 0.5,
     use_laplace: bool = False,
     compaction_time: float | None = None,
-    window: int = 1,
+    window: int | None = None,
     min_speed: float | str | None = None,
+    growth_step: float = PAPER_GROWTH_STEP,
 ) -> xr.Dataset:
     """Bingham fits and direction correlation for every DIC frame of a run.
 
@@ -496,18 +727,23 @@ def rheology_from_datasets(
         Use ``laplace_pressure`` instead of the diffusing ``pressure``.
     compaction_time : float, optional
         ``t_c`` [s]; stored as attribute and used for ``t_over_tc``.
-    window : int
-        Number of consecutive DIC frames, centred on each frame, over which the
-        velocities are averaged before the fit (the paper averages over 10 ms, i.e.
-        ``window=10`` at 1 ms frames; an even window extends one frame further into
-        the past). The displacement for ``C_dir`` stays the frame's own increment.
+    window : int, optional
+        Number of consecutive DIC frames over which the velocities are averaged
+        before the fit (:func:`windowed_velocity`); default the paper's 10 ms
+        (``window=10`` at 1 ms frames, Figs. CD and frontC); ``window=1`` fits the
+        1 ms velocities. A DIC dataset already averaged (attribute
+        ``velocity_window_frames``) is used as it is. The displacement for ``C_dir``
+        stays the frame's own 1 ms increment (paper Fig. G).
     min_speed : float or "noise", optional
         Fit only points moving faster than this [m/s], i.e. the mobilised part of the
         region. Below the threshold the beads rest whatever ``|∇P|`` is, and such
         points flatten the fitted line; without it (the default) every point of the
-        region enters, as in the paper. ``"noise"`` takes five times the velocity
-        noise of the points at rest (:func:`speed_noise_floor`), above which a
-        resting point is found with probability 4e-6.
+        region enters (the all-points fit). ``"noise"`` takes five times the noise of
+        the averaged velocity at the points at rest (:func:`speed_noise_floor`),
+        above which a resting point is found with probability 4e-6.
+    growth_step : float
+        Channel growth per ``C_dir`` interval, fraction of the final length (paper
+        Fig. G: 2.5 %), see :func:`direction_correlation_by_growth`.
 
     Returns
     -------
@@ -516,13 +752,13 @@ def rheology_from_datasets(
         ``intercept_error``, ``threshold_gradient`` (Pa m-1),
         ``threshold_gradient_error``, ``bingham_viscosity`` (Pa s),
         ``bingham_viscosity_error``, ``fit_points`` (1), ``tip_x``, ``tip_y`` (m),
-        ``direction_correlation_mean`` (1), ``direction_correlation_points`` (1) and,
-        with ``compaction_time``, ``t_over_tc`` (1).
+        ``direction_correlation_mean`` (1), ``direction_correlation_points`` (1),
+        ``channel_length`` (m), with ``compaction_time`` ``t_over_tc`` (1), and on
+        ``growth_interval`` the interval means of ``C_dir``
+        (:func:`direction_correlation_by_growth`).
     """
-    if isinstance(min_speed, str):
-        if min_speed != "noise":
-            raise ValueError(f"`min_speed` must be a speed in m/s, 'noise' or None, got {min_speed!r}")
-        min_speed = NOISE_FLOOR_FACTOR * speed_noise_floor(dic_ds, threshold)
+    if isinstance(min_speed, str) and min_speed != "noise":
+        raise ValueError(f"`min_speed` must be a speed in m/s, 'noise' or None, got {min_speed!r}")
     name = "laplace_pressure" if use_laplace else "pressure"
     if name not in pressure_ds:
         raise KeyError(f"the pressure dataset has no `{name}`; found {sorted(pressure_ds.data_vars)}")
@@ -535,6 +771,11 @@ def rheology_from_datasets(
     p_times = np.asarray(pressure_ds["time"], dtype=float)
     d_times = np.asarray(dic_ds["time"], dtype=float)
     index = match_frames(p_times, d_times)
+    dic_ds = windowed_velocity(dic_ds, window)
+    window = int(dic_ds.attrs["velocity_window_frames"])
+    if isinstance(min_speed, str):
+        # the noise of the velocity that is fitted, i.e. after the window's averaging
+        min_speed = NOISE_FLOOR_FACTOR * speed_noise_floor(dic_ds, threshold)
     p_in = float(pressure_ds.attrs["p_in"])
     p_out = float(pressure_ds.attrs.get("p_out", 0.0))
     gap = float(pressure_ds.attrs.get("gap", 1e-3)) if gap is None else gap
@@ -549,17 +790,11 @@ def rheology_from_datasets(
     if has_mask:
         masks = pressure_ds["channel_mask"].transpose("time", "x", "y")
     fields = {k: dic_ds[k].transpose("time", "y", "x") for k in ("u", "v", "vx", "vy")}
-    window = int(window)
-    if window < 1:
-        raise ValueError(f"`window` must be a whole number of frames >= 1, got {window}")
-    if window > 1:
-        # centred running mean over the frames (NaN-aware, shortened at the ends)
-        for key in ("vx", "vy"):
-            fields[key] = fields[key].rolling(time=window, center=True, min_periods=1).mean()
 
     n = d_times.size
     fits = []
     tips = np.zeros((n, 2))
+    lengths = np.zeros(n)
     c_mean = np.full(n, np.nan)
     c_count = np.zeros(n, dtype=int)
     for k in range(n):
@@ -571,6 +806,7 @@ def rheology_from_datasets(
         if has_mask and mask.any():
             tip = channel_tip(mask.T, gx_coords, gy_coords)
             tip_x, tip_y = (tip.x, tip.y) if tip.col >= 0 else (0.0, 0.5 * width)
+            lengths[k] = channel_length(mask.T, spacing[0])
         else:
             tip_x, tip_y = 0.0, 0.5 * width
         tips[k] = tip_x, tip_y
@@ -609,20 +845,27 @@ def rheology_from_datasets(
         "units": "1", "long_name": "mean cos angle between -grad P and displacement"})
     data["direction_correlation_points"] = ("time", c_count, {
         "units": "1", "long_name": "points with displacement above the threshold"})
+    data["channel_length"] = ("time", lengths, {
+        "units": "m", "long_name": "channel length from the inlet face"})
     attrs = {"gap": gap, "displacement_threshold": threshold, "width_fraction": fraction,
              "pressure_variable": name, "velocity_window_frames": window,
-             "min_speed": -1.0 if min_speed is None else float(min_speed)}
+             "velocity_window_s": float(dic_ds.attrs["velocity_window_s"]),
+             "min_speed": -1.0 if min_speed is None else float(min_speed),
+             "fit": FIT_ALL_POINTS if min_speed is None else
+             f"points of the region faster than {float(min_speed):.3g} m/s"}
     if compaction_time is not None:
         t_c = check_positive("compaction_time", compaction_time)
         data["t_over_tc"] = ("time", d_times / t_c, {
             "units": "1", "long_name": "time over compaction time"})
         attrs["compaction_time"] = t_c
-    return xr.Dataset(data, coords={"time": ("time", d_times, {"units": "s"})}, attrs=attrs)
+    out = xr.Dataset(data, coords={"time": ("time", d_times, {"units": "s"})}, attrs=attrs)
+    by_growth = direction_correlation_by_growth(d_times, c_mean, c_count, lengths, growth_step)
+    return out.merge(by_growth, combine_attrs="no_conflicts")
 
 
-#: variables of the mobilised-only fit kept next to the paper's fit
-_MOBILISED = ("alpha", "alpha_error", "threshold_gradient", "threshold_gradient_error",
-              "bingham_viscosity", "fit_points")
+#: variables of the mobilised-points fit kept next to the all-points fit
+_MOBILISED = ("alpha", "alpha_error", "intercept", "threshold_gradient",
+              "threshold_gradient_error", "bingham_viscosity", "fit_points")
 
 
 def rheology_dataset(
@@ -631,27 +874,44 @@ def rheology_dataset(
     *,
     threshold: float = DISPLACEMENT_THRESHOLD,
     compaction_time: float | None = None,
+    window: int | None = None,
     **kwargs,
 ) -> xr.Dataset:
-    """The paper's Bingham fit and the fit over the mobilised points, in one dataset.
+    """Both Bingham fits of every DIC frame in one dataset (eq:alphafit, eq:Bingham).
 
-    The variables of :func:`rheology_from_datasets` (every point of the region ahead
-    of the tip, as in the paper) plus ``alpha_mobilised``,
-    ``threshold_gradient_mobilised``, … of the same fit restricted to points faster
-    than five times the velocity noise (``min_speed="noise"``); the speed used is
-    the attribute ``min_speed_mobilised`` [m/s]. Keyword arguments go to both fits.
+    The paper says only that it fits "the average velocity magnitude as function of
+    pressure gradient" in the region ahead of the tip; which points enter is the
+    project's reading, so both are kept and labelled (attributes ``fit_all_points``
+    and ``fit_mobilised``):
+
+    * the *all-points fit* (``alpha``, ``threshold_gradient``, …): every point of the
+      region, as :func:`rheology_from_datasets` without ``min_speed``. Resting points
+      below the disordered threshold flatten its line (on the default virtual run
+      α comes out at a fraction of the truth and ∇P_c far below it);
+    * the *mobilised-points fit* (``alpha_mobilised``, ``threshold_gradient_mobilised``,
+      …): the same region restricted to points faster than five times the noise of
+      the averaged velocity at rest (``min_speed="noise"``); the speed used is the
+      attribute ``min_speed_mobilised`` [m/s].
+
+    Both fit the velocities averaged over ``window`` frames (default the paper's
+    10 ms). Keyword arguments go to both fits.
     """
-    paper = rheology_from_datasets(pressure_ds, dic_ds, threshold=threshold,
+    dic_ds = windowed_velocity(dic_ds, window)
+    every = rheology_from_datasets(pressure_ds, dic_ds, threshold=threshold,
                                    compaction_time=compaction_time, **kwargs)
     mobilised = rheology_from_datasets(pressure_ds, dic_ds, threshold=threshold,
                                        compaction_time=compaction_time, min_speed="noise",
                                        **kwargs)
-    out = paper.copy()
+    out = every.copy()
     for name in _MOBILISED:
         var = mobilised[name].copy()
-        var.attrs["long_name"] = var.attrs["long_name"] + " (mobilised points only)"
+        var.attrs["long_name"] = var.attrs["long_name"] + " (mobilised-points fit)"
         out[f"{name}_mobilised"] = var
-    out.attrs["min_speed_mobilised"] = mobilised.attrs["min_speed"]
-    out.attrs["min_speed_mobilised_units"] = "m s-1"
-    out.attrs["title"] = "Bingham rheology of the packing ahead of the channel tip"
+    for name in _MOBILISED:
+        out[name].attrs["long_name"] = out[name].attrs["long_name"] + " (all-points fit)"
+    del out.attrs["fit"]
+    out.attrs.update(fit_all_points=FIT_ALL_POINTS, fit_mobilised=FIT_MOBILISED,
+                     min_speed_mobilised=mobilised.attrs["min_speed"],
+                     min_speed_mobilised_units="m s-1",
+                     title="Bingham rheology of the packing ahead of the channel tip")
     return out

@@ -7,7 +7,9 @@ import xarray as xr
 from trackers.coupling import (
     bingham_fit,
     direction_correlation,
+    direction_correlation_by_growth,
     front_region,
+    growth_intervals,
     interpolate_to_points,
     mean_direction_correlation,
     rheology_dataset,
@@ -15,6 +17,8 @@ from trackers.coupling import (
     speed_noise_floor,
     transverse_velocity_profile,
     velocity_profile_ahead,
+    velocity_window_frames,
+    windowed_velocity,
 )
 
 
@@ -185,16 +189,73 @@ def test_rheology_mismatch_errors():
 
 def test_velocity_window_averages_frames_before_the_fit():
     pds, dds, alpha, grad_c, _ = make_pair()
-    # alternate +-20 % between frames: a 2-frame window (k-1, k) cancels it exactly
+    # alternate +-20 % between frames: a 2-frame window (k, k+1) cancels it exactly
     sign = xr.DataArray([1.2, 0.8, 1.2], dims="time")
     dds = dds.assign(vx=dds["vx"] * sign)
-    raw = rheology_from_datasets(pds, dds)
+    raw = rheology_from_datasets(pds, dds, window=1)
     np.testing.assert_allclose(raw["alpha"], alpha * np.array([1.2, 0.8, 1.2]), rtol=1e-6)
     avg = rheology_from_datasets(pds, dds, window=2)
-    np.testing.assert_allclose(avg["alpha"][1:], alpha, rtol=1e-6)
+    np.testing.assert_allclose(avg["alpha"][:-1], alpha, rtol=1e-6)
+    np.testing.assert_allclose(avg["alpha"][-1], 1.2 * alpha, rtol=1e-6)  # shortened window
     assert avg.attrs["velocity_window_frames"] == 2
+    # the default is the paper's 10 ms: all three 1 ms frames here
+    paper = rheology_from_datasets(pds, dds)
+    assert paper.attrs["velocity_window_frames"] == 10
+    assert paper.attrs["velocity_window_s"] == pytest.approx(10e-3)
     with pytest.raises(ValueError, match="window"):
         rheology_from_datasets(pds, dds, window=0)
+
+
+def test_windowed_velocity_is_centred_on_the_frame_time():
+    # v(t) = a t: frame j stores the mean over (t_j - dt, t_j], a (t_j - dt/2); the
+    # 10 ms window of frame k spans [t_k - 5 dt, t_k + 5 dt], whose mean is a t_k
+    dt, a = 1e-3, 50.0
+    t = np.arange(1, 41) * dt
+    v = (a * (t - dt / 2))[:, None, None] * np.ones((1, 2, 3))
+    ds = xr.Dataset({"vx": (("time", "y", "x"), v), "vy": (("time", "y", "x"), 0 * v)},
+                    coords={"time": t}, attrs={"frame_interval_s": dt})
+    out = windowed_velocity(ds)
+    assert out.attrs["velocity_window_frames"] == 10
+    inner = slice(4, -5)  # full windows only
+    np.testing.assert_allclose(out["vx"].values[inner, 0, 0], a * t[inner], rtol=1e-12)
+    # a shortened window at the start: frames 1..6 -> mean of a (t - dt/2) over them
+    np.testing.assert_allclose(out["vx"].values[0, 0, 0], a * (3.5 * dt - dt / 2))
+    # a point inside the channel (NaN) for some frames averages its finite values only
+    v2 = v.copy()
+    v2[:20, 0, 0] = np.nan
+    got = windowed_velocity(ds.assign(vx=(("time", "y", "x"), v2)))["vx"].values[:, 0, 0]
+    assert np.isnan(got[:15]).all() and np.isfinite(got[15:]).all()
+    # averaging twice is refused unless it is the same window; gaps are refused
+    assert windowed_velocity(out) is out
+    with pytest.raises(ValueError, match="already averaged"):
+        windowed_velocity(out, 2)
+    with pytest.raises(ValueError, match="not consecutive"):
+        windowed_velocity(ds.isel(time=slice(0, None, 3)))
+    assert velocity_window_frames(ds.assign_attrs(frame_interval_s=2e-3)) == 5
+
+
+def test_direction_correlation_by_growth_intervals():
+    # final length 0.4 m, step 2.5 % = 1 cm: a channel growing 5 mm per frame makes
+    # intervals of two frames each
+    n = 80
+    t = np.arange(1, n + 1) * 1e-3
+    length = 0.005 * np.arange(1, n + 1)
+    idx = growth_intervals(length)
+    assert idx[-1] == 39 and np.all(np.diff(idx) >= 0)
+    assert np.all(np.bincount(idx)[1:-1] == 2)
+    # C_dir = +1 in even frames with 3 points, 0 in odd frames with 1 point
+    c = np.where(np.arange(n) % 2 == 0, 1.0, 0.0)
+    count = np.where(np.arange(n) % 2 == 0, 3, 1)
+    out = direction_correlation_by_growth(t, c, count, length)
+    inner = out.sel(growth_interval=slice(1, 38))
+    np.testing.assert_allclose(inner["direction_correlation_interval_mean"], 0.75)
+    np.testing.assert_array_equal(inner["direction_correlation_interval_points"], 4)
+    for name in out.data_vars:
+        assert "units" in out[name].attrs
+    # no channel at all: one interval over the whole run
+    flat = direction_correlation_by_growth(t, c, count, np.zeros(n))
+    assert flat.sizes["growth_interval"] == 1
+    assert flat["interval_start"].item() == t[0] and flat["interval_end"].item() == t[-1]
 
 
 def _with_totals(dds, dt=1e-3):
@@ -229,7 +290,7 @@ def test_mobilised_fit_leaves_out_the_resting_points():
     pds, dds, alpha, grad_c, _ = make_pair(noise=0.01, grad_c=5e5)
     vy = 0.01 * np.random.default_rng(2).normal(size=dds["vy"].shape)
     dds = _with_totals(dds.assign(vy=(dds["vy"].dims, vy), v=(dds["v"].dims, vy * 1e-3)))
-    out = rheology_dataset(pds, dds)
+    out = rheology_dataset(pds, dds, window=1)  # the noise of the 1 ms velocities
     assert out.attrs["min_speed_mobilised"] == pytest.approx(5 * 0.01, rel=0.1)
     np.testing.assert_allclose(out["alpha_mobilised"], alpha, rtol=0.03)
     np.testing.assert_allclose(out["threshold_gradient_mobilised"], grad_c, rtol=0.03)
