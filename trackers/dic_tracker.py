@@ -373,9 +373,15 @@ class DICTracker(TrackerBase):
 class StrainTracker(TrackerBase):
     """Strains of the newest :class:`DICTracker` result [eq:strain].
 
-    Stores the Green–Lagrange and small strains of the *total* displacement and the
-    volumetric and shear strain *rates* of the latest increment. Put it after the
-    DIC tracker in the tracker list so that both run at the same frame.
+    Stores the Green–Lagrange and small strains of the latest frame-to-frame
+    increment (``exx_increment``, …, ``volumetric_increment``: the paper's strain
+    maps are incremental, 1 ms, Figs. EF and J), the same strains of the *total*
+    displacement since the first frame (``exx_total``, …, ``volumetric_total``) and
+    the volumetric and shear strain *rates* of the increment (``volumetric_rate``,
+    ``shear_rate`` = increment / frame interval, Fig. EF). The names are those of
+    :data:`pde_granular.io.schema.STRAIN_VARIABLES`; :attr:`last_result` holds them
+    too. Put it after the DIC tracker in the tracker list so that both run at the
+    same frame.
 
     Parameters
     ----------
@@ -440,11 +446,14 @@ class StrainTracker(TrackerBase):
                                       window_radius=self.window_radius)
         inc = green_lagrange_strain(result, u="u", v="v", window_radius=self.window_radius,
                                     frame_interval=result.attrs["frame_interval"])
-        out = total[list(STRAIN_VARIABLES)]
-        for name in STRAIN_VARIABLES:
-            out[name].attrs["long_name"] = STRAIN_VARIABLES[name].long_name
-        out["volumetric_rate"] = inc["volumetric_rate"]
-        out["shear_rate"] = inc["shear_rate"]
+        out = xr.Dataset(coords=total.coords)
+        for name, spec in STRAIN_VARIABLES.items():
+            # "exx_total" is the pure function's "exx" of the total displacement
+            base, kind = name.rsplit("_", 1)
+            var = (total if kind == "total" else inc)[base]
+            out[name] = (var.dims, var.values, {"units": spec.units, "long_name": spec.long_name})
+        for name in STRAIN_RATE_VARIABLES:
+            out[name] = inc[name]
         out.attrs.update(result.attrs)
         return out
 
@@ -456,7 +465,7 @@ class StrainTracker(TrackerBase):
         self._last_time = result.attrs.get("time")
         self.last_result = self.compute(result)
         if self._writer is not None:
-            names = list(STRAIN_VARIABLES) + ["volumetric_rate", "shear_rate"]
+            names = list(STRAIN_VARIABLES) + list(STRAIN_RATE_VARIABLES)
             self._writer.append(t, **_record(self.last_result, names))
 
     def finalize(self, info=None) -> None:

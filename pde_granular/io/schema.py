@@ -16,7 +16,9 @@ __all__ = [
     "DIC_VARIABLES",
     "PRESSURE_VARIABLES",
     "PROFILE_VARIABLES",
+    "STRAIN_INCREMENT_VARIABLES",
     "STRAIN_RATE_VARIABLES",
+    "STRAIN_TOTAL_VARIABLES",
     "STRAIN_VARIABLES",
     "TRUTH_VARIABLES",
     "select",
@@ -67,19 +69,33 @@ DIC_VARIABLES = {
     "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
 }
 
-#: ``strain.nc``: strains of the total displacement (eq:strain) ...
-STRAIN_VARIABLES = {
-    name: VariableSpec(_DIC, "1", long_name) for name, long_name in {
-        "exx": "Green-Lagrange strain E_xx of the total displacement",
-        "eyy": "Green-Lagrange strain E_yy of the total displacement",
-        "exy": "Green-Lagrange strain E_xy of the total displacement",
-        "epsilon_xx": "small strain epsilon_xx of the total displacement",
-        "epsilon_yy": "small strain epsilon_yy of the total displacement",
-        "gamma_xy": "small shear strain (du/dy + dv/dx)/2 of the total displacement",
-        "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
-    }.items()
+#: the strains of eq:strain that ``strain.nc`` stores, each of the incremental and of
+#: the total displacement (names of :func:`trackers.strain.green_lagrange_strain`)
+_STRAINS = {
+    "exx": "Green-Lagrange strain E_xx",
+    "eyy": "Green-Lagrange strain E_yy",
+    "exy": "Green-Lagrange strain E_xy",
+    "epsilon_xx": "small strain epsilon_xx",
+    "epsilon_yy": "small strain epsilon_yy",
+    "gamma_xy": "small shear strain (du/dy + dv/dx)/2",
+    "volumetric": "volumetric strain epsilon_xx + epsilon_yy",
 }
-#: ... and the strain rates of the latest increment
+#: ``strain.nc``: strains of the latest frame-to-frame (1 ms) increment, the paper's
+#: strain maps (Figs. EF, J) ...
+STRAIN_INCREMENT_VARIABLES = {
+    f"{name}_increment": VariableSpec(
+        _DIC, "1", f"{long_name} of the frame-to-frame displacement (increment)")
+    for name, long_name in _STRAINS.items()
+}
+#: ... the strains of the total displacement since the first frame ...
+STRAIN_TOTAL_VARIABLES = {
+    f"{name}_total": VariableSpec(
+        _DIC, "1", f"{long_name} of the total displacement since the first frame")
+    for name, long_name in _STRAINS.items()
+}
+#: ... both together ...
+STRAIN_VARIABLES = {**STRAIN_INCREMENT_VARIABLES, **STRAIN_TOTAL_VARIABLES}
+#: ... and the strain rates of the latest increment (increment / frame interval)
 STRAIN_RATE_VARIABLES = {
     "volumetric_rate": VariableSpec(_DIC, "s-1", "volumetric strain rate of the latest increment"),
     "shear_rate": VariableSpec(_DIC, "s-1", "shear strain rate of the latest increment"),

@@ -58,7 +58,8 @@ def test_stopped_virtual_dic_run_resumes_to_the_uninterrupted_files(tmp_path, mo
 
     for name, variables in (("results.nc", ("pressure", "channel_mask", "porosity")),
                             ("dic.nc", ("u", "v", "u_total", "v_total", "vx", "correlation")),
-                            ("strain.nc", ("exx", "eyy", "exy", "volumetric_rate")),
+                            ("strain.nc", ("exx_total", "eyy_total", "exy_increment",
+                                           "volumetric_increment", "volumetric_rate")),
                             ("compaction.nc", ("front_depth", "zone_area", "front_speed",
                                                "compacted_zone"))):
         with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:

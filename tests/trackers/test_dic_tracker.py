@@ -64,13 +64,20 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
     with xr.open_dataset(strain_path) as st:
         assert st.sizes["time"] == 4
         assert st.volumetric_rate.attrs["units"] == "s-1"
-        exx = st.exx.values[-1]
+        exx = st.exx_total.values[-1]
         e_true = 4 * STRAIN + 0.5 * (4 * STRAIN) ** 2  # Green-Lagrange of the total stretch
         assert abs(np.nanmedian(exx) - e_true) < 5e-4
         rate = np.nanmedian(st.volumetric_rate.values[-1])
         # per-frame volumetric strain of the increment = du/dx in current coordinates
         inc = STRAIN / (1 + 3 * STRAIN)
         assert abs(rate - inc / DT_FRAME) < 0.5
+        # the stored increments are those strains themselves, not the total's
+        assert abs(np.nanmedian(st.exx_increment.values[-1]) - (inc + 0.5 * inc**2)) < 5e-4
+        np.testing.assert_allclose(st.volumetric_increment.values, st.volumetric_rate.values
+                                   * DT_FRAME, rtol=1e-12)
+        for name in st.data_vars:
+            assert st[name].attrs["units"] in ("1", "s-1"), name
+            assert ("increment" in name) != ("total" in name) or name.endswith("_rate"), name
     assert dic.last_result is not None and dic.last_result.u.attrs["units"] == "m"
     assert strain.last_result is not None
 
