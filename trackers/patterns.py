@@ -30,6 +30,12 @@ fractal dimension
     removes the bias of the partly filled last row and column of boxes when ``s``
     does not divide ``E`` (a filled square then gives exactly 2 and a line exactly
     1); against ``1/s`` a Sierpinski carpet comes out 0.04–0.09 too low.
+tip jump (stick-slip event)
+    In the compacted stage the paper sees "random and sudden jumps of channel
+    growth" lasting 5–10 ms, in which the tips advance 3–5 mm (Fig. J). A jump is a
+    frame at which the tip's advance over the next ``duration`` frames is at least
+    ``min_advance`` and at least ``factor`` times the median advance over such
+    windows in the stage searched (:func:`tip_jumps`).
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ __all__ = [
     "finger_count",
     "BoxCounting",
     "box_counting_dimension",
+    "tip_jumps",
     "patterns_from_dataset",
 ]
 
@@ -288,6 +295,77 @@ def box_counting_dimension(
     return BoxCounting(float(coef[0]), float(math.sqrt(cov[0, 0])), sizes, counts)
 
 
+def tip_jumps(tip_x, times, *, start_time: float | None = None, duration: int = 5,
+              min_advance: float = 3e-3, factor: float = 3.0) -> np.ndarray:
+    """Frames at which the channel tip jumps ahead: stick-slip events (paper Fig. J).
+
+    Parameters
+    ----------
+    tip_x : array_like
+        Position of the most advanced tip per frame [m] (NaN without a channel).
+    times : array_like
+        Frame times [s], increasing.
+    start_time : float, optional
+        Search only frames at or after this time [s], e.g. ``t_c`` for the compacted
+        stage; default the whole run.
+    duration : int
+        Frames over which an event's advance is counted (paper: events last 5–10 ms,
+        so 5 frames at 1 ms).
+    min_advance : float
+        Smallest advance over ``duration`` frames that counts as a jump [m] (paper:
+        tips advance 3–5 mm in an event).
+    factor : float
+        The advance must also exceed ``factor`` times the median advance over
+        ``duration`` frames in the searched stage (a jump is sudden against the
+        stage's creep).
+
+    Returns
+    -------
+    numpy.ndarray of int
+        Frame indices of the events, largest advance first; each is the frame before
+        the largest single-frame step of its window, and no two events lie within
+        ``duration`` frames of each other (greedy by size).
+
+    Examples
+    --------
+    A tip creeping 0.1 mm per frame that jumps 4 mm between frames 30 and 31 and
+    5 mm between frames 60 and 61:
+
+    >>> t = np.arange(100) * 1e-3
+    >>> tip = 0.3 + 1e-4 * np.arange(100) + 4e-3 * (np.arange(100) > 30) + 5e-3 * (np.arange(100) > 60)
+    >>> tip_jumps(tip, t, duration=1).tolist()
+    [60, 30]
+    """
+    tip = np.asarray(tip_x, dtype=float)
+    times = np.asarray(times, dtype=float)
+    if tip.shape != times.shape or tip.ndim != 1:
+        raise ValueError("`tip_x` and `times` must be 1-D arrays of equal length")
+    duration = int(duration)
+    if duration < 1:
+        raise ValueError(f"`duration` must be at least one frame, got {duration}")
+    check_positive("min_advance", min_advance)
+    # a tip does not retreat: the running maximum removes segmentation flicker
+    reach = np.fmax.accumulate(np.nan_to_num(tip, nan=-np.inf))
+    first = 0 if start_time is None else int(np.searchsorted(times, start_time))
+    if times.size - first <= duration:
+        return np.zeros(0, dtype=int)
+    frames = np.arange(first, times.size - duration)
+    advance = reach[frames + duration] - reach[frames]
+    advance = np.where(np.isfinite(advance), advance, 0.0)
+    limit = max(min_advance, factor * float(np.median(advance)))
+    order = np.argsort(-advance, kind="stable")
+    taken: list[int] = []
+    for i in order:
+        if advance[i] < limit:
+            break
+        # within the window, the frame before its largest single step
+        k0 = int(frames[i])
+        k = k0 + int(np.argmax(np.diff(reach[k0: k0 + duration + 1])))
+        if all(abs(k - j) > duration for j in taken):
+            taken.append(k)
+    return np.asarray(taken, dtype=int)
+
+
 def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float = 2,
                           n_sizes: int = 20):
     """Tip, length, finger count and fractal dimension of every stored channel mask.
@@ -309,7 +387,8 @@ def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float 
     xarray.Dataset
         On ``time``: ``tip_x``, ``tip_y``, ``channel_length`` (m), ``finger_count``
         (1), ``fractal_dimension`` and ``fractal_dimension_error`` (1; NaN while the
-        channel is too small for at least 3 box sizes below a quarter of its size).
+        channel is too small for at least 3 box sizes below a quarter of its size)
+        and the fit range ``box_size_min``, ``box_size_max`` (m).
     """
     import xarray as xr
 
@@ -324,7 +403,8 @@ def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float 
     n = masks.shape[0]
     out = {k: np.full(n, np.nan) for k in ("tip_x", "tip_y", "channel_length",
                                            "finger_count", "fractal_dimension",
-                                           "fractal_dimension_error")}
+                                           "fractal_dimension_error", "box_size_min",
+                                           "box_size_max")}
     for k, mask in enumerate(masks):
         channel = inlet_connected_channel(mask)
         tip = channel_tip(channel, x, y)
@@ -338,6 +418,8 @@ def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float 
                 continue  # too small to count over a range of box sizes
             out["fractal_dimension"][k] = box.dimension
             out["fractal_dimension_error"][k] = box.dimension_error
+            out["box_size_min"][k] = box.box_sizes[0] * dx
+            out["box_size_max"][k] = box.box_sizes[-1] * dx
     meta = {
         "tip_x": ("m", "x of the channel tip"),
         "tip_y": ("m", "y of the channel tip"),
@@ -345,6 +427,8 @@ def patterns_from_dataset(pressure_ds, *, behind: float = 0.02, min_size: float 
         "finger_count": ("1", "channel branches crossing the line behind the tip"),
         "fractal_dimension": ("1", "box-counting dimension of the channel"),
         "fractal_dimension_error": ("1", "standard error of the box-counting dimension"),
+        "box_size_min": ("m", "smallest box side of the box-counting fit"),
+        "box_size_max": ("m", "largest box side of the box-counting fit"),
     }
     data = {k: ("time", out[k], {"units": u, "long_name": ln}) for k, (u, ln) in meta.items()}
     return xr.Dataset(data, coords={"time": pressure_ds["time"]},

@@ -116,3 +116,35 @@ def test_patterns_from_dataset_on_grid_masks():
     assert np.isnan(out["fractal_dimension"][1])
     assert out["fractal_dimension"][2] == pytest.approx(math.log(8) / math.log(3), abs=0.05)
     assert out["finger_count"].attrs["units"] == "1"
+    # the fit range: 2 cells up to a quarter of the 81-cell carpet, in metres
+    assert out["box_size_min"][2] == pytest.approx(2 * h)
+    assert out["box_size_max"][2] == pytest.approx(20 * h)
+    assert out["box_size_max"].attrs["units"] == "m"
+
+
+def test_tip_jumps_find_the_stick_slip_events_of_a_staircase():
+    from trackers.patterns import tip_jumps
+
+    # a creeping tip (0.2 mm/ms) with three sudden events: 4 mm over frames 40-42,
+    # 6 mm in one frame after frame 90, 3.5 mm over frames 150-153
+    rng = np.random.default_rng(5)
+    n = 200
+    t = np.arange(1, n + 1) * 1e-3
+    step = np.full(n, 2e-4)
+    step[41:43] += 2e-3
+    step[91] += 6e-3
+    step[151:154] += 3.5e-3 / 3
+    tip = 0.3 + np.cumsum(step)
+    tip += rng.normal(0, 5e-5, n)  # segmentation flicker, below the creep
+    events = tip_jumps(tip, t)
+    # each event is the frame before one of its own steps (steps k -> k+1)
+    first, second, third = sorted(events.tolist())
+    assert first in (40, 41) and second == 90 and third in (150, 151, 152)
+    assert events[0] == 90  # the largest first
+    # only the compacted stage: from 100 ms on
+    assert tip_jumps(tip, t, start_time=0.1).tolist() == [third]
+    # a steady tip has no event; a stage shorter than an event has none either
+    assert tip_jumps(0.3 + np.cumsum(np.full(n, 2e-4)), t).size == 0
+    assert tip_jumps(tip[:4], t[:4]).size == 0
+    with pytest.raises(ValueError, match="duration"):
+        tip_jumps(tip, t, duration=0)
