@@ -15,10 +15,13 @@ variable            dims          units     meaning
 ``front_depth``     time          m         most advanced x of the zone (NaN: none)
 ``zone_area``       time          m2        area of the zone
 ``front_speed``     time          m s-1     d front / dt, written when the run ends
+``outlet_edge``     time          m         the outlet as the DIC sees it (last column
+                                            with data, :func:`~trackers.compaction.outlet_edge`)
 ==================  ============  ========  ==========================================
 
-global attributes ``compaction_time`` [s] (first frame with the front at the outlet,
-NaN if never), ``mean_front_speed`` and ``mean_front_speed_error`` [m/s] (straight-
+global attributes ``compaction_time`` [s] (first frame with the front at the outlet
+edge, NaN if never; see :mod:`trackers.compaction`), ``footprint`` [m] (the subset
+radius that bounds the edge), ``mean_front_speed`` and ``mean_front_speed_error`` [m/s] (straight-
 line fit over the frames with a zone up to ``t_c``), ``displacement_threshold`` [m],
 ``closing_radius`` [m], ``outlet_x`` [m].
 
@@ -66,6 +69,8 @@ from .compaction import (
     front_depth,
     front_speed,
     mean_front_speed,
+    outlet_edge,
+    subset_footprint,
     zone_area,
 )
 
@@ -104,7 +109,12 @@ class CompactionTracker(TrackerBase):
         Closing radius [m] (paper: 1 cm), converted with the DIC point spacing.
     outlet_x : float, optional
         x counted as the outlet for ``t_c`` [m]; default the last DIC column (DIC
-        subsets cannot reach the wall), with a tolerance of half a point spacing.
+        subsets cannot reach the wall).
+    footprint : float, optional
+        Subset radius [m]: the outlet edge of a frame is the last column with data,
+        but no more than this before the last column (:mod:`trackers.compaction`).
+        Default the DIC's subset radius (from the DIC tracker's sequence or the
+        result's attributes), else half a point spacing.
     interrupts : float
         Time between analyses [s] (default one 1 ms frame).
     store_zone : bool
@@ -120,6 +130,7 @@ class CompactionTracker(TrackerBase):
         threshold: float = DISPLACEMENT_THRESHOLD,
         closing_radius: float = CLOSING_RADIUS,
         outlet_x: float | None = None,
+        footprint: float | None = None,
         interrupts: float = 1e-3,
         store_zone: bool = True,
     ):
@@ -129,11 +140,13 @@ class CompactionTracker(TrackerBase):
         self.threshold = check_positive("threshold", threshold)
         self.closing_radius = check_positive("closing_radius", closing_radius, allow_zero=True)
         self.outlet_x = None if outlet_x is None else check_positive("outlet_x", outlet_x)
+        self.footprint = None if footprint is None else check_positive("footprint", footprint)
         self.store_zone = bool(store_zone)
         self.writer: FrameWriter | None = None
         self.times: list[float] = []
         self.fronts: list[float] = []
         self.areas: list[float] = []
+        self.edges: list[float] = []
         self.last_zone: np.ndarray | None = None
         self.x: np.ndarray | None = None
         self.y: np.ndarray | None = None
@@ -154,11 +167,14 @@ class CompactionTracker(TrackerBase):
             self.times = [float(t) for t in part["time"].values]
             self.fronts = [float(f) for f in part["front_depth"].values]
             self.areas = [float(a) for a in part["zone_area"].values]
+            self.edges = ([float(e) for e in part["outlet_edge"].values]
+                          if "outlet_edge" in part else [math.nan] * len(self.times))
+            self.footprint = ds.attrs.get("footprint", self.footprint)
             self.x, self.y = ds["x"].values.copy(), ds["y"].values.copy()
         self.writer = FrameWriter(self.path, mode="a", start=int(records))
 
     def _open(self, x: np.ndarray, y: np.ndarray) -> None:
-        names = ["front_depth", "zone_area", "front_speed"] + (
+        names = ["front_depth", "zone_area", "front_speed", "outlet_edge"] + (
             ["compacted_zone"] if self.store_zone else [])
         variables = select(COMPACTION_VARIABLES, names)
         self.writer = FrameWriter(
@@ -181,6 +197,8 @@ class CompactionTracker(TrackerBase):
         y = np.asarray(result["y"], dtype=float)
         if self.x is None:
             self.x, self.y = x, y
+            if self.footprint is None:
+                self.footprint = self._dic_footprint(result)
             if self.path is not None:
                 self._open(x, y)
         elif x.shape != self.x.shape or not np.allclose(x, self.x) or not np.allclose(y, self.y):
@@ -191,15 +209,31 @@ class CompactionTracker(TrackerBase):
         zone = compacted_zone(mag, self.threshold, self.closing_radius / dx)
         front = front_depth(zone, x, mag, self.threshold)
         area = zone_area(zone, (dx, dy))
+        edge = outlet_edge(mag, x, self.outlet_tolerance_radius(dx))
         self.times.append(float(t))
         self.fronts.append(front)
         self.areas.append(area)
+        self.edges.append(edge)
         self.last_zone = zone
         if self.writer is not None:
-            data = {"front_depth": front, "zone_area": area}
+            data = {"front_depth": front, "zone_area": area, "outlet_edge": edge}
             if self.store_zone:
                 data["compacted_zone"] = zone.astype(np.int8)
             self.writer.append(t, **data)
+
+    def _dic_footprint(self, result) -> float | None:
+        # the live sequence knows its subsets; a replayed file carries them as attributes
+        seq = getattr(self.dic_tracker, "sequence", None)
+        if seq is not None and hasattr(seq, "subset_radius") and hasattr(seq, "pixel_size"):
+            return float(seq.subset_radius) * float(seq.pixel_size)
+        try:
+            return subset_footprint(result)
+        except KeyError:
+            return None
+
+    def outlet_tolerance_radius(self, dx: float) -> float:
+        """How far the outlet edge may lie before the last DIC column [m]."""
+        return self.footprint if self.footprint is not None else 0.5 * dx
 
     def _summary(self) -> tuple[np.ndarray, float, float, float, float]:
         times = np.asarray(self.times)
@@ -209,7 +243,10 @@ class CompactionTracker(TrackerBase):
         speed = front_speed(fronts, times) if times.size > 1 else np.full(1, np.nan)
         dx = _uniform_step(self.x, "x")
         outlet = float(self.x[-1]) if self.outlet_x is None else self.outlet_x
-        t_c = compaction_time(fronts, times, outlet, tolerance=0.5 * dx)
+        # frames of a file from before the outlet edge was stored count the last column
+        edges = np.where(np.isfinite(self.edges), self.edges, float(self.x[-1]))
+        edge = edges if self.outlet_x is None else outlet
+        t_c = compaction_time(fronts, times, edge, tolerance=0.5 * dx)
         # after t_c the front is stuck at the outlet: fit only the approach
         v, dv = mean_front_speed(fronts, times, t_end=None if math.isnan(t_c) else t_c)
         return speed, t_c, v, dv, outlet
@@ -222,7 +259,8 @@ class CompactionTracker(TrackerBase):
                 self.writer.write_series(front_speed=speed)
             self.writer.set_attrs(compaction_time=t_c, compaction_time_units="s",
                                   mean_front_speed=v, mean_front_speed_error=dv,
-                                  outlet_x=outlet)
+                                  outlet_x=outlet,
+                                  footprint=self.outlet_tolerance_radius(_uniform_step(self.x, "x")))
             self.writer.close()
         super().finalize(info)
 
@@ -237,6 +275,8 @@ class CompactionTracker(TrackerBase):
                     "units": "m2", "long_name": "area of the compacted zone"}),
                 "front_speed": ("time", speed, {
                     "units": "m s-1", "long_name": "speed of the compaction front"}),
+                "outlet_edge": ("time", np.asarray(self.edges, float), {
+                    "units": "m", "long_name": "outlet as the DIC sees it"}),
             },
             coords={"time": ("time", np.asarray(self.times, float), {"units": "s"})},
             attrs={"compaction_time": t_c, "mean_front_speed": v,

@@ -10,8 +10,18 @@ advanced point along the flow direction x is the *compaction front* (placed betw
 grid points where the displacement crosses the threshold, see :func:`front_depth`);
 the first time the front reaches the outlet is the compaction time ``t_c``.
 
-Images are indexed ``[row, col] = [y, x]``; x is the flow direction (columns) with
-x = 0 at the inlet. All lengths are metres, times seconds.
+The DIC sees the outlet only through its subsets: the last subset centre lies one
+subset radius ``r`` inside the image (a subset needs its whole footprint), and the
+Lagrangian total displacement of a point is lost (NaN) once its material has moved
+past the last subset centre, which the compacted beads at the outlet do. A zone that
+has reached the outlet therefore stops at the last column that still has data, and a
+criterion "front at the last DIC column" is never met (``t_c`` was NaN in every
+virtual run). Here the front has reached the outlet when it lies within half a point
+spacing of the DIC's *outlet edge*: the last column with data in that frame, but no
+more than one subset radius before the last DIC column (:func:`outlet_edge`), so a
+view cut short by failed subsets is not taken for the outlet. ``t_c`` is thus the
+time the zone reaches the outlet as far as the DIC sees it, at most
+``(length − edge) / front speed`` early (a few ms at 1.5–10 m/s).
 """
 
 from __future__ import annotations
@@ -32,6 +42,8 @@ __all__ = [
     "front_speed",
     "mean_front_speed",
     "compaction_time",
+    "subset_footprint",
+    "outlet_edge",
     "compaction_from_dataset",
     "check_metres",
     "check_total_displacement",
@@ -264,23 +276,94 @@ def compaction_time(front, times, outlet_x: float, tolerance: float = 0.0) -> fl
         Front depth per frame [m] (NaN where there is no zone).
     times : array_like
         Frame times [s], strictly increasing.
-    outlet_x : float
-        x position counted as the outlet [m]. With DIC data this is normally the
-        last measurable point column, since subsets cannot reach the wall.
+    outlet_x : float or array_like
+        x position counted as the outlet [m], one value or one per frame. With DIC
+        data the outlet edge of each frame (:func:`outlet_edge`), since subsets
+        cannot reach the wall (module notes).
     tolerance : float
-        The front counts as arrived when ``front >= outlet_x - tolerance`` [m].
+        The front counts as arrived when ``front >= outlet_x - tolerance`` [m]
+        (with DIC data half a point spacing).
 
     Returns
     -------
     float
         Time of the first frame satisfying the criterion (no interpolation between
         frames, so it is resolved to one frame interval); NaN if never reached.
+
+    Examples
+    --------
+    A front at 2 m/s and an outlet edge at 0.665 m, reached after 332.5 ms:
+
+    >>> times = np.arange(1, 400) * 1e-3
+    >>> round(compaction_time(2.0 * times, times, 0.665), 4)
+    0.333
     """
     front, times = _series(front, times)
-    outlet_x = check_positive("outlet_x", outlet_x)
+    outlet = np.broadcast_to(np.asarray(outlet_x, dtype=float), front.shape)
+    if np.any(~(outlet > 0)):
+        raise ValueError(f"`outlet_x` must be positive, got {outlet_x!r}")
     tolerance = check_positive("tolerance", tolerance, allow_zero=True)
-    reached = np.flatnonzero(np.nan_to_num(front, nan=-np.inf) >= outlet_x - tolerance)
+    reached = np.flatnonzero(np.nan_to_num(front, nan=-np.inf) >= outlet - tolerance)
     return float(times[reached[0]]) if reached.size else float("nan")
+
+
+def subset_footprint(dic_ds, default: float | None = None) -> float:
+    """Radius of the DIC subsets [m], from a DIC file's or result's attributes.
+
+    Parameters
+    ----------
+    dic_ds : xarray.Dataset
+        With ``subset_radius_px`` and ``pixel_size_m`` (or ``pixel_size``) [m/px]
+        among its attributes, as ``dic.nc`` has them.
+    default : float, optional
+        Returned when the attributes are missing [m]; without it that is an error.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> round(subset_footprint(xr.Dataset(attrs={"subset_radius_px": 20, "pixel_size_m": 0.7e-3})), 6)
+    0.014
+    """
+    attrs = getattr(dic_ds, "attrs", {})
+    radius = attrs.get("subset_radius_px")
+    pixel = attrs.get("pixel_size_m", attrs.get("pixel_size"))
+    if radius is None or pixel is None:
+        if default is None:
+            raise KeyError("the DIC data lack `subset_radius_px` and `pixel_size_m`; pass "
+                           "the subset radius in metres (`footprint`)")
+        return float(default)
+    return check_positive("subset radius", float(radius) * float(pixel))
+
+
+def outlet_edge(magnitude, x_coords, footprint: float) -> float:
+    """The DIC's outlet edge in one frame: the last column with data [m].
+
+    Parameters
+    ----------
+    magnitude : array_like, shape (rows, cols)
+        Total displacement magnitude of the frame (NaN where lost).
+    x_coords : array_like, shape (cols,)
+        Column positions [m], increasing towards the outlet.
+    footprint : float
+        Subset radius [m]: the edge is never placed more than this before the last
+        column.
+
+    Returns
+    -------
+    float
+        ``max(x of the last column with a finite value, x_last − footprint)``.
+
+    Examples
+    --------
+    >>> mag = np.ones((3, 6)); mag[:, -2:] = np.nan          # two columns lost
+    >>> x = np.arange(6) * 0.004
+    >>> round(outlet_edge(mag, x, 0.015), 6), round(outlet_edge(mag, x, 0.002), 6)
+    (0.012, 0.018)
+    """
+    x = _as_coords("x_coords", x_coords, np.shape(magnitude)[1])
+    with_data = np.flatnonzero(np.isfinite(np.asarray(magnitude, dtype=float)).any(axis=0))
+    last = float(x[with_data[-1]]) if with_data.size else float(x[0])
+    return max(last, float(x[-1]) - check_positive("footprint", footprint, allow_zero=True))
 
 
 def check_metres(ds, names=("u_total", "v_total", "x", "y")) -> None:
@@ -322,6 +405,7 @@ def compaction_from_dataset(
     threshold: float = DISPLACEMENT_THRESHOLD,
     closing_radius: float = CLOSING_RADIUS,
     outlet_x: float | None = None,
+    footprint: float | None = None,
 ) -> xr.Dataset:
     """Compacted zone, front, area, speed and ``t_c`` for every frame of a DIC file.
 
@@ -336,13 +420,19 @@ def compaction_from_dataset(
         Closing radius [m], converted to points with the x spacing of the DIC grid.
     outlet_x : float, optional
         Position counted as the outlet [m]; default the last DIC column.
+    footprint : float, optional
+        Subset radius [m], which bounds how far the outlet edge may lie before the
+        last column (:func:`outlet_edge`, module notes). Default from the file's
+        attributes (:func:`subset_footprint`), else half a point spacing.
 
     Returns
     -------
     xarray.Dataset
         ``compacted_zone`` (time, y, x) int8, ``front_depth`` (time) m,
-        ``zone_area`` (time) m2, ``front_speed`` (time) m s-1 and the attribute
-        ``compaction_time`` [s] (NaN if the outlet was not reached).
+        ``zone_area`` (time) m2, ``front_speed`` (time) m s-1 and the attributes
+        ``compaction_time`` [s] (NaN if the outlet was not reached),
+        ``outlet_x``, ``footprint`` [m]; ``outlet_edge`` (time) m, the outlet as
+        the DIC sees it in each frame.
     """
     check_total_displacement(dic_ds)
     x = np.asarray(dic_ds["x"], dtype=float)
@@ -355,14 +445,18 @@ def compaction_from_dataset(
     zones = np.zeros(u.shape, dtype=np.int8)
     fronts = np.full(times.size, np.nan)
     areas = np.zeros(times.size)
+    edges = np.full(times.size, np.nan)
+    footprint = subset_footprint(dic_ds, 0.5 * dx) if footprint is None else footprint
     for k in range(times.size):
         magnitude = np.hypot(u[k], v[k])
         zone = compacted_zone(magnitude, threshold, radius_px)
         zones[k] = zone
         fronts[k] = front_depth(zone, x, magnitude, threshold)
         areas[k] = zone_area(zone, (dx, dy))
+        edges[k] = outlet_edge(magnitude, x, footprint)
     outlet = float(x[-1]) if outlet_x is None else outlet_x
-    t_c = compaction_time(fronts, times, outlet, tolerance=0.5 * dx)
+    edge = edges if outlet_x is None else np.full(times.size, float(outlet_x))
+    t_c = compaction_time(fronts, times, edge, tolerance=0.5 * dx)
     speed = front_speed(fronts, times) if times.size > 1 else np.full(times.size, np.nan)
     ds = xr.Dataset(
         {
@@ -374,10 +468,13 @@ def compaction_from_dataset(
                 "units": "m2", "long_name": "area of the compacted zone"}),
             "front_speed": ("time", speed, {
                 "units": "m s-1", "long_name": "speed of the compaction front"}),
+            "outlet_edge": ("time", edge, {
+                "units": "m", "long_name": "outlet as the DIC sees it (last column with data)"}),
         },
         coords={"time": ("time", times, {"units": "s"}),
                 "y": ("y", y, {"units": "m"}), "x": ("x", x, {"units": "m"})},
         attrs={"compaction_time": t_c, "displacement_threshold": threshold,
-               "closing_radius": closing_radius, "outlet_x": outlet},
+               "closing_radius": closing_radius, "outlet_x": outlet,
+               "footprint": footprint},
     )
     return ds

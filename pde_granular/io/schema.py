@@ -106,6 +106,7 @@ COMPACTION_VARIABLES = {
     "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),
     "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
     "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
+    "outlet_edge": VariableSpec(("time",), "m", "outlet as the DIC sees it (last column with data)"),
     "compacted_zone": VariableSpec(_DIC, "1", "compacted zone (1 = inside)", "i1",
                                    {"flag_values": [0, 1], "flag_meanings": "outside inside"}),
 }

@@ -11,6 +11,7 @@ from trackers.compaction import (
     front_depth,
     front_speed,
     mean_front_speed,
+    outlet_edge,
     zone_area,
 )
 
@@ -241,3 +242,84 @@ def test_pixel_units_are_refused():
     ds = dic.last_result.expand_dims(time=[5e-3])
     with pytest.raises(ValueError, match="pixels"):
         compaction_from_dataset(ds)
+
+
+def outlet_film(speed=2.0, length=0.70, radius=0.015, step=0.004, frames=400, lost=True):
+    """DIC totals of a compaction front at ``speed`` [m/s] in a cell of ``length``.
+
+    Behind the front the beads have moved 2 mm along x (far above the 70 µm
+    threshold), ahead they creep by 1 µm (noise level). The subsets reach only one
+    radius from the wall, and, as in the Lagrangian accumulation of the DIC, a point
+    whose material has moved past the last subset centre is lost (NaN): the creep
+    loses the last column from the start (in the default virtual run all of it is
+    lost within 50 ms).
+    """
+    x = np.arange(radius + 0.5e-3, length - radius + 1e-9, step)
+    y = np.arange(radius, 0.1, step)
+    t = np.arange(1, frames + 1) * 1e-3
+    moved = x[None, None, :] < speed * t[:, None, None]
+    u = np.where(moved, 2e-3, 1e-6) * np.ones((1, y.size, 1))
+    if lost:
+        u = np.where(x[None, None, :] + u > x[-1], np.nan, u)
+    return xr.Dataset(
+        {"u_total": (("time", "y", "x"), u), "v_total": (("time", "y", "x"), 0 * u)},
+        coords={"time": t, "y": y, "x": x},
+        attrs={"subset_radius_px": 15, "pixel_size_m": radius / 15})
+
+
+def test_compaction_time_of_a_front_reaching_the_outlet():
+    ds = outlet_film()
+    x, t = ds["x"].values, ds["time"].values
+    out = compaction_from_dataset(ds, closing_radius=0.0)
+    # the last column is lost, so the zone ends one column short: the old criterion
+    # (front at the last column) is never met
+    assert np.isnan(compaction_time(out["front_depth"].values, t, x[-1], 0.5 * (x[1] - x[0])))
+    assert out.attrs["footprint"] == pytest.approx(0.015)
+    # known answer: the true front passes the last column with data, x[-2], at the
+    # first frame with 2 m/s * t > x[-2]; the interpolated front of an abrupt step
+    # sits just short of the next point, so it may arrive up to one point spacing of
+    # travel (4 mm at 2 m/s = 2 ms) earlier
+    expected = t[np.argmax(2.0 * t > x[-2])]
+    resolution = (x[1] - x[0]) / 2.0
+    assert expected - resolution - 1e-9 <= out.attrs["compaction_time"] <= expected
+    np.testing.assert_allclose(out["outlet_edge"].values, x[-2])
+    # against the wall (0.70 m at 350 ms) t_c is early by the blind strip,
+    # (length - edge) / speed = 10 ms, and at most the grid resolution more
+    early = 0.70 / 2.0 - out.attrs["compaction_time"]
+    assert (0.70 - x[-2]) / 2.0 - 1e-3 <= early <= (0.70 - x[-2]) / 2.0 + resolution + 1e-9
+    # without lost points the zone reaches the last column itself, one frame later or so
+    full = compaction_from_dataset(outlet_film(lost=False), closing_radius=0.0)
+    reach_last = t[np.argmax(2.0 * t > x[-1])]
+    assert reach_last - resolution - 1e-9 <= full.attrs["compaction_time"] <= reach_last
+    # a front that stops 5 cm short never arrives
+    short = compaction_from_dataset(outlet_film(speed=0.3), closing_radius=0.0)
+    assert np.isnan(short.attrs["compaction_time"])
+
+
+def test_outlet_edge_is_bounded_by_one_subset_radius():
+    ds = outlet_film()
+    x = ds["x"].values
+    mag = np.ones((3, x.size))
+    mag[:, -10:] = np.nan  # 4 cm lost: more than a subset radius
+    assert outlet_edge(mag, x, 0.015) == pytest.approx(x[-1] - 0.015)
+    mag[:, :] = np.nan  # nothing measured at all
+    assert outlet_edge(mag, x, 0.015) == pytest.approx(x[-1] - 0.015)
+
+
+def test_compaction_tracker_takes_the_footprint_of_its_dic(tmp_path):
+    ds = outlet_film(frames=360)
+
+    class Replay:
+        last_result = None
+
+    dic = Replay()
+    tracker = CompactionTracker(dic, tmp_path / "c.nc", closing_radius=0.0)
+    for k, t in enumerate(ds["time"].values):
+        dic.last_result = ds.isel(time=k).drop_vars("time")
+        tracker.handle(None, float(t))
+    tracker.finalize()
+    expected = compaction_from_dataset(ds, closing_radius=0.0).attrs["compaction_time"]
+    assert tracker.compaction_time == pytest.approx(expected)
+    with xr.open_dataset(tmp_path / "c.nc") as stored:
+        assert stored.attrs["footprint"] == pytest.approx(0.015)
+        assert stored["outlet_edge"].attrs["units"] == "m"

@@ -77,7 +77,8 @@ def dic_trackers(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], film: 
         from trackers.analysis_trackers import CompactionTracker
 
         # the paper's threshold is a tenth of a pixel (70 µm at 0.7 mm/px);
-        # t_c: the front reaches the last DIC column (subsets cannot reach the wall)
+        # t_c: the front reaches the DIC's outlet edge (subsets cannot reach the wall;
+        # the tracker takes the subset radius from the DIC tracker)
         stage.writers["compaction.nc"] = CompactionTracker(
             dic, output / "compaction.nc", threshold=cell.pixel_size / 10,
             interrupts=scene.time.frame_interval)
