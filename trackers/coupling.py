@@ -55,6 +55,8 @@ __all__ = [
     "speed_noise_floor",
     "rheology_from_datasets",
     "rheology_dataset",
+    "gradient_at_points",
+    "direction_correlation_map",
 ]
 
 #: a resting point's speed exceeds this many noise standard deviations with
@@ -311,13 +313,21 @@ def windowed_velocity(dic_ds: xr.Dataset, window: int | None = None) -> xr.Datas
     for key in ("vx", "vy"):
         da = dic_ds[key].transpose("time", ...)
         values = np.asarray(da.values, dtype=float)
-        finite = np.isfinite(values)
-        csum = np.concatenate([np.zeros((1,) + values.shape[1:]),
-                               np.cumsum(np.where(finite, values, 0.0), axis=0)])
-        ccount = np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(finite, axis=0)])
-        total, count = csum[hi] - csum[lo], ccount[hi] - ccount[lo]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        flat = values.reshape(t.size, -1)
+        mean = np.empty_like(flat)
+        # running sums over blocks of points: a paper-scale file holds 1000 frames of
+        # 5e4 points, and the sums of all of them at once would triple the memory
+        block = max(1, int(2e6 // max(t.size, 1)))
+        for a in range(0, flat.shape[1], block):
+            part = flat[:, a:a + block]
+            finite = np.isfinite(part)
+            zero = np.zeros((1, part.shape[1]))
+            csum = np.concatenate([zero, np.cumsum(np.where(finite, part, 0.0), axis=0)])
+            ccount = np.concatenate([zero, np.cumsum(finite, axis=0)])
+            total, count = csum[hi] - csum[lo], ccount[hi] - ccount[lo]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean[:, a:a + block] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        mean = mean.reshape(values.shape)
         attrs = dict(da.attrs)
         attrs["long_name"] = attrs.get("long_name", key) + f", mean over {w} frames"
         out[key] = (da.dims, mean, attrs)
@@ -915,3 +925,57 @@ def rheology_dataset(
                      min_speed_mobilised_units="m s-1",
                      title="Bingham rheology of the packing ahead of the channel tip")
     return out
+
+
+def gradient_at_points(pressure_ds: xr.Dataset, dic_ds: xr.Dataset, k: int, *,
+                       use_laplace: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``∇P`` of the pressure record at DIC frame ``k``'s time, on the DIC points.
+
+    Parameters
+    ----------
+    pressure_ds, dic_ds : xarray.Dataset
+        As in :func:`rheology_from_datasets`.
+    k : int
+        Index of the DIC frame.
+    use_laplace : bool
+        Take ``laplace_pressure`` instead of the diffusing ``pressure``.
+
+    Returns
+    -------
+    (grad_x, grad_y) : tuple of numpy.ndarray, shape (len(y), len(x))
+        [Pa/m] in the image layout; NaN in the channel and outside the domain.
+    """
+    name = "laplace_pressure" if use_laplace else "pressure"
+    t = float(np.asarray(dic_ds["time"], dtype=float)[k])
+    j = int(match_frames(pressure_ds["time"].values, [t])[0])
+    gx_coords = np.asarray(pressure_ds["x"], dtype=float)
+    gy_coords = np.asarray(pressure_ds["y"], dtype=float)
+    spacing = (_uniform_step(gx_coords, "x"), _uniform_step(gy_coords, "y"))
+    mask = None
+    if "channel_mask" in pressure_ds:
+        mask = pressure_ds["channel_mask"].isel(time=j).transpose("x", "y").values.astype(bool)
+    p = pressure_ds[name].isel(time=j).transpose("x", "y").values
+    gx, gy = pressure_gradient(p, spacing, float(pressure_ds.attrs["p_in"]),
+                               float(pressure_ds.attrs.get("p_out", 0.0)), mask)
+    x = np.asarray(dic_ds["x"], dtype=float)
+    y = np.asarray(dic_ds["y"], dtype=float)
+    return (interpolate_to_points(gx, gx_coords, gy_coords, x, y),
+            interpolate_to_points(gy, gx_coords, gy_coords, x, y))
+
+
+def direction_correlation_map(pressure_ds: xr.Dataset, dic_ds: xr.Dataset, k: int,
+                              threshold: float = DISPLACEMENT_THRESHOLD) -> np.ndarray:
+    """``C_dir`` map of DIC frame ``k`` (paper eq:dotprod, Figs. G top and J).
+
+    Between ``−∇P`` at the frame's time and the frame's own 1 ms displacement
+    ``(u, v)``, where ``|u| > threshold``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (len(y), len(x))
+        ``cos θ``; NaN where not evaluated.
+    """
+    gx, gy = gradient_at_points(pressure_ds, dic_ds, k)
+    u = dic_ds["u"].isel(time=k).transpose("y", "x").values
+    v = dic_ds["v"].isel(time=k).transpose("y", "x").values
+    return direction_correlation(gx, gy, u, v, threshold)

@@ -10,8 +10,14 @@ Inputs (SI, names as written by the trackers):
 * ``pressure_ds``: dims ``time, x, y``; ``pressure`` [Pa], ``channel_mask``,
   optional ``laplace_pressure`` [Pa], ``diffusivity`` [m² s⁻¹]; attributes ``p_in``,
   ``length``, ``width``.
-* ``dic_ds``: dims ``time, y, x`` (m); ``u``, ``v``, ``u_total``, ``v_total`` [m],
-  ``vx``, ``vy`` [m s⁻¹], strain rates ``volumetric_rate``, ``shear_rate`` [s⁻¹].
+* ``dic_ds``: dims ``time, y, x`` (m); ``u``, ``v`` (the 1 ms increments),
+  ``u_total``, ``v_total`` [m], ``vx``, ``vy`` [m s⁻¹], strain rates
+  ``volumetric_rate``, ``shear_rate`` [s⁻¹] and, for Fig. J, the incremental strains
+  ``volumetric_increment``, ``gamma_xy_increment`` (computed from ``u``, ``v`` when
+  absent). Figs. CD, frontA and frontB show the velocity averaged over the paper's
+  10 ms windows (:func:`trackers.coupling.windowed_velocity`; a dataset already
+  averaged, attribute ``velocity_window_frames``, is used as it is), the strain and
+  ``C_dir`` maps the 1 ms increments, as in the paper.
 * ``analysis_ds`` (optional): results of the analysis trackers or of
   :func:`trackers.compaction.compaction_from_dataset`,
   :func:`pde_granular.analysis.profiles.depth_analysis` and
@@ -32,6 +38,7 @@ from typing import Callable
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from ..analysis.profiles import (
     depth_analysis,
@@ -49,6 +56,9 @@ __all__ = [
     "figure_strain_rate_maps",
     "figure_alpha",
     "figure_threshold",
+    "figure_velocity_profiles",
+    "figure_transverse_profiles",
+    "figure_stick_slip",
     "save_all_figures",
     "FIGURES",
 ]
@@ -113,6 +123,22 @@ def _analysis_var(analysis_ds, name):
         da = analysis_ds[name]
         return da.dropna("time", how="all") if "time" in da.dims else da
     return None
+
+
+def _windowed(dic_ds: xr.Dataset) -> tuple[xr.Dataset, str]:
+    """The DIC data with the velocities over the paper's 10 ms windows, and a label.
+
+    Frames kept only every n-th cannot be averaged here (the window needs the
+    consecutive frames): then the 1 ms velocities are shown, and the label says so.
+    """
+    from trackers.coupling import windowed_velocity
+
+    try:
+        dic_ds = windowed_velocity(dic_ds)
+    except ValueError:
+        dic_ds = windowed_velocity(dic_ds, 1)
+    ms = float(dic_ds.attrs["velocity_window_s"]) * 1e3
+    return dic_ds, f"{ms:.3g} ms mean"
 
 
 def _compaction_time(dic_ds, analysis_ds) -> float:
@@ -196,6 +222,8 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
     _check_pair(pressure_ds, dic_ds)
     from trackers.coupling import match_frames
 
+    dic_ds, window = _windowed(dic_ds)
+
     d_times = dic_ds["time"].values
     rows = _pick_times(d_times, n_times, times)
     index = match_frames(pressure_ds["time"].values, d_times)
@@ -213,7 +241,7 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
         # magnitudes: colour scale from zero, so a uniform field shows as uniform
         im = axes[r, 0].pcolormesh(x * CM, y * CM, speed, shading="auto", cmap="viridis",
                                    vmin=0.0, vmax=_positive_max(speed))
-        fig.colorbar(im, ax=axes[r, 0], label="|v| (m/s)", shrink=0.8)
+        fig.colorbar(im, ax=axes[r, 0], label=f"|v| (m/s), {window}", shrink=0.8)
         axes[r, 0].set_ylabel(f"t = {d_times[k] * 1e3:.0f} ms\ny (cm)")
         j = int(index[k])
         mask = (pressure_ds["channel_mask"].isel(time=j).transpose("x", "y").values.astype(bool)
@@ -225,7 +253,7 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
             im = axes[r, c].pcolormesh(gx * CM, gy * CM, shown, shading="auto", cmap="magma",
                                        vmin=0.0, vmax=_positive_max(shown))
             fig.colorbar(im, ax=axes[r, c], label="|∇P| (kPa/cm)", shrink=0.8)
-    axes[0, 0].set_title("|v| (DIC)")
+    axes[0, 0].set_title(f"|v| (DIC, {window})")
     for c, name in enumerate(fields, start=1):
         axes[0, c].set_title("|∇P| " + ("diffusing" if name == "pressure" else "Laplace"))
     for ax in axes[-1]:
@@ -246,21 +274,68 @@ def _rheology(pressure_ds, dic_ds, analysis_ds, figure: str, needed: str) -> xr.
     return rheology_from_datasets(pressure_ds, dic_ds)
 
 
-def figure_direction_correlation(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> Figure:
-    """Fig. G: mean direction correlation C_dir between −∇P and u_g against time."""
+def figure_direction_correlation(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None, *,
+                                 times=None, n_maps: int = 4) -> Figure:
+    """Fig. G: C_dir maps of 1 ms increments (top) and the mean C_dir against time.
+
+    The bottom panel shows the mean of every frame and, as in the paper, the means
+    over the intervals in which the channel grows by 2.5 % of its final length
+    (stored ``direction_correlation_interval_mean``), with the interval's extent.
+    The maps need the DIC increments; without them only the time series is drawn.
+    """
     if _analysis_var(analysis_ds, "direction_correlation_mean") is None:
         _require_dic(dic_ds, "Fig. G", ["u", "v"])
     rheo = _rheology(pressure_ds, dic_ds, analysis_ds, "Fig. G", "direction_correlation_mean")
     c = rheo["direction_correlation_mean"].dropna("time", how="all")
-    fig = Figure(figsize=(6, 3.5), constrained_layout=True)
-    ax = fig.add_subplot()
-    ax.plot(c["time"], c.values, "o-", ms=3)
+    maps = dic_ds is not None and all(v in dic_ds for v in ("u", "v"))
+    fig = Figure(figsize=(10, 6.5 if maps else 3.5), constrained_layout=True)
+    grid = fig.add_gridspec(2 if maps else 1, max(n_maps, 1), height_ratios=[1, 1.2] if maps else [1])
+    if maps:
+        _direction_maps(fig, grid, pressure_ds, dic_ds, times, n_maps)
+    ax = fig.add_subplot(grid[-1, :])
+    ax.plot(c["time"], c.values, "-", color="0.6", lw=0.8, label="per frame (1 ms)")
+    if "direction_correlation_interval_mean" in rheo:
+        iv = rheo[["interval_time", "interval_start", "interval_end",
+                   "direction_correlation_interval_mean"]].dropna("growth_interval")
+        mid = iv["interval_time"].values
+        ax.errorbar(mid, iv["direction_correlation_interval_mean"].values,
+                    xerr=[mid - iv["interval_start"].values, iv["interval_end"].values - mid],
+                    fmt="o", ms=4, capsize=0, color="C0",
+                    label=f"over {100 * float(rheo.attrs.get('growth_step', 0.025)):g} % channel growth")
     ax.axhline(1.0, color="0.6", lw=0.8)
     ax.set_ylim(-1.05, 1.05)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(r"$\langle C_{dir} \rangle$")
-    ax.set_title(r"Direction correlation of $-\nabla P$ and $\vec u_g$")
+    ax.set_title(r"Direction correlation of $-\nabla P$ and $\vec u_g$ (eq:dotprod)")
+    ax.legend(fontsize=8, loc="lower right")
     return fig
+
+
+def _direction_maps(fig, grid, pressure_ds, dic_ds, times, n_maps: int) -> None:
+    """Fig. G top: C_dir maps of n frames, where the 1 ms displacement exceeds 1/10 px."""
+    from trackers.coupling import direction_correlation_map
+
+    _check_pair(pressure_ds, dic_ds)
+    threshold = _displacement_threshold(dic_ds)
+    x, y = dic_ds["x"].values, dic_ds["y"].values
+    t = dic_ds["time"].values
+    axes = []
+    for c, k in enumerate(_pick_times(t, n_maps, times)[:n_maps]):
+        ax = fig.add_subplot(grid[0, c])
+        c_map = direction_correlation_map(pressure_ds, dic_ds, int(k), threshold)
+        im = ax.pcolormesh(x * CM, y * CM, c_map, shading="auto", cmap="RdYlGn", vmin=-1, vmax=1)
+        ax.set_title(f"t = {t[k] * 1e3:.0f} ms", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (cm)")
+        axes.append(ax)
+    axes[0].set_ylabel("y (cm)")
+    fig.colorbar(im, ax=axes, label="$C_{dir}$", shrink=0.8)
+
+
+def _displacement_threshold(dic_ds) -> float:
+    """The paper's noise level: a tenth of the camera pixel [m] (70 µm at 0.7 mm/px)."""
+    pixel = dic_ds.attrs.get("pixel_size_m", dic_ds.attrs.get("pixel_size"))
+    return 0.1 * float(pixel) if pixel is not None else 70e-6
 
 
 def _time_axis(t: np.ndarray, t_c: float) -> tuple[np.ndarray, str]:
@@ -375,6 +450,220 @@ def figure_strain_rate_maps(pressure_ds=None, dic_ds=None, analysis_ds=None, *,
     return fig
 
 
+# --- Figs. frontA, frontB -----------------------------------------------------------
+def _tips(pressure_ds, dic_ds, analysis_ds) -> tuple[np.ndarray, np.ndarray]:
+    """x and y of the most advanced channel tip at every DIC frame [m]: the stored
+    ones of the rheology file when they are on the same frames, else from the masks."""
+    t = dic_ds["time"].values
+    if analysis_ds is not None and "tip_x" in analysis_ds and "tip_y" in analysis_ds:
+        stored = analysis_ds[["tip_x", "tip_y"]].dropna("time", how="all")
+        if stored.sizes["time"] == t.size and np.allclose(stored["time"].values, t):
+            return stored["tip_x"].values, stored["tip_y"].values
+    from trackers.coupling import match_frames
+    from trackers.patterns import channel_tip
+
+    gx, gy = pressure_ds["x"].values, pressure_ds["y"].values
+    width = float(pressure_ds.attrs.get("width", gy[-1] + 0.5 * (gy[1] - gy[0])))
+    tips = np.zeros((t.size, 2))
+    for k, j in enumerate(match_frames(pressure_ds["time"].values, t)):
+        tip = channel_tip(pressure_ds["channel_mask"].isel(time=int(j)).transpose("y", "x")
+                          .values.astype(bool), gx, gy) if "channel_mask" in pressure_ds else None
+        tips[k] = (tip.x, tip.y) if tip is not None and tip.col >= 0 else (0.0, 0.5 * width)
+    return tips[:, 0], tips[:, 1]
+
+
+def _stages(t: np.ndarray, t_c: float) -> list[tuple[str, np.ndarray]]:
+    if math.isfinite(t_c):
+        return [(f"(a) before $t_c$ = {t_c * 1e3:.0f} ms", t < t_c),
+                ("(b) after $t_c$", t >= t_c)]
+    return [("whole run (the front never reached the outlet: no $t_c$)", np.ones(t.size, bool))]
+
+
+def _growth_frames(tip_x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Frames with a channel from 10 ms on (the paper sees no deformation in the first
+    10 ms of injection); all frames with a channel in a shorter run."""
+    channel = tip_x > 0
+    later = channel & (t >= 10e-3)
+    return later if later.any() else channel
+
+
+def _width(pressure_ds) -> float:
+    gy = pressure_ds["y"].values
+    return float(pressure_ds.attrs.get("width", gy[-1] + 0.5 * (gy[1] - gy[0])))
+
+
+def figure_velocity_profiles(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None, *,
+                             times=None, n_times: int = 5) -> Figure:
+    """Fig. frontA: mean v_x against distance ahead of the most advanced channel tip.
+
+    The velocity is averaged over the paper's 10 ms windows and over the central
+    half of the width (:func:`trackers.coupling.velocity_profile_ahead`); (a) before
+    and (b) after the compaction front reached the outlet, insets semi-logarithmic
+    (the paper: roughly linear in (a), exponential in (b)).
+    """
+    dic_ds = _require_dic(dic_ds, "Fig. frontA", ["vx"])
+    _check_pair(pressure_ds, dic_ds)
+    from trackers.coupling import velocity_profile_ahead
+
+    dic_ds, window = _windowed(dic_ds)
+    tip_x, _ = _tips(pressure_ds, dic_ds, analysis_ds)
+    t, x, y = dic_ds["time"].values, dic_ds["x"].values, dic_ds["y"].values
+    vx = dic_ds["vx"].transpose("time", "y", "x").values
+    stages = _stages(t, _compaction_time(dic_ds, analysis_ds))
+    fig = Figure(figsize=(5.5 * len(stages), 4), constrained_layout=True)
+    axes = fig.subplots(1, len(stages), squeeze=False)[0]
+    growing = _growth_frames(tip_x, t)
+    for ax, (title, sel) in zip(axes, stages):
+        frames = np.flatnonzero(sel & growing)
+        inset = ax.inset_axes([0.55, 0.55, 0.42, 0.4])
+        for k in frames[_pick_times(t[frames], n_times, times)] if frames.size else []:
+            dist, prof = velocity_profile_ahead(vx[k], x, y, tip_x[k], _width(pressure_ds))
+            ax.plot(dist * CM, prof, label=f"{t[k] * 1e3:.0f} ms")
+            inset.semilogy(dist * CM, np.where(prof > 0, prof, np.nan), lw=0.8)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("distance ahead of the tip (cm)")
+        ax.set_ylabel(f"$v_x$ (m/s), {window}")
+        inset.tick_params(labelsize=6)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="lower left")
+    return fig
+
+
+def figure_transverse_profiles(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None, *,
+                               times=None, n_times: int = 5) -> Figure:
+    """Fig. frontB: mean v_y across the width in a band 1.5 cm ahead of the tip.
+
+    The band is 2.5 cm thick along x (the paper's); velocities over 10 ms windows;
+    open circles mark the tip's position across the width. Snapshots during channel
+    growth (before t_c when the front reached the outlet).
+    """
+    dic_ds = _require_dic(dic_ds, "Fig. frontB", ["vy"])
+    _check_pair(pressure_ds, dic_ds)
+    from trackers.coupling import transverse_velocity_profile
+
+    dic_ds, window = _windowed(dic_ds)
+    tip_x, tip_y = _tips(pressure_ds, dic_ds, analysis_ds)
+    t, x, y = dic_ds["time"].values, dic_ds["x"].values, dic_ds["y"].values
+    vy = dic_ds["vy"].transpose("time", "y", "x").values
+    frames = np.flatnonzero(_stages(t, _compaction_time(dic_ds, analysis_ds))[0][1]
+                            & _growth_frames(tip_x, t))
+    width = _width(pressure_ds)
+    fig = Figure(figsize=(6, 4), constrained_layout=True)
+    ax = fig.add_subplot()
+    for k in frames[_pick_times(t[frames], n_times, times)] if frames.size else []:
+        offset, prof = transverse_velocity_profile(vy[k], x, y, tip_x[k], width=width)
+        line, = ax.plot(offset * CM, prof, label=f"{t[k] * 1e3:.0f} ms")
+        at_tip = np.interp(tip_y[k] - 0.5 * width, offset, np.nan_to_num(prof))
+        ax.plot((tip_y[k] - 0.5 * width) * CM, at_tip, "o", mfc="none", color=line.get_color())
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel("distance from the centre line y − W/2 (cm)")
+    ax.set_ylabel(f"$v_y$ (m/s), {window}")
+    ax.set_title("Transverse velocity 1.5 cm ahead of the tip (2.5 cm band)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    return fig
+
+
+# --- Fig. J -------------------------------------------------------------------------
+def _stick_slip_event(tip_x: np.ndarray, t: np.ndarray, t_c: float) -> tuple[int, str]:
+    """The frame of the largest tip jump in the compacted stage (t >= t_c), and a note."""
+    from trackers.patterns import tip_jumps
+
+    start = t_c if math.isfinite(t_c) else None
+    stage = "compacted stage" if start is not None else "whole run (no $t_c$)"
+    events = tip_jumps(tip_x, t, start_time=start)
+    if events.size:
+        return int(events[0]), f"stick-slip event, {stage}"
+    # none found: show the largest one-frame advance, and say that it is no event
+    first = 0 if start is None else int(np.searchsorted(t, start))
+    reach = np.fmax.accumulate(np.nan_to_num(tip_x, nan=-np.inf))[first:]
+    step = np.diff(np.where(np.isfinite(reach), reach, 0.0))
+    k = first + (int(np.argmax(step)) if step.size else 0)
+    return min(k, t.size - 1), f"no tip jump of 3 mm in 5 ms, {stage}: largest tip advance"
+
+
+def _increment_strains(dic_ds: xr.Dataset, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Volumetric and shear strain of frame k's 1 ms increment: stored, else computed."""
+    frame = dic_ds.isel(time=k)
+    if "volumetric_increment" in frame and "gamma_xy_increment" in frame:
+        return (frame["volumetric_increment"].transpose("y", "x").values,
+                frame["gamma_xy_increment"].transpose("y", "x").values)
+    from trackers.strain import green_lagrange_strain
+
+    strain = green_lagrange_strain(frame[["u", "v"]].transpose("y", "x"))
+    return strain["volumetric"].values, strain["gamma_xy"].values
+
+
+def figure_stick_slip(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None, *,
+                      frame: int | None = None, half_size: float = 0.05) -> Figure:
+    """Fig. J: a stick-slip event over the 6 surrounding 1 ms snapshots.
+
+    The event is the largest sudden tip jump in the compacted stage
+    (:func:`trackers.patterns.tip_jumps`, after t_c; the whole run without t_c), or
+    ``frame`` (a DIC frame index). Rows: frames k−2 … k+3; columns: incremental
+    volumetric strain ε_v, displacement magnitude |u_g| of the increment, shear
+    strain γ_xy and C_dir, zoomed on ±``half_size`` [m] around the tip; the
+    thumbnail on top shows where.
+    """
+    dic_ds = _require_dic(dic_ds, "Fig. J", ["u", "v"])
+    _check_pair(pressure_ds, dic_ds)
+    tip_x, tip_y = _tips(pressure_ds, dic_ds, analysis_ds)
+    t = dic_ds["time"].values
+    k, note = (int(frame), "chosen frame") if frame is not None else \
+        _stick_slip_event(tip_x, t, _compaction_time(dic_ds, analysis_ds))
+    frames = [j for j in range(k - 2, k + 4) if 0 <= j < t.size]
+    x, y = dic_ds["x"].values, dic_ds["y"].values
+    box = (np.abs(x - tip_x[k]) <= half_size, np.abs(y - tip_y[k]) <= half_size)
+    fig = Figure(figsize=(11, 2.0 * len(frames) + 2.2), constrained_layout=True)
+    grid = fig.add_gridspec(len(frames) + 1, 4, height_ratios=[1.4] + [1] * len(frames))
+    _thumbnail(fig.add_subplot(grid[0, :]), pressure_ds, dic_ds, k, tip_x[k], tip_y[k], half_size)
+    fig.axes[0].set_title(f"Fig. J: {note}, t = {t[k] * 1e3:.0f} ms (tip at "
+                          f"x = {tip_x[k] * CM:.1f} cm)", fontsize=9)
+    for r, j in enumerate(frames, start=1):
+        _stick_slip_row(fig, grid, r, pressure_ds, dic_ds, j, box)
+    return fig
+
+
+def _thumbnail(ax, pressure_ds, dic_ds, k, tip_x, tip_y, half_size) -> None:
+    from trackers.coupling import match_frames
+
+    j = int(match_frames(pressure_ds["time"].values, dic_ds["time"].values[k:k + 1])[0])
+    gx, gy = pressure_ds["x"].values, pressure_ds["y"].values
+    mask = (pressure_ds["channel_mask"].isel(time=j).transpose("y", "x").values
+            if "channel_mask" in pressure_ds else np.zeros((gy.size, gx.size)))
+    ax.pcolormesh(gx * CM, gy * CM, mask, shading="auto", cmap="gray_r", vmin=0, vmax=1)
+    ax.add_patch(Rectangle(((tip_x - half_size) * CM, (tip_y - half_size) * CM),
+                           2 * half_size * CM, 2 * half_size * CM, fill=False, color="r", lw=1.2))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (cm)", fontsize=8)
+
+
+def _stick_slip_row(fig, grid, r, pressure_ds, dic_ds, j, box) -> None:
+    from trackers.coupling import direction_correlation_map
+
+    cols, rows = box
+    x, y = dic_ds["x"].values[cols] * CM, dic_ds["y"].values[rows] * CM
+    vol, shear = _increment_strains(dic_ds, j)
+    u = np.hypot(dic_ds["u"].isel(time=j).transpose("y", "x").values,
+                 dic_ds["v"].isel(time=j).transpose("y", "x").values)
+    c_dir = direction_correlation_map(pressure_ds, dic_ds, j, _displacement_threshold(dic_ds))
+    panels = ((vol, r"$\epsilon_v$", "RdBu_r", True), (u * 1e6, r"$|\vec u_g|$ (µm)", "viridis", False),
+              (shear, r"$\gamma_{xy}$", "RdBu_r", True), (c_dir, "$C_{dir}$", "RdYlGn", None))
+    for c, (data, label, cmap, symmetric) in enumerate(panels):
+        ax = fig.add_subplot(grid[r, c])
+        part = data[np.ix_(rows, cols)]
+        # the 98th percentile: single subsets at the channel edge would set the scale
+        finite = np.abs(part[np.isfinite(part)])
+        lim = float(np.percentile(finite, 98)) if finite.size and finite.max() > 0 else 1.0
+        lo, hi = (-1, 1) if symmetric is None else ((-lim, lim) if symmetric else (0, lim))
+        im = ax.pcolormesh(x, y, part, shading="auto", cmap=cmap, vmin=lo, vmax=hi)
+        fig.colorbar(im, ax=ax, label=label, shrink=0.8)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        if c == 0:
+            ax.set_ylabel(f"t = {dic_ds['time'].values[j] * 1e3:.0f} ms\ny (cm)", fontsize=8)
+
+
 #: figure name -> (function, needs DIC)
 FIGURES: dict[str, tuple[Callable[..., Figure], bool]] = {
     "fig_A_profiles": (figure_profiles, False),
@@ -385,6 +674,9 @@ FIGURES: dict[str, tuple[Callable[..., Figure], bool]] = {
     "fig_EF_strain_rates": (figure_strain_rate_maps, True),
     "fig_frontC_alpha": (figure_alpha, True),
     "fig_frontD_threshold": (figure_threshold, True),
+    "fig_frontA_velocity_profiles": (figure_velocity_profiles, True),
+    "fig_frontB_transverse_profiles": (figure_transverse_profiles, True),
+    "fig_J_stick_slip": (figure_stick_slip, True),
 }
 
 

@@ -134,3 +134,61 @@ def test_figures_from_a_precomputed_analysis_file(stored, tmp_path):
     assert isinstance(figure_alpha(pds, None, stored_analysis), Figure)
     fig = figure_profiles(pds, times=[2e-3, 5e-3])
     assert len(fig.axes[0].lines) >= 4
+
+
+def jumping_channel(n=16, jump_after=8):
+    """Pressure and DIC records whose channel tip creeps one 2 mm cell every fourth
+    frame and jumps 10 cells (2 cm) after frame ``jump_after``; the totals stay
+    below the 70 µm threshold (no compaction front, so no t_c)."""
+    gx = (np.arange(int(L / H)) + 0.5) * H
+    gy = (np.arange(int(W / H)) + 0.5) * H
+    times = np.arange(1, n + 1) * 1e-3
+    cells = 10 + np.arange(n) // 4 + 10 * (np.arange(n) > jump_after)
+    mask = np.zeros((n, gx.size, gy.size), np.int8)
+    for k, c in enumerate(cells):
+        mask[k, :c, 8:12] = 1
+    p = P_IN * (1 - gx / L)[None, :, None] * np.ones((n, 1, gy.size))
+    pds = xr.Dataset({"pressure": (("time", "x", "y"), p),
+                      "channel_mask": (("time", "x", "y"), mask)},
+                     coords={"time": times, "x": gx, "y": gy},
+                     attrs={"p_in": P_IN, "length": L, "width": W})
+    x = np.arange(5e-3, L - 5e-3, 2.1e-3)
+    y = np.arange(5e-3, W - 5e-3, 2.1e-3)
+    u = 1e-4 * np.ones((n, y.size, x.size))  # 0.1 mm per frame down the gradient
+    dds = xr.Dataset({name: (("time", "y", "x"), value) for name, value in
+                      (("u", u), ("v", 0 * u), ("vx", u / 1e-3), ("vy", 0 * u),
+                       ("u_total", 0.1 * u), ("v_total", 0 * u))},
+                     coords={"time": times, "y": y, "x": x},
+                     attrs={"pixel_size_m": 0.7e-3, "frame_interval_s": 1e-3})
+    return pds, dds, gx[cells - 1]
+
+
+def test_stick_slip_figure_shows_the_tip_jump():
+    from pde_granular.app.figures import figure_stick_slip
+
+    pds, dds, tips = jumping_channel()
+    fig = figure_stick_slip(pds, dds, None)
+    title = fig.axes[0].get_title()
+    # frame 8 (t = 9 ms) is the last before the jump; no t_c: the whole run searched
+    assert "stick-slip event" in title and "t = 9 ms" in title
+    assert f"x = {tips[8] * 100:.1f} cm" in title
+    # six snapshots k-2 .. k+3, each labelled with its time; C_dir = 1 (along -grad P)
+    labels = [ax.get_ylabel() for ax in fig.axes if ax.get_ylabel().startswith("t = ")]
+    assert labels == [f"t = {t} ms\ny (cm)" for t in range(7, 13)]
+    calm = figure_stick_slip(jumping_channel(jump_after=99)[0], dds, None)
+    assert "no tip jump" in calm.axes[0].get_title()
+
+
+def test_velocity_profile_figures_read_the_10_ms_mean():
+    from pde_granular.app.figures import figure_transverse_profiles, figure_velocity_profiles
+
+    pds, dds, _ = jumping_channel(n=24)
+    # alternate 0 and 2x the speed between frames: the 10 ms mean is the speed itself
+    sign = xr.DataArray(np.where(np.arange(24) % 2 == 0, 0.0, 2.0), dims="time")
+    dds = dds.assign(vx=dds["vx"] * sign)
+    fig = figure_velocity_profiles(pds, dds, None, times=[12e-3])
+    line = fig.axes[0].get_lines()[0]
+    np.testing.assert_allclose(line.get_ydata(), 0.1, rtol=1e-12)
+    assert "10 ms mean" in fig.axes[0].get_ylabel()
+    fig = figure_transverse_profiles(pds, dds, None, times=[12e-3])
+    np.testing.assert_allclose(fig.axes[0].get_lines()[0].get_ydata(), 0.0, atol=1e-15)

@@ -37,16 +37,23 @@ def write_profiles(results: Path, path: Path) -> Path:
 
 
 def write_rheology(results: Path, dic_path: Path, compaction_path: Path | None, path: Path, *,
-                   pixel_size: float, frame_interval: float) -> Path:
-    """Bingham fits of every DIC frame (the paper's and the mobilised one), stored."""
-    from trackers.coupling import rheology_dataset
+                   pixel_size: float, frame_interval: float, window: int | None = None) -> Path:
+    """Bingham fits of every DIC frame (the all-points and the mobilised-points fit) and
+    C_dir per frame and per 2.5 % of channel growth, stored.
+
+    The velocities are averaged over ``window`` DIC frames first (default the
+    paper's 10 ms, :func:`trackers.coupling.windowed_velocity`), over the whole DIC
+    file, before the frames with a stored pressure are selected.
+    """
+    from trackers.coupling import rheology_dataset, windowed_velocity
 
     t_c = math.nan
     if compaction_path is not None:
         with xr.open_dataset(compaction_path) as compaction:
             t_c = float(compaction.attrs.get("compaction_time", math.nan))
     with xr.open_dataset(results) as pressure, xr.open_dataset(dic_path) as dic:
-        rheo = rheology_dataset(pressure, at_stored_frames(dic, pressure, frame_interval),
+        averaged = windowed_velocity(dic, window)
+        rheo = rheology_dataset(pressure, at_stored_frames(averaged, pressure, frame_interval),
                                 threshold=pixel_size / 10,
                                 compaction_time=t_c if math.isfinite(t_c) else None)
     rheo.to_netcdf(path)

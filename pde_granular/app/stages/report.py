@@ -7,7 +7,11 @@ import xarray as xr
 
 from .derived import at_stored_frames
 
-__all__ = ["draw_figures"]
+__all__ = ["draw_figures", "STRAIN_FOR_FIGURES"]
+
+#: the variables of ``strain.nc`` the figures read
+STRAIN_FOR_FIGURES = ("volumetric_rate", "shear_rate", "volumetric_increment",
+                      "gamma_xy_increment")
 
 
 def _open(path: Path | None):
@@ -17,6 +21,8 @@ def _open(path: Path | None):
 def draw_figures(results: Path | None, files: dict[str, Path], output: Path,
                  frame_interval: float) -> list[Path]:
     """The paper's figures that the stored variables allow (see :mod:`..figures`)."""
+    from trackers.coupling import windowed_velocity
+
     from ..figures import save_all_figures
 
     if results is None:
@@ -26,10 +32,13 @@ def draw_figures(results: Path | None, files: dict[str, Path], output: Path,
     strain = _open(files.get("strain"))
     dic = dic_file
     if dic is not None and strain is not None:
-        dic = xr.merge([dic, strain[["volumetric_rate", "shear_rate"]]], join="left",
-                       combine_attrs="override")
+        # Fig. EF draws the rates, Fig. J the 1 ms increments (the paper's strain maps)
+        names = [n for n in STRAIN_FOR_FIGURES if n in strain]
+        dic = xr.merge([dic, strain[names]], join="left", combine_attrs="override")
     if dic is not None:
-        dic = at_stored_frames(dic, pressure, frame_interval)
+        # the 10 ms velocity windows need every DIC frame, so they come before the
+        # selection of the frames with a stored pressure
+        dic = at_stored_frames(windowed_velocity(dic), pressure, frame_interval)
     compaction = _open(files.get("compaction"))
     rheology = _open(files.get("rheology"))
     profiles = _open(files.get("analysis"))
