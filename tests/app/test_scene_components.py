@@ -129,7 +129,10 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
         assert d.sizes["time"] == 8  # DIC at every frame
         # fits only where the pressure was stored (frames 2, 4, 6, 8)
         np.testing.assert_allclose(r["time"].values, p["time"].values[1:])
-    assert len(result.figures) == 8  # the figures, too, pair DIC with stored pressures
+    from pde_granular.app.figures import FIGURES
+
+    # every figure, too, pairs DIC (10 ms velocities over all frames) with stored pressures
+    assert len(result.figures) == len(FIGURES) == 11
     # the truth comparison matches the stored records by time, not by record number
     assert result.measurements["truth"]["pressure_error"] < 1e-3
     # the manifest counts film frames, committed at the stored ones
