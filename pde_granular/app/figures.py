@@ -660,6 +660,9 @@ def _stick_slip_row(fig, grid, r, pressure_ds, dic_ds, j, box) -> None:
         fig.colorbar(im, ax=ax, label=label, shrink=0.8)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=6)
+        if r == 1:
+            ax.set_title(("volumetric strain", "displacement", "shear strain", "C_dir")[c],
+                         fontsize=8)
         if c == 0:
             ax.set_ylabel(f"t = {dic_ds['time'].values[j] * 1e3:.0f} ms\ny (cm)", fontsize=8)
 

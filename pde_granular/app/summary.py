@@ -38,6 +38,7 @@ def _fit_lines(rheology: Path, truth: dict | None) -> list[str]:
         lines = [f"Velocities averaged over {window:.3g} ms windows (the paper's Figs. CD, "
                  "frontC); medians over the frames with a fit:", "",
                  "| fit | α (cm²/(kPa·s)) | ∇P_c (kPa/cm) | frames |", "|---|---|---|---|"]
+        fitted = {}
         for suffix, label in (("", "all-points fit (the project's reading of the paper: "
                                    "every point ahead of the tip)"),
                               ("_mobilised", "mobilised-points fit (faster than 5x the "
@@ -48,12 +49,17 @@ def _fit_lines(rheology: Path, truth: dict | None) -> list[str]:
             thr = ds[f"threshold_gradient{suffix}"].values
             ok = np.isfinite(alpha)
             a = float(np.median(alpha[ok])) * 1e7 if ok.any() else float("nan")
-            g = float(np.nanmedian(thr)) * 1e-5 if np.isfinite(thr).any() else float("nan")
+            fitted[suffix] = g = (float(np.nanmedian(thr)) * 1e-5 if np.isfinite(thr).any()
+                                  else float("nan"))
             lines.append(f"| {label} | {a:.3g} | {g:.3g} | {int(ok.sum())} |")
-    if true_thr is not None:
-        lines += ["", f"The virtual experiment put in ∇P_c = {true_thr * 1e-5:.3g} kPa/cm on "
-                  "average; the all-points fit, which includes the resting points, recovers "
-                  "only the value in its row."]
+    if true_thr is not None and fitted:
+        put_in = true_thr * 1e-5
+        said = ", ".join(f"the {name} fit {fitted[key]:.3g} ({100 * fitted[key] / put_in:.0f} %)"
+                         for key, name in (("", "all-points"), ("_mobilised", "mobilised-points"))
+                         if key in fitted)
+        lines += ["", f"The virtual experiment put in ∇P_c = {put_in:.3g} kPa/cm on average; "
+                  f"{said}. The all-points fit includes the points resting below the "
+                  "disordered threshold, which flatten its line."]
     return lines
 
 
@@ -71,7 +77,8 @@ def _compaction_lines(compaction: Path) -> list[str]:
             f"{edge * 1e2:.1f} cm)")
     return [f"- compaction time {told}: the front at the DIC's outlet edge (last column "
             "with data, at most one subset radius before the last column)",
-            f"- mean front speed {speed:.3g} m/s (up to t_c)"]
+            f"- mean front speed {speed:.3g} m/s "
+            + ("(up to t_c)" if math.isfinite(t_c) else "(whole run)")]
 
 
 def _pattern_lines(results: Path) -> list[str]:
