@@ -18,7 +18,9 @@ __all__ = [
     "DIC_VARIABLES",
     "PRESSURE_VARIABLES",
     "PROFILE_VARIABLES",
+    "STRAIN_INCREMENT_VARIABLES",
     "STRAIN_RATE_VARIABLES",
+    "STRAIN_TOTAL_VARIABLES",
     "STRAIN_VARIABLES",
     "TRUTH_VARIABLES",
     "select",
@@ -77,20 +79,34 @@ DIC_VARIABLES = {
     "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
 }
 
-#: ``strain.nc``: strains of the total displacement (eq:strain), to 5e-7 (the DIC's
-#: strain noise is ~1e-4) ...
-STRAIN_VARIABLES = {
-    name: _f4(_DIC, "1", long_name, 6) for name, long_name in {
-        "exx": "Green-Lagrange strain E_xx of the total displacement",
-        "eyy": "Green-Lagrange strain E_yy of the total displacement",
-        "exy": "Green-Lagrange strain E_xy of the total displacement",
-        "epsilon_xx": "small strain epsilon_xx of the total displacement",
-        "epsilon_yy": "small strain epsilon_yy of the total displacement",
-        "gamma_xy": "small shear strain (du/dy + dv/dx)/2 of the total displacement",
-        "volumetric": "volumetric strain epsilon_xx + epsilon_yy of the total displacement",
-    }.items()
+#: the strains of eq:strain that ``strain.nc`` stores, each of the incremental and of
+#: the total displacement (names of :func:`trackers.strain.green_lagrange_strain`)
+_STRAINS = {
+    "exx": "Green-Lagrange strain E_xx",
+    "eyy": "Green-Lagrange strain E_yy",
+    "exy": "Green-Lagrange strain E_xy",
+    "epsilon_xx": "small strain epsilon_xx",
+    "epsilon_yy": "small strain epsilon_yy",
+    "gamma_xy": "small shear strain (du/dy + dv/dx)/2",
+    "volumetric": "volumetric strain epsilon_xx + epsilon_yy",
 }
-#: ... and the strain rates of the latest increment, to 5e-4 s-1 (noise ~0.1 s-1)
+#: ``strain.nc``: strains of the latest frame-to-frame (1 ms) increment, the paper's
+#: strain maps (Figs. EF, J), float32 to 5e-8 (the DIC's strain noise is ~1e-4) ...
+STRAIN_INCREMENT_VARIABLES = {
+    f"{name}_increment": _f4(
+        _DIC, "1", f"{long_name} of the frame-to-frame displacement (increment)", 7)
+    for name, long_name in _STRAINS.items()
+}
+#: ... the strains of the total displacement since the first frame, to 5e-7 ...
+STRAIN_TOTAL_VARIABLES = {
+    f"{name}_total": _f4(
+        _DIC, "1", f"{long_name} of the total displacement since the first frame", 6)
+    for name, long_name in _STRAINS.items()
+}
+#: ... both together ...
+STRAIN_VARIABLES = {**STRAIN_INCREMENT_VARIABLES, **STRAIN_TOTAL_VARIABLES}
+#: ... and the strain rates of the latest increment (increment / frame interval), to
+#: 5e-4 s-1 (noise ~0.1 s-1)
 STRAIN_RATE_VARIABLES = {
     "volumetric_rate": _f4(_DIC, "s-1", "volumetric strain rate of the latest increment", 3),
     "shear_rate": _f4(_DIC, "s-1", "shear strain rate of the latest increment", 3),
@@ -101,6 +117,7 @@ COMPACTION_VARIABLES = {
     "front_depth": VariableSpec(("time",), "m", "depth of the compaction front"),
     "zone_area": VariableSpec(("time",), "m2", "area of the compacted zone"),
     "front_speed": VariableSpec(("time",), "m s-1", "speed of the compaction front"),
+    "outlet_edge": VariableSpec(("time",), "m", "outlet as the DIC sees it (last column with data)"),
     "compacted_zone": VariableSpec(_DIC, "1", "compacted zone (1 = inside)", "i1",
                                    {"flag_values": np.array([0, 1], np.int8),
                                     "flag_meanings": "outside inside"}),
