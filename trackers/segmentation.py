@@ -26,7 +26,7 @@ x = 0).
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
