@@ -683,14 +683,19 @@ FIGURES: dict[str, tuple[Callable[..., Figure], bool]] = {
 }
 
 
-def save_all_figures(pressure_ds: xr.Dataset, dic_ds: xr.Dataset | None = None,
+#: figures drawn from the DIC and its analyses alone (a scene without pressure)
+WITHOUT_PRESSURE = ("fig_H_compaction_front", "fig_EF_strain_rates")
+
+
+def save_all_figures(pressure_ds: xr.Dataset | None, dic_ds: xr.Dataset | None = None,
                      analysis_ds: xr.Dataset | None = None,
                      outdir: str | os.PathLike = ".", *, dpi: int = 120) -> dict[str, Path]:
     """Write every figure the data allow as PNG into ``outdir``.
 
     Figures that need DIC are skipped when ``dic_ds`` is None, and Fig. EF when
-    the DIC data hold no strain rates. The rheology and compaction analyses are
-    computed once and shared between the figures.
+    the DIC data hold no strain rates; without ``pressure_ds`` (a DIC-only scene) only
+    the figures of :data:`WITHOUT_PRESSURE` are drawn. The rheology and compaction
+    analyses are computed once and shared between the figures.
 
     Returns
     -------
@@ -700,7 +705,7 @@ def save_all_figures(pressure_ds: xr.Dataset, dic_ds: xr.Dataset | None = None,
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     shared = analysis_ds
-    if dic_ds is not None:
+    if dic_ds is not None and pressure_ds is not None:
         _check_pair(pressure_ds, dic_ds)
         pieces = [] if analysis_ds is None else [analysis_ds]
         attrs = {} if analysis_ds is None else dict(analysis_ds.attrs)
@@ -725,7 +730,7 @@ def save_all_figures(pressure_ds: xr.Dataset, dic_ds: xr.Dataset | None = None,
             shared.attrs.update(attrs)
     written = {}
     for name, (func, needs_dic) in FIGURES.items():
-        if needs_dic and dic_ds is None:
+        if (needs_dic and dic_ds is None) or (pressure_ds is None and name not in WITHOUT_PRESSURE):
             continue
         if func is figure_strain_rate_maps and not all(
                 v in dic_ds for v in ("volumetric_rate", "shear_rate")):

@@ -21,22 +21,24 @@ def _open(path: Path):
     return xr.open_dataset(path) if path.is_file() else None
 
 
+def _record_at(ds: xr.Dataset | None, t: float):
+    """The record of ``ds`` at time ``t`` (None without one: DIC starts at frame 1)."""
+    if ds is None:
+        return None
+    k = int(np.argmin(np.abs(ds["time"].values - t)))
+    if abs(float(ds["time"].values[k]) - t) > 1e-9 + 1e-6 * abs(t):
+        return None
+    return ds.isel(time=k)
+
+
 def _speed_at(dic: xr.Dataset | None, t: float):
-    if dic is None or "vx" not in dic:
-        return None
-    k = int(np.argmin(np.abs(dic["time"].values - t)))
-    if abs(float(dic["time"].values[k]) - t) > 1e-9 + 1e-6 * abs(t):
-        return None
-    return np.hypot(dic["vx"].values[k], dic["vy"].values[k])
+    record = _record_at(dic, t) if dic is not None and "vx" in dic else None
+    return None if record is None else np.hypot(record["vx"].values, record["vy"].values)
 
 
 def _zone_at(comp: xr.Dataset | None, t: float):
-    if comp is None or "compacted_zone" not in comp:
-        return None
-    k = int(np.argmin(np.abs(comp["time"].values - t)))
-    if abs(float(comp["time"].values[k]) - t) > 1e-9 + 1e-6 * abs(t):
-        return None
-    return comp["compacted_zone"].values[k]
+    record = _record_at(comp, t) if comp is not None and "compacted_zone" in comp else None
+    return None if record is None else record["compacted_zone"].values
 
 
 def _frame(pressure: xr.Dataset, k: int, dic, comp, speed_max: float) -> np.ndarray:

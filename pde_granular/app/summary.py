@@ -135,6 +135,14 @@ def _paper_analyses(result) -> list[str]:
     return ["", "## The paper's analyses", ""] + lines if lines else []
 
 
+def _where(path: Path, output: Path) -> Path:
+    """A file's place relative to the run folder (``virtual/truth.nc``), else as it is."""
+    try:
+        return path.resolve().relative_to(Path(output).resolve())
+    except ValueError:
+        return path
+
+
 def write_summary(output: Path, scene, result) -> Path:
     """Write ``output/summary.md`` for a finished run (a ``RunResult``)."""
     lines = [f"# Run summary: {scene.name}", "", f"{scene.scene.description}", ""]
@@ -142,7 +150,7 @@ def write_summary(output: Path, scene, result) -> Path:
     if result.results is not None and Path(result.results).exists():
         lines += _pressure_lines(result.results, result.measurements)
     for name, path in result.files.items():
-        lines.append(f"- {name}: `{Path(path).name}`")
+        lines.append(f"- {name}: `{_where(Path(path), output)}`")
     lines += _paper_analyses(result)
     truth = result.measurements.get("truth")
     if truth:

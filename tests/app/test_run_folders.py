@@ -377,3 +377,17 @@ def test_inverted_masks_are_named_as_such(tmp_path):
         mask[7:9, : k + 1] = 0
     with pytest.raises(SceneError, match="look inverted"):
         load_scene(_mask_scene(tmp_path, masks))
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys):
+    scene = tmp_path / "dic.toml"
+    scene.write_text('[cell]\nlength = 0.2\nwidth = 0.1\nspacing = 0.005\npixel_size = 0.0025\n'
+                     '[time]\nn_frames = 3\n[frames]\nsource = "virtual"\n[virtual]\ncamera = "ideal"\n'
+                     '[analyses]\npressure = false\ndic = true\nsubset_radius = 6\nsubset_step = 4\n'
+                     'figures = false\n')
+    code = main(["run", str(scene), "--output", str(tmp_path / "o"), "--no-progress",
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert code == 1 and "cannot reach the Dask scheduler" in err
+    assert "Traceback" not in err and "resume=True" not in err
+    assert read_manifest(tmp_path / "o")["status"] == "failed"

@@ -141,3 +141,14 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
     from pde_granular.io.checkpoint import read_manifest
 
     assert read_manifest(tmp_path)["last_frame"] == 8
+
+
+def test_dic_only_scene_draws_its_figures_and_names_files_where_they_are(tmp_path):
+    from pde_granular.app.figures import WITHOUT_PRESSURE
+
+    overrides = dict(SMALL_VIRTUAL, analyses__figures=True)
+    result = run_scene(_scene("dic_only", **overrides), tmp_path, progress=False)
+    assert {p.stem for p in result.figures} == set(WITHOUT_PRESSURE)
+    assert all(p.exists() for p in result.figures)
+    summary = result.summary.read_text()
+    assert "`virtual/truth.nc`" in summary

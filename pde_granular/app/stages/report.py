@@ -25,9 +25,9 @@ def draw_figures(results: Path | None, files: dict[str, Path], output: Path,
 
     from ..figures import save_all_figures
 
-    if results is None:
+    if results is None and files.get("dic") is None:
         return []
-    pressure = _open(results)
+    pressure = _open(results)  # None in a DIC-only scene: the DIC figures alone
     dic_file = _open(files.get("dic"))
     strain = _open(files.get("strain"))
     dic = dic_file
@@ -38,7 +38,9 @@ def draw_figures(results: Path | None, files: dict[str, Path], output: Path,
     if dic is not None:
         # the 10 ms velocity windows need every DIC frame, so they come before the
         # selection of the frames with a stored pressure
-        dic = at_stored_frames(windowed_velocity(dic), pressure, frame_interval)
+        dic = windowed_velocity(dic)
+        if pressure is not None:
+            dic = at_stored_frames(dic, pressure, frame_interval)
     compaction = _open(files.get("compaction"))
     rheology = _open(files.get("rheology"))
     profiles = _open(files.get("analysis"))

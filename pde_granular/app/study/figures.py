@@ -23,15 +23,19 @@ from ..figures import (CM, CM2_PER_KPA_S, KPA, KPA_PER_CM, PAPER_ALPHA_AFTER,
 __all__ = ["fit_alpha", "fit_threshold", "save_study_figures"]
 
 
+def _mean_sd(da: xr.DataArray, keep=("p_in", "time")) -> tuple[xr.DataArray, xr.DataArray]:
+    """Mean and standard deviation over the dimensions not in ``keep`` (the seeds)."""
+    others = [d for d in da.dims if d not in keep]
+    if not others:
+        return da, xr.zeros_like(da)
+    return da.mean(others, skipna=True), da.std(others, skipna=True)
+
+
 def _series(ds: xr.Dataset, name: str, dim: str = "p_in"):
     """(setting value, mean curve, sd curve) for every value of ``dim``."""
-    da = ds[name]
-    others = [d for d in da.dims if d not in (dim, "time")]
     for value in ds[dim].values if dim in ds.dims else [None]:
-        sub = da.sel({dim: value}) if value is not None else da
-        mean = sub.mean(others, skipna=True) if others else sub
-        sd = sub.std(others, skipna=True) if others else xr.zeros_like(sub)
-        yield value, mean, sd
+        sub = ds[name].sel({dim: value}) if value is not None else ds[name]
+        yield (value, *_mean_sd(sub, keep=("time",)))
 
 
 def _band(ax, x, mean, sd, scale: float, label: str):
@@ -93,9 +97,7 @@ def _figure_front(ds: xr.Dataset) -> Figure:
     ax.set_title("Fig. H: compaction front")
     tc = ds["compaction_time"]
     if "p_in" in tc.dims:
-        others = [d for d in tc.dims if d != "p_in"]
-        mean = tc.mean(others) if others else tc
-        sd = tc.std(others) if others else xr.zeros_like(tc)
+        mean, sd = _mean_sd(tc, keep=("p_in",))
         ax_tc.errorbar(ds["p_in"].values * KPA, mean.values * 1e3, yerr=sd.values * 1e3,
                        fmt="o-", capsize=3, label="study")
         for value, m in zip(ds["p_in"].values, mean.values):
@@ -188,10 +190,8 @@ def _figure_direction(ds: xr.Dataset) -> Figure:
 def _figure_fractal(ds: xr.Dataset) -> Figure:
     fig = Figure(figsize=(5, 3.5), constrained_layout=True)
     ax = fig.add_subplot()
-    d = ds["final_fractal_dimension"]
-    others = [x for x in d.dims if x != "p_in"]
-    ax.errorbar(ds["p_in"].values * KPA, d.mean(others).values if others else d.values,
-                yerr=d.std(others).values if others else None, fmt="o-", capsize=3)
+    mean, sd = _mean_sd(ds["final_fractal_dimension"], keep=("p_in",))
+    ax.errorbar(ds["p_in"].values * KPA, mean.values, yerr=sd.values, fmt="o-", capsize=3)
     ax.axhspan(1.5, 1.6, color="0.85", label="paper 1.5–1.6")
     ax.set_xlabel("p_in (kPa)")
     ax.set_ylabel("box-counting dimension")
