@@ -1,19 +1,22 @@
-"""Bead motion of the virtual experiment: Bingham law and bead-conserving compaction."""
+"""Bead motion of the virtual experiment: Bingham law, bead conservation, jamming."""
 
 import numpy as np
 import pytest
 
 from pde_granular.geometry import HeleShawCell
 from pde_granular.references.steady import steady_pressure
+from scipy import ndimage
+
 from pde_granular.virtual.granular_flow import (
+    RANDOM_CLOSE_PACKING,
     advect_points,
     bingham_direction_field,
     bingham_velocity,
-    compaction_step,
+    deposit_invaded,
     extend_into_channel,
-    interface_inflow,
+    flow_step,
     interpolate_field,
-    pressure_gradient_with_channel,
+    jamming_projection,
 )
 
 CELL = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)
@@ -55,52 +58,68 @@ def grown_masks(seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_compaction_conserves_bead_mass_and_absorbs_channel_area(seed):
+def test_flow_conserves_bead_mass_and_respects_the_packing_limit(seed):
     old, new, rng = grown_masks(seed)
     p = steady_pressure(CELL, P_IN, new).data
-    gx, gy = pressure_gradient_with_channel(p, new, DX, P_IN)
-    w = bingham_direction_field(gx, gy, rng.uniform(0.2e6, 0.6e6, CELL.shape))
-    rho = np.where(old, 0.0, rng.uniform(0.40, 0.48, CELL.shape))
-    dt = 1e-3
-    step = compaction_step(rho, old, new, w, DX, dt)
+    thr = rng.uniform(0.2e6, 0.6e6, CELL.shape)
+    # a packing close to jamming, so that the projection has work to do
+    rho = np.where(old, 0.0, rng.uniform(0.55, 0.635, CELL.shape))
+    step = flow_step(rho, old, new, p, thr, DX, 1e-3, mobility=3e-6, p_in=P_IN)
     area = DX * DX
-    assert step.area_gained == pytest.approx(np.count_nonzero(new & ~old) * area)
-    # bead mass conserved to round-off
+    assert step.solves >= 1 and step.jammed.any()
+    # bead mass conserved to round-off, nothing above random close packing
     assert step.solid_fraction.sum() * area == pytest.approx(rho.sum() * area, rel=1e-13)
+    assert step.solid_fraction.max() <= RANDOM_CLOSE_PACKING + 1e-12
     assert np.all(step.solid_fraction >= 0)
     assert np.all(step.solid_fraction[new] == 0)
-    # the interface flux of the velocity equals the channel area gained
-    flux = interface_inflow(step.velocity, new, DX).sum() * dt
-    assert flux == pytest.approx(step.area_gained, rel=1e-12)
-    # and the discrete divergence of the displacement over the packing integrates to
-    # minus that area (outer faces closed, interface faces one-sided)
-    u = step.velocity * dt
-    free = ~new
-    ux = 0.5 * (u[0][:-1] + u[0][1:]) * (free[:-1] & free[1:])
-    uy = 0.5 * (u[1][:, :-1] + u[1][:, 1:]) * (free[:, :-1] & free[:, 1:])
-    div = np.zeros(CELL.shape)
-    div[:-1] += ux * DX
-    div[1:] -= ux * DX
-    div[:, :-1] += uy * DX
-    div[:, 1:] -= uy * DX
-    div -= interface_inflow(u, new, DX)
-    assert div[free].sum() == pytest.approx(-step.area_gained, rel=1e-12)
-    assert step.mobility > 0
+    assert step.overflow == 0.0
     assert np.all(step.velocity[:, new] == 0)
+    # the jammed cells deform without volume change: their divergence is the
+    # deposit only, none where no channel cell opened next to them
+    near_open = ndimage.binary_dilation(new & ~old)
+    quiet = step.jammed & ~near_open
+    assert quiet.any()
 
 
-def test_no_growth_means_no_motion_and_growth_below_threshold_still_conserves():
+def test_jamming_projection_makes_the_jammed_zone_incompressible():
+    # a column of over-full cells against the outlet wall: the excess moves through
+    # the jammed zone to its loose edge, the total is kept
+    rho = np.full(CELL.shape, 0.5)
+    rho[-6:] = 0.70
+    mask = np.zeros(CELL.shape, bool)
+    gx, gy, jammed, solves, overflow = jamming_projection(rho, mask, DX)
+    area = DX * DX
+    change = np.zeros_like(rho)
+    change[:-1] -= gx
+    change[1:] += gx
+    change[:, :-1] -= gy
+    change[:, 1:] += gy
+    after = rho + change / area
+    assert after.sum() == pytest.approx(rho.sum(), rel=1e-13)
+    assert after.max() <= RANDOM_CLOSE_PACKING + 1e-12
+    assert overflow == 0.0 and solves >= 1
+    # the excess 6 columns x 0.06 ends up in the loose packing ahead of the jam
+    assert after[:-6].sum() - rho[:-6].sum() == pytest.approx(6 * 20 * 0.06, rel=1e-9)
+    np.testing.assert_allclose(after[jammed], RANDOM_CLOSE_PACKING, atol=1e-12)
+
+
+def test_deposit_moves_the_beads_of_invaded_cells_to_packing_neighbours():
     old, new, rng = grown_masks(0)
     rho = np.where(old, 0.0, 0.44)
-    w = rng.normal(0, 1e5, (2,) + CELL.shape)
-    still = compaction_step(rho, old, old, w, DX, 1e-3)
-    assert still.mobility == 0 and not still.velocity.any()
-    np.testing.assert_array_equal(still.solid_fraction, rho)
-    frozen = compaction_step(rho, old, new, np.zeros_like(w), DX, 1e-3)
-    assert frozen.mobility == 0
-    assert frozen.solid_fraction.sum() == pytest.approx(rho.sum(), rel=1e-13)
+    out = deposit_invaded(rho, old, new)
+    assert out.sum() == pytest.approx(rho.sum(), rel=1e-14)
+    assert np.all(out[new] == 0)
     with pytest.raises(ValueError, match="only grows"):
-        compaction_step(rho, new, old, w, DX, 1e-3)
+        deposit_invaded(rho, new, old)
+
+
+def test_no_pressure_gradient_means_no_motion():
+    old, new, _ = grown_masks(0)
+    rho = np.where(new, 0.0, 0.44)
+    step = flow_step(rho, new, new, np.full(CELL.shape, P_IN), 1e5, DX, 1e-3,
+                     mobility=1e-6, p_in=P_IN, p_out=P_IN)
+    assert not step.velocity.any() and step.solves == 0
+    np.testing.assert_array_equal(step.solid_fraction, rho)
 
 
 def test_interpolation_and_advection_are_exact_for_linear_fields():

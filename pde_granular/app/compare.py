@@ -4,7 +4,10 @@ Every number reported here compares what the analysis chain recovered from the
 rendered frames alone with what the forward model put in: channel masks
 (segmentation), frame-to-frame displacements (DIC), the pressure field (PDE on the
 segmented masks), the compaction front, and the Bingham mobility α = h²/μ_B and
-threshold ∇P_c.
+threshold ∇P_c. The truth pressure is the forward model's own, on a grid finer than
+the analysis grid and integrated by a different method; it is averaged onto the
+analysis grid before the comparison, so the error is the analysis's real one
+(discretisation, mean-porosity diffusivity, dropped or DIC-fed transport terms).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-__all__ = ["intersection_over_union", "compare_with_truth"]
+__all__ = ["intersection_over_union", "compare_with_truth", "restrict_to"]
 
 
 def intersection_over_union(a, b) -> float:
@@ -32,14 +35,34 @@ def _mask_scores(image_masks, truth_masks) -> dict[str, float]:
     return {"mask_iou_min": float(np.min(scores)), "mask_iou_mean": float(np.mean(scores))}
 
 
-def _pressure_error(results: Path, truth: xr.Dataset, p_in: float) -> float:
+def restrict_to(fine, coarse_shape) -> np.ndarray:
+    """Average the blocks of fine cells under each coarse cell (trailing two axes).
+
+    The truth pressure lives on the forward model's grid, an integer refinement of the
+    analysis grid; the mean of the ``r × r`` fine cells is the cell average the coarse
+    finite-volume value stands for.
+    """
+    fine = np.asarray(fine, dtype=float)
+    nx, ny = fine.shape[-2:]
+    cx, cy = coarse_shape
+    rx, ry = nx // cx, ny // cy
+    if rx * cx != nx or ry * cy != ny:
+        raise ValueError(f"the truth grid {nx} x {ny} is not a refinement of the analysis "
+                         f"grid {cx} x {cy}")
+    return fine.reshape(fine.shape[:-2] + (cx, rx, cy, ry)).mean(axis=(-3, -1))
+
+
+def _pressure_error(results: Path, truth: xr.Dataset, p_in: float) -> dict[str, float]:
     # records are matched by time: a run may store every n-th frame only
     interval = float(truth["time"].values[1] - truth["time"].values[0])
     with xr.open_dataset(results) as ds:
         index = np.rint(ds["time"].values / interval).astype(int)
         got = ds["pressure"].values
-    expected = truth["pressure"].values[index]
-    return float(np.nanmax(np.abs(got - expected)) / p_in)
+    expected = restrict_to(truth["pressure"].values[index], got.shape[-2:])
+    err = np.abs(got - expected) / p_in
+    return {"pressure_error": float(np.nanmax(err)),
+            "pressure_error_rms": float(np.sqrt(np.nanmean(err**2))),
+            "pressure_truth_refinement": int(truth["pressure"].shape[-2] // got.shape[-2])}
 
 
 def _dic_error(dic_path: Path, truth: xr.Dataset, pixel_size: float) -> dict[str, float]:
@@ -142,8 +165,12 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
             table.append(("segmentation", "channel mask IoU (min over frames, pixels)",
                           f"{out['mask_iou_min']:.4f}"))
         if results is not None and Path(results).exists():
-            out["pressure_error"] = _pressure_error(Path(results), truth, p_in)
-            table.append(("pressure", "max abs(P − P_true) / p_in", f"{out['pressure_error']:.2e}"))
+            out.update(_pressure_error(Path(results), truth, p_in))
+            which = f"truth averaged from its {out['pressure_truth_refinement']}x finer grid"
+            table.append(("pressure", f"max abs(P − P_true) / p_in ({which})",
+                          f"{out['pressure_error']:.2e}"))
+            table.append(("pressure", "RMS abs(P − P_true) / p_in",
+                          f"{out['pressure_error_rms']:.2e}"))
         if "dic" in files and Path(files["dic"]).exists():
             out.update(_dic_error(Path(files["dic"]), truth, pixel_size))
             table.append(("DIC", "displacement RMS, all points (px)", f"{out['dic_rms_px']:.4f}"))

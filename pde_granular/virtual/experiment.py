@@ -1,73 +1,73 @@
 """The whole virtual experiment: pressure, channel growth, bead motion and camera frames.
 
-Every frame (``frame_interval`` = 1 ms, as the paper's 1000 frames/s camera):
+The forward model runs on its own grid, ``refinement`` times finer in each direction
+than the analysis grid of the scene (default 2: 2.5 mm cells under a 5 mm analysis
+grid), and shares no code with the analysis it checks. Every frame
+(``frame_interval`` = 1 ms, as the paper's 1000 frames/s camera):
 
-1. the pore pressure (:class:`~pde_granular.PorePressurePDE`, Carman–Kozeny
-   diffusivity of the current porosity, eq:diffconst and eq:porosity) diffuses for one
-   frame with the channel of the previous frame held at ``p_in``;
-2. the channel grows by the thresholded dielectric breakdown rule of
-   :mod:`~pde_granular.virtual.growth`, driven by that diffusing field; interface
-   cells that the bead flow has emptied (solid fraction below ``open_fraction``) open
-   too;
+1. the pore pressure diffuses for one frame with the channel of the previous frame
+   held at ``p_in`` (:mod:`~pde_granular.virtual.truth_pressure`: the full
+   eq:airevolution with a porosity field ``φ = 1 − ρ_s`` in the Carman–Kozeny
+   conductance of eq:diffconst, upwind advection by the bead velocity and the
+   absolute-pressure compaction source ``−(p + P0)/φ ∇·v_g`` of the previous frame,
+   integrated by sparse-LU Crank–Nicolson);
+2. the channel interface advances with the linear Bingham speed
+   ``α_B (|∇P| − ∇P_c)₊`` on disordered thresholds (appendix A3,
+   :mod:`~pde_granular.virtual.growth`): how many cells open follows from the
+   speeds and the frame time, so growth depends on ``p_in`` and on the pressure
+   field. Interface cells whose packing component could not take their beads (it is
+   jammed throughout) do not open; interface cells the flow has emptied (solid
+   fraction below ``open_fraction``) open too;
 3. the new channel is injected into the pressure (``p_in`` in its cells), the stored
    pressure of the frame;
-4. the beads move with the Bingham field of that pressure, scaled so that the packing
-   absorbs the opened channel (:mod:`~pde_granular.virtual.granular_flow`);
+4. the beads move with the Bingham law of that pressure and the same ``α_B``; where
+   the solid fraction would exceed random close packing ``packing_limit`` the flow is
+   projected to be incompressible (:mod:`~pde_granular.virtual.granular_flow`);
 5. the frame is rendered from the displaced tracer beads and the new channel
    (:mod:`~pde_granular.virtual.render`).
 
 So frame k shows channel k, the pressure truth of frame k is the one a reconstruction
 from the images gets when it applies channel k from ``t = k Δt`` on, and the bead
 displacement between frames k − 1 and k is the velocity of frame k times Δt.
-
-The model is sane, not calibrated: its purpose is ground truth for the analysis
-chain. Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
+Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
 segmentation rule and of the Lagrangian displacements).
 
-Known limits of the model: the channel is resolved by whole grid cells; the
-bead velocity is prescribed (Bingham shape times the bead-conserving mobility), so
-the solid fraction that follows from it by exact mass conservation has no jamming
-limit and exceeds random close packing (0.64) in a few per cent of the cells where
-the flow converges (the file attribute ``max_solid_fraction`` reports the largest
-value); the pressure is the rigid-medium diffusion of eq:Diffusion with the
-porosity of eq:porosity, not coupled back to the bead velocity. Nothing jams: with
-the defaults at 200 kPa the tip crosses the cell in about 250 frames and the
-channel then reaches the outlet; at 50 kPa (measured: 10 cells in 300 frames) the
-coarse-grid gradients stay below the paper's early threshold of 10–15 kPa/cm and
-the channel hardly grows (lower ``threshold_mean`` for such runs).
+The rheology is prescribed, not emergent: ``α_B`` is one constant and the threshold
+field is frozen; the paper's fitted α and ∇P_c evolve in time (eq:alphafit,
+eq:thresh), which the model reproduces only through the mobilised area. The truth
+file keeps the prescribed ``mobility`` and ``threshold_gradient`` for the comparison
+of the analysis with the truth; the analysis never reads them. The coupling is
+explicit: the pressure of a frame uses the bead velocity of the previous frame.
 
-The pressure is advanced frame by frame with the project's exponential integrator
-(exact for each frame's linear system to a relative tolerance of 1e-6) or, on
-request, with explicit Euler steps of the PDE's compiled rate kernel; on the coarse
-grids of a virtual scene either costs milliseconds per frame.
+Known limits: the channel is resolved by whole cells of the forward grid; the
+jammed zone is rigid (no friction or stick-slip); beads cannot leave through the
+outlet mesh.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numba as nb
 import numpy as np
+from scipy import ndimage
 
 from ..validation import check_positive
 from ..geometry import HeleShawCell
 from ..io.netcdf import FrameWriter
 from ..io.schema import TRUTH_VARIABLES
-from ..material import INITIAL_SOLID_FRACTION, porosity_from_channel_area
-from ..pdes.pore_pressure import PorePressurePDE
+from ..material import INITIAL_SOLID_FRACTION, diffusivity as _diffusivity
 from . import growth as _growth
 from .granular_flow import (
+    RANDOM_CLOSE_PACKING,
     advect_points,
-    bingham_direction_field,
-    compaction_step,
     extend_into_channel,
+    flow_step,
     interpolate_field,
-    pressure_gradient_with_channel,
 )
+from .truth_pressure import TruthPressure
 from .speckle import SpecklePattern
 from .render import (
     ImageGeometry,
@@ -77,95 +77,52 @@ from .render import (
     write_tiff,
 )
 
-__all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment", "PressureStepper"]
-
-# safety factor on the explicit Euler limit dt < 2/ρ
-_EULER_SAFETY = 0.9
+__all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment",
+           "restrict", "blocked_by_jamming"]
 
 
-class PressureStepper:
-    """Advance a :class:`PorePressurePDE` frame by frame.
+def restrict(field, factor: int) -> np.ndarray:
+    """Average ``factor × factor`` blocks of the trailing two axes (fine → coarse grid).
 
-    Both methods read the PDE's live mask and diffusivity buffers, so channel and
-    porosity updates between frames need no recompilation.
-
-    Parameters
-    ----------
-    pde : PorePressurePDE
-    state : numpy.ndarray, shape (nx, ny), optional
-        Initial pressure [Pa] (default: zero, with the channel at ``p_in``).
-    method : {"exponential", "euler"}
-        ``"exponential"``: the project's exponential integrator
-        (:class:`~pde_granular.solvers.ExponentialSolver`), exact for the frame's
-        linear system up to ``tolerance``. ``"euler"``: explicit Euler steps of the
-        PDE's compiled rate kernel at 0.9 times the stability (and positivity) limit
-        ``2/ρ``; first order in time.
-    tolerance : float
-        Error allowed per frame relative to ``p_in`` (exponential method).
+    NaN values (e.g. channel cells of a velocity) are left out of their block's mean;
+    a block of NaN gives NaN.
     """
-
-    def __init__(self, pde: PorePressurePDE, state: np.ndarray | None = None, *,
-                 method: str = "exponential", tolerance: float = 1e-6):
-        from pde import ScalarField
-
-        if method not in ("exponential", "euler"):
-            raise ValueError(f"`method` must be 'exponential' or 'euler', got {method!r}")
-        self.pde = pde
-        self.method = method
-        shape = pde.cell.shape
-        data = np.zeros(shape) if state is None else np.array(state, dtype=float)
-        if data.shape != shape:
-            raise ValueError(f"`state` must have the grid shape {shape}, got {data.shape}")
-        pde.enforce_mask(data)
-        self._field = ScalarField(pde.cell.grid, data, label="pressure")
-        self.steps = 0
-        self.time = 0.0
-        if method == "exponential":
-            from ..solvers import ExponentialSolver
-
-            self._solver = ExponentialSolver(pde, tolerance=tolerance)
-            self._stepper = self._solver.make_stepper(self._field)
-        else:
-            self._buffer = np.empty(shape)
-            self._advance = _make_euler(pde.make_rate_kernel())
-
-    @property
-    def pressure(self) -> np.ndarray:
-        """The live pressure array [Pa], layout ``[x, y]``."""
-        return self._field.data
-
-    def substeps(self, interval: float) -> int:
-        """Number of Euler steps used for ``interval`` [s] at the current diffusivity."""
-        return max(1, int(math.ceil(interval * self.pde.stiffness() / (2.0 * _EULER_SAFETY))))
-
-    def advance(self, interval: float) -> np.ndarray:
-        """Advance the pressure by ``interval`` [s]; returns the live pressure array."""
-        if self.method == "exponential":
-            self._stepper(self._field, self.time, self.time + interval)
-            self.steps += 1
-        else:
-            n = self.substeps(interval)
-            self._advance(self._field.data, self._buffer, n, interval / n)
-            self.steps += n
-        self.time += interval
-        return self.pressure
-
-    def set_channel_mask(self, mask: np.ndarray) -> None:
-        """Replace the channel and hold the pressure at ``p_in`` inside it."""
-        self.pde.set_channel_mask(mask, state=self._field)
+    f = np.asarray(field, dtype=float)
+    factor = int(factor)
+    if factor == 1:
+        return f.copy()
+    nx, ny = f.shape[-2:]
+    if nx % factor or ny % factor:
+        raise ValueError(f"grid {nx} x {ny} is not divisible by the refinement {factor}")
+    blocks = f.reshape(f.shape[:-2] + (nx // factor, factor, ny // factor, factor))
+    count = np.sum(np.isfinite(blocks), axis=(-3, -1))
+    total = np.nansum(blocks, axis=(-3, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def _make_euler(kernel):
-    @nb.njit
-    def advance(P, buf, n_steps, dt):
-        nx, ny = P.shape
-        for _ in range(n_steps):
-            kernel(P, buf)
-            for i in range(nx):
-                for j in range(ny):
-                    P[i, j] += dt * buf[i, j]
+def blocked_by_jamming(channel_mask, solid_fraction, cell_area: float,
+                       packing_limit: float) -> np.ndarray:
+    """Packing cells that may not open because their packing cannot take the beads.
 
-    return advance
+    The beads of an invaded cell go into the packing component (face-connected
+    packing cells) it belongs to; when the free room ``Σ (ρ_max − ρ) A`` of that
+    component is smaller than the beads of all its interface cells, none of them
+    opens. This keeps the jamming projection solvable: it never meets a jammed zone
+    enclosed by walls and channel.
+    """
+    mask = np.asarray(channel_mask, dtype=bool)
+    rho = np.asarray(solid_fraction, dtype=float)
+    itf = _growth.interface_cells(mask)
+    labels, n = ndimage.label(~mask)
+    if n == 0:
+        return np.zeros_like(mask)
+    index = np.arange(1, n + 1)
+    room = ndimage.sum(np.clip(packing_limit - rho, 0, None) * cell_area, labels, index)
+    need = ndimage.sum(np.where(itf, rho * cell_area, 0.0), labels, index)
+    full = np.zeros(n + 1, dtype=bool)
+    full[1:] = room < need
+    return itf & full[labels]
 
 
 @dataclass
@@ -179,6 +136,7 @@ class VirtualExperiment:
     frame_paths : list of Path
         One TIFF per frame, frame 0 first.
     cell : HeleShawCell
+        The forward model's grid (``refinement`` times finer than the analysis grid).
     geometry : ImageGeometry
         Pixel geometry of the frames.
     times : numpy.ndarray (n_frames,)
@@ -196,7 +154,7 @@ class VirtualExperiment:
     solid_fraction : numpy.ndarray (n_frames, nx, ny)
         Solid area fraction (0 in the channel).
     mobility : numpy.ndarray (n_frames,)
-        ``λ = h²/μ_B`` of each frame [m²/(Pa s)].
+        ``α_B = h²/μ_B`` of each frame [m²/(Pa s)] (prescribed).
     porosity, diffusivity, channel_area : numpy.ndarray (n_frames,)
         Porosity of eq:porosity, D of eq:diffconst [m²/s], channel area [m²].
     threshold : numpy.ndarray (nx, ny)
@@ -210,6 +168,10 @@ class VirtualExperiment:
         The rendered frames (n_frames, rows, cols) when kept in memory.
     parameters : dict
         All run parameters.
+    divergence : numpy.ndarray (n_frames, nx, ny) or None
+        ``∇·v_g`` of each frame [s⁻¹] (NaN in the channel).
+    refinement : int
+        Forward cells per analysis cell along each axis.
     """
 
     output_dir: Path
@@ -234,11 +196,22 @@ class VirtualExperiment:
     tracer_displacement: np.ndarray | None = None
     frames: np.ndarray | None = None
     parameters: dict[str, Any] = field(default_factory=dict)
+    divergence: np.ndarray | None = None
+    refinement: int = 1
 
     @property
     def n_frames(self) -> int:
         """Number of frames, frame 0 included."""
         return int(self.times.size)
+
+    def on_grid(self, values, cell: HeleShawCell) -> np.ndarray:
+        """A forward-grid field ``[..., nx, ny]`` averaged onto the coarser ``cell``."""
+        factor = self.cell.shape[0] // cell.shape[0]
+        if factor * cell.shape[0] != self.cell.shape[0] or \
+                factor * cell.shape[1] != self.cell.shape[1]:
+            raise ValueError(f"forward grid {self.cell.shape} is not a refinement of "
+                             f"{cell.shape}")
+        return restrict(values, factor)
 
     def open_truth(self):
         """The truth file as an :class:`xarray.Dataset` (close it when done)."""
@@ -258,10 +231,13 @@ def run_virtual_experiment(
     image_shape: tuple[int, int] | None = None,
     pixel_size: float | None = 0.7e-3,
     frame_interval: float = 1e-3,
-    eta: float = 2.0,
-    growth_rate: float = 4.0,
-    threshold_mean: float = _growth.DEFAULT_THRESHOLD_MEAN,
-    threshold_width: float = _growth.DEFAULT_THRESHOLD_WIDTH,
+    refinement: int = 2,
+    mobility: float = _growth.DEFAULT_MOBILITY,
+    threshold_min: float = _growth.DEFAULT_THRESHOLD_MIN,
+    threshold_max: float = _growth.DEFAULT_THRESHOLD_MAX,
+    packing_limit: float = RANDOM_CLOSE_PACKING,
+    fluidisation_time: float = 0.0,
+    flow_threshold_length: float = 0.01,
     solid_fraction0: float = INITIAL_SOLID_FRACTION,
     gap: float = 1e-3,
     tracer_fraction: float = 0.1,
@@ -269,7 +245,8 @@ def run_virtual_experiment(
     blur: float = 0.0,
     bit_depth: int = 8,
     seed: int = 0,
-    pressure_method: str = "exponential",
+    pressure_substeps: int = 4,
+    coupling: bool = True,
     open_fraction: float = 0.2,
     write_frames: bool = True,
     keep_frames: bool = False,
@@ -289,7 +266,8 @@ def run_virtual_experiment(
     length, width : float
         Packing size [m] (paper: 0.70 × 0.32 m).
     spacing : float
-        Pressure grid spacing [m] (coarse by default: 5 mm; the paper's grid is 2 mm).
+        Grid spacing of the *analysis* [m] (default 5 mm; the paper's grid is 2 mm).
+        The forward model runs on ``spacing / refinement``.
     image_shape : (rows, cols), optional
         Frame size; the image spans the packing. Default: from ``pixel_size``.
     pixel_size : float, optional
@@ -298,16 +276,28 @@ def run_virtual_experiment(
         frames span the packing). With both given they must agree.
     frame_interval : float
         Time between frames [s] (paper: 1 ms).
-    eta : float
-        Dielectric breakdown exponent η (1: DLA-like, 2: the paper's moderate regime).
-    growth_rate : float
-        Mean number of grid cells the channel gains per frame.
-    threshold_mean, threshold_width : float
-        Mean and width of the flat distribution of ``∇P_c`` [Pa/m] (eq:DBM_1).
+    refinement : int
+        Forward cells per analysis cell along each axis (at least 1; 2 by default, so
+        the truth is on a grid twice as fine as the analysis).
+    mobility : float
+        Bingham mobility ``α_B = h²/μ_B`` [m²/(Pa s)] of the beads and the interface
+        (eq:Bingham, appendix A3).
+    threshold_min, threshold_max : float
+        ``∇P_min`` and ``∇P_max`` [Pa/m] of the flat threshold disorder (eq:DBM_1).
+    packing_limit : float
+        Random close packing: the largest solid fraction (0.64).
+    fluidisation_time : float
+        The mobility ramps up linearly from 0 to ``mobility`` over this time [s]
+        (prescribed, after the paper's α ∝ t/t_c of eq:alphafit); 0 for none.
+    flow_threshold_length : float
+        The bulk flow feels the threshold averaged over this length [m] (Gaussian
+        width): beads in contact drag their neighbours, so the bulk velocity is not
+        the cell-by-cell Bingham law of uncorrelated thresholds; the interface feels
+        each cell's own threshold (appendix A3). 0 uses the raw field.
     solid_fraction0 : float
         Initial solid fraction ρ_s0.
     gap : float
-        Cell gap h [m], for ``μ_B = h²/λ``.
+        Cell gap h [m], for ``μ_B = h²/α_B``.
     tracer_fraction : float
         Area fraction of black tracer beads.
     noise, blur : float
@@ -315,14 +305,16 @@ def run_virtual_experiment(
     bit_depth : int
         Bits per pixel of the TIFF frames.
     seed : int
-        Seed of every random choice (threshold disorder, growth, tracers, noise).
-    pressure_method : {"exponential", "euler"}
-        Time integrator of the pressure, see :class:`PressureStepper`.
+        Seed of every random choice (threshold disorder, tracers, noise).
+    pressure_substeps : int
+        Crank–Nicolson steps per frame of the truth pressure.
+    coupling : bool
+        Feed the bead velocity back into the pressure (advection and compaction
+        source); False gives the rigid-medium diffusion with the porosity field.
     open_fraction : float
         Interface cells whose solid fraction the flow has lowered below this value
-        open as channel in the next frame (their remaining beads are pushed into the
-        packing like those of grown cells). Beads flowing away from the inlet wall
-        would otherwise leave an almost empty "packing" behind; 0 disables it.
+        open as channel (their remaining beads are pushed into the packing like those
+        of grown cells); 0 disables it.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
@@ -343,20 +335,35 @@ def run_virtual_experiment(
         )
     n_frames = int(n_frames)
     frame_interval = check_positive("frame_interval", frame_interval)
-    check_positive("eta", eta)
-    check_positive("growth_rate", growth_rate, allow_zero=True)
+    if int(refinement) != refinement or refinement < 1:
+        raise ValueError(f"`refinement` must be a positive integer, got {refinement!r}")
+    refinement = int(refinement)
+    check_positive("mobility", mobility, allow_zero=True)
     open_fraction = check_positive("open_fraction", open_fraction, allow_zero=True)
     if open_fraction >= solid_fraction0:
         raise ValueError(
             f"`open_fraction` ({open_fraction}) must be below `solid_fraction0` "
             f"({solid_fraction0}), or every cell would open at once"
         )
+    if not solid_fraction0 < packing_limit <= 1.0:
+        raise ValueError(
+            f"`packing_limit` ({packing_limit}) must lie above `solid_fraction0` "
+            f"({solid_fraction0}) and at most 1"
+        )
     if pixel_size is None and image_shape is not None:
         pixel_size_cell = length / float(image_shape[1]) if len(image_shape) == 2 else 0.7e-3
     else:
         pixel_size_cell = pixel_size if pixel_size is not None else 0.7e-3
-    cell = HeleShawCell(length=length, width=width, spacing=spacing, gap=gap,
+    analysis_cell = HeleShawCell(length=length, width=width, spacing=spacing, gap=gap,
+                                 pixel_size=pixel_size_cell)
+    cell = HeleShawCell(length=length, width=width, spacing=spacing / refinement, gap=gap,
                         pixel_size=pixel_size_cell)
+    if cell.shape != tuple(refinement * n for n in analysis_cell.shape):
+        raise ValueError(
+            f"the forward grid {cell.shape} at spacing {spacing / refinement} m is not "
+            f"{refinement} x the analysis grid {analysis_cell.shape}; choose a spacing "
+            "that divides the cell"
+        )
     if image_shape is None:
         if pixel_size is None:
             raise ValueError("give `image_shape` or `pixel_size`")
@@ -386,11 +393,14 @@ def run_virtual_experiment(
 
     shape = cell.shape
     dx, dy = cell.spacings
-    threshold = _growth.threshold_field(shape, rng_threshold, mean=threshold_mean,
-                                        width=threshold_width)
-    porosity0 = 1.0 - solid_fraction0
-    pde = PorePressurePDE(cell, p_in, diffusivity=None, porosity=porosity0)
-    stepper = PressureStepper(pde, method=pressure_method)
+    threshold = _growth.threshold_field(shape, rng_threshold, minimum=threshold_min,
+                                        maximum=threshold_max)
+    if flow_threshold_length > 0:
+        flow_threshold = ndimage.gaussian_filter(
+            threshold, (flow_threshold_length / dx, flow_threshold_length / dy), mode="nearest")
+    else:
+        flow_threshold = threshold
+    stepper = TruthPressure(shape, (dx, dy), p_in, substeps=pressure_substeps)
     pattern = tracer_pattern(geometry, rng_tracers, tracer_fraction=tracer_fraction)
 
     # material points: tracers, pixel centres (image truth), cell centres (grid truth)
@@ -403,15 +413,19 @@ def run_virtual_experiment(
         p_in=p_in, n_frames=n_frames, length=length, width=width, spacing=spacing,
         image_rows=geometry.shape[0], image_cols=geometry.shape[1],
         pixel_size_x=geometry.pixel_size_x, pixel_size_y=geometry.pixel_size_y,
-        frame_interval=frame_interval, eta=eta, growth_rate=growth_rate,
-        threshold_mean=threshold_mean, threshold_width=threshold_width,
+        frame_interval=frame_interval, refinement=refinement, mobility=mobility,
+        threshold_min=threshold_min, threshold_max=threshold_max,
+        packing_limit=packing_limit, fluidisation_time=fluidisation_time,
+        flow_threshold_length=flow_threshold_length,
         solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
-        pressure_method=pressure_method, open_fraction=open_fraction,
+        pressure_substeps=pressure_substeps, coupling=int(bool(coupling)),
+        open_fraction=open_fraction,
     )
     coords = {
-        "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet)"),
-        "y": (cell.y, "m", "cell-centre position across the flow"),
+        "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet) of "
+              "the forward grid, finer than the analysis grid by `refinement`"),
+        "y": (cell.y, "m", "cell-centre position across the flow of the forward grid"),
         "row": (np.arange(geometry.shape[0]), "px",
                 "image row; its pixel centre is at y = (row + 1/2) pixel_size_y"),
         "col": (np.arange(geometry.shape[1]), "px",
@@ -421,9 +435,13 @@ def run_virtual_experiment(
     attrs = dict(parameters)
     attrs.update(
         title="virtual pneumatic fracturing experiment: ground truth",
-        model="thresholded dielectric breakdown growth (appendix A3), Bingham bead flow "
-              "(eq:Bingham) scaled to conserve beads; sane, not calibrated",
-        p_in_units="Pa", threshold_units="Pa m-1",
+        model="linear Bingham interface growth on disordered thresholds (appendix A3), "
+              "Bingham bead flow (eq:Bingham) jamming at random close packing, "
+              "pressure of eq:airevolution with the absolute-pressure compaction source "
+              "and a porosity field (eq:diffconst), sparse-LU Crank-Nicolson",
+        p_in_units="Pa", threshold_units="Pa m-1", mobility_units="m2 Pa-1 s-1",
+        grid_spacing=dx, grid_spacing_units="m", analysis_spacing=spacing,
+        rheology="prescribed: constant mobility and frozen threshold field",
     )
     writer = FrameWriter(truth_path, coords, dict(TRUTH_VARIABLES), attrs)
     writer.write_static(threshold_gradient=threshold, tracer_col=pattern.x, tracer_row=pattern.y)
@@ -433,9 +451,10 @@ def run_virtual_experiment(
     masks_img = np.zeros((n_frames,) + geometry.shape, dtype=bool)
     pressure = np.zeros((n_frames,) + shape)
     velocity = np.zeros((n_frames, 2) + shape)
+    divergence = np.zeros((n_frames,) + shape)
     displacement = np.zeros((n_frames, 2) + shape)
     solid = np.zeros((n_frames,) + shape)
-    mobility = np.zeros(n_frames)
+    mobility_k = np.zeros(n_frames)
     porosity = np.zeros(n_frames)
     diffusivity = np.zeros(n_frames)
     area = np.zeros(n_frames)
@@ -446,21 +465,28 @@ def run_virtual_experiment(
 
     rho = np.full(shape, float(solid_fraction0))
     mask = np.zeros(shape, dtype=bool)
+    fill = np.zeros(shape)
     render_kw = dict(blur=blur, noise=noise, bit_depth=bit_depth, rng=rng_noise)
+    counters = dict(projection_solves=0, overflow=0.0, growth_substeps=0, blocked_frames=0)
 
-    def record(k, vel, vel_img, inc_img):
+    def record(k, vel, div, vel_img, inc_img):
         masks[k] = mask
         masks_img[k] = channel_mask_image(mask, geometry)
         pressure[k] = stepper.pressure
         velocity[k] = vel
         velocity[k][:, mask] = np.nan
+        divergence[k] = div
+        divergence[k][mask] = np.nan
         displacement[k, 0] = (gx - gx0).reshape(shape)
         displacement[k, 1] = (gy - gy0).reshape(shape)
         displacement[k][:, mask] = np.nan
         solid[k] = rho
         area[k] = np.count_nonzero(mask) * dx * dy
-        porosity[k] = pde.porosity
-        diffusivity[k] = pde.diffusivity_value
+        packing = ~mask
+        # mean porosity of the packing and the D it gives (eq:diffconst); the
+        # pressure itself uses the porosity field
+        porosity[k] = 1.0 - float(rho[packing].mean()) if packing.any() else np.nan
+        diffusivity[k] = float(_diffusivity(porosity[k])) if packing.any() else np.nan
         # material now inside the channel has left the packing: no displacement truth
         pi, pj = geometry.cell_index(px, py)
         gone_px = mask[pi, pj].reshape(geometry.shape)
@@ -468,7 +494,7 @@ def run_virtual_experiment(
         tot_v = ((py - py0) / geometry.pixel_size_y).reshape(geometry.shape)
         tot_u[gone_px] = np.nan
         tot_v[gone_px] = np.nan
-        lam = mobility[k]
+        lam = mobility_k[k]
         disp_px = np.stack([(tx - tx0) / geometry.pixel_size_x,
                             (ty - ty0) / geometry.pixel_size_y], axis=1)
         tracer_disp[k] = disp_px
@@ -476,6 +502,7 @@ def run_virtual_experiment(
             times[k],
             channel_mask=masks[k].astype(np.int8), pressure=pressure[k],
             velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
+            velocity_divergence=divergence[k],
             total_displacement_x=displacement[k, 0], total_displacement_y=displacement[k, 1],
             solid_fraction=rho, mobility=lam,
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
@@ -493,26 +520,37 @@ def run_virtual_experiment(
             frame_paths.append(write_tiff(frames_dir / f"frame_{k:0{digits}d}.tif", image))
 
     zero_img = np.zeros((2,) + geometry.shape)
+    vel = np.zeros((2,) + shape)
+    div = np.zeros(shape)
     try:
-        record(0, np.zeros((2,) + shape), zero_img, zero_img)
+        record(0, vel, div, zero_img, zero_img)
         bar = tqdm(total=n_frames - 1, desc="virtual experiment", unit="frame",
                    disable=not progress)
         for k in range(1, n_frames):
             old = mask
-            p = stepper.advance(frame_interval)
-            mask = _growth.growth_step(old, p, threshold, (dx, dy), p_in, rng_growth,
-                                       rate=growth_rate, eta=eta)
+            phi = np.where(old, 1.0, 1.0 - rho)
+            p = stepper.advance(frame_interval, phi,
+                                velocity=vel if coupling else None,
+                                divergence=div if coupling else None)
+            blocked = blocked_by_jamming(old, rho, dx * dy, packing_limit)
+            counters["blocked_frames"] += int(blocked.any())
+            ramp = 1.0 if fluidisation_time <= 0 else min(1.0, times[k] / fluidisation_time)
+            mobility_k[k] = mobility * ramp
+            grown = _growth.advance_interface(old, fill, p, threshold, (dx, dy), p_in,
+                                              frame_interval, mobility=mobility_k[k],
+                                              blocked=blocked)
+            counters["growth_substeps"] += grown.substeps
+            mask, fill = grown.mask, grown.fill
             if open_fraction > 0:
-                mask = mask | (_growth.interface_cells(old) & (rho < open_fraction))
+                mask = mask | (_growth.interface_cells(old) & (rho < open_fraction) & ~blocked)
+                fill[mask] = 0.0
             stepper.set_channel_mask(mask)
-            if mask.any() and not mask.all():
-                pde.set_porosity(porosity_from_channel_area(
-                    np.count_nonzero(mask) * dx * dy, cell.area, solid_fraction0))
-            grad = pressure_gradient_with_channel(stepper.pressure, mask, (dx, dy), p_in)
-            direction = bingham_direction_field(grad[0], grad[1], threshold)
-            step = compaction_step(rho, old, mask, direction, (dx, dy), frame_interval)
-            rho = step.solid_fraction
-            mobility[k] = step.mobility
+            step = flow_step(rho, old, mask, stepper.pressure, flow_threshold, (dx, dy),
+                             frame_interval, mobility=mobility_k[k], p_in=p_in,
+                             packing_limit=packing_limit)
+            rho, vel, div = step.solid_fraction, step.velocity, step.divergence
+            counters["projection_solves"] += step.solves
+            counters["overflow"] += step.overflow
             # beads pushed out of the opening cells move with the packing beside them
             moving = extend_into_channel(step.velocity, mask, depth=2.0)
             prev_mask_img = channel_mask_image(old, geometry)
@@ -525,13 +563,17 @@ def run_virtual_experiment(
             tx, ty = advect_points(tx, ty, moving, cell, frame_interval)
             px, py = advect_points(px, py, moving, cell, frame_interval)
             gx, gy = advect_points(gx, gy, moving, cell, frame_interval)
-            record(k, step.velocity, vel_img, inc_img)
+            record(k, step.velocity, step.divergence, vel_img, inc_img)
             bar.update(1)
         bar.close()
         writer.set_attrs(
-            pressure_steps=stepper.steps,
+            pressure_steps=stepper.solves,
+            pressure_factorisations=stepper.factorisations,
             final_channel_area=float(area[-1]),
             max_solid_fraction=float(solid.max()),
+            bead_area_initial=float(solid[0].sum() * dx * dy),
+            bead_area_final=float(solid[-1].sum() * dx * dy),
+            **counters,
         )
     finally:
         writer.close()
@@ -541,9 +583,10 @@ def run_virtual_experiment(
         frame_paths=frame_paths, cell=cell, geometry=geometry, times=times,
         channel_masks=masks, channel_masks_image=masks_img, pressure=pressure,
         velocity=velocity, displacement=displacement, solid_fraction=solid,
-        mobility=mobility, porosity=porosity, diffusivity=diffusivity,
+        mobility=mobility_k, porosity=porosity, diffusivity=diffusivity,
         channel_area=area, threshold=threshold, pattern=pattern,
         tracer_displacement=tracer_disp, frames=frames, parameters=parameters,
+        divergence=divergence, refinement=refinement,
     )
 
 
@@ -582,11 +625,14 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         raise ValueError(f"{frames_dir} holds {len(frame_paths)} of {n_frames} frames")
     parameters = {k: attrs[k] for k in (
         "p_in", "n_frames", "length", "width", "spacing", "image_rows", "image_cols",
-        "pixel_size_x", "pixel_size_y", "frame_interval", "eta", "growth_rate",
-        "threshold_mean", "threshold_width", "solid_fraction0", "gap", "tracer_fraction",
-        "noise", "blur", "bit_depth", "seed", "pressure_method", "open_fraction")}
+        "pixel_size_x", "pixel_size_y", "frame_interval", "refinement", "mobility",
+        "threshold_min", "threshold_max", "packing_limit", "fluidisation_time",
+        "flow_threshold_length", "solid_fraction0", "gap",
+        "tracer_fraction", "noise", "blur", "bit_depth", "seed", "pressure_substeps",
+        "coupling", "open_fraction")}
+    refinement = int(attrs["refinement"])
     cell = HeleShawCell(length=float(attrs["length"]), width=float(attrs["width"]),
-                        spacing=float(attrs["spacing"]), gap=float(attrs["gap"]),
+                        spacing=float(attrs["spacing"]) / refinement, gap=float(attrs["gap"]),
                         pixel_size=float(attrs["pixel_size_x"]))
     geometry = ImageGeometry(cell, (int(attrs["image_rows"]), int(attrs["image_cols"])))
     return VirtualExperiment(
@@ -602,5 +648,5 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         channel_area=data["channel_area"], threshold=data["threshold_gradient"],
         tracer_displacement=np.stack([data["tracer_displacement_x"],
                                       data["tracer_displacement_y"]], axis=-1),
-        parameters=parameters,
+        parameters=parameters, divergence=data["velocity_divergence"], refinement=refinement,
     )

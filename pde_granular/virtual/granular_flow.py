@@ -1,58 +1,75 @@
-r"""Bead motion of the virtual experiment: Bingham flow with bead-conserving compaction.
+r"""Bead motion of the virtual experiment: Bingham flow that jams at random close packing.
 
-The beads ahead of the channel move along ``−∇P`` with the Bingham law (eq:Bingham)
+The beads move with the Bingham law (eq:Bingham)
 
 .. math::
 
-    \vec v_g = -\lambda \, \left(|\nabla P| - \nabla P_c\right)_+ \,
-               \frac{\nabla P}{|\nabla P|}, \qquad \lambda = h^2/\mu_B,
+    \vec v_g = -\alpha_B \, \left(|\nabla P| - \nabla P_c\right)_+ \,
+               \frac{\nabla P}{|\nabla P|}, \qquad \alpha_B = h^2/\mu_B,
 
-zero where ``|∇P| ≤ ∇P_c`` (the packing is solid there) and zero inside the channel.
-The mobility ``λ`` of each frame is not a free parameter: the beads that sat in the
-cells the channel opened during the frame are pushed into the packing across the
-channel interface, so ``λ`` is chosen such that the area flux of the bead velocity
-through the interface equals the channel area gained. The outer faces (inlet wall,
-outlet mesh, side walls) let no beads through, so the packing compacts against the
-outlet: its area shrinks by exactly the channel area gained, its mean solid fraction
-rises as in eq:porosity, and the divergence of the displacement integrates to minus
-the area gained.
+zero where ``|∇P| ≤ ∇P_c`` (the packing is solid there) and inside the channel; the
+same ``α_B`` and thresholds advance the channel interface
+(:mod:`~pde_granular.virtual.growth`). The solid fraction ``ρ_s`` is carried by a
+conservative donor-cell update of the bead mass balance (eq:consmed) on the faces
+between packing cells; outer faces (inlet wall, outlet mesh, side walls) let no beads
+through. The beads of a cell the channel invades are pushed into its packing
+neighbours.
 
-The solid fraction is carried on the grid by a conservative donor-cell finite-volume
-update, and the mass of the newly opened cells enters the interface cells in
-proportion to their inflow, so the bead mass ``Σ ρ_s · cell area`` is conserved to
-round-off. Beads (speckles, material points) are moved with the same velocity,
-interpolated bilinearly, one explicit step per frame; their positions define the
-exact frame-to-frame and total Lagrangian displacements that the images show.
+Jamming. Beads cannot pack denser than random close packing ``ρ_max`` (0.64 by
+default). Where the predicted solid fraction exceeds it, the flow is made
+incompressible by a projection: a potential ψ on the over-full (jammed) cells solves
+the discrete Poisson problem
 
-This is a sane kinematic model, not a calibrated rheology: the emerging ``λ`` is of
-the order of, not equal to, the paper's ``α ≈ 9.8 (t/t_c) cm²/(kPa s)`` (eq:alphafit).
-Layout: fields are ``[x, y]`` arrays on the cell-centred grid of
-:class:`~pde_granular.geometry.HeleShawCell`; SI units throughout.
+.. math::
+
+    \sum_{nb} (\psi_i - \psi_{nb}) = (\rho^*_i - \rho_{max})\,A,
+    \qquad \psi = 0 \text{ on unjammed packing cells},
+
+with no flux through walls and channel, and the face fluxes ``ψ_i − ψ_nb`` carry the
+excess through the jammed zone to its unjammed edge. Cells that this fills beyond
+``ρ_max`` join the jammed set and the solve is repeated (an active set: a few sparse
+solves per frame, typically one or two). The jammed zone thus moves as a plug that
+compacts the loose packing ahead of it: compaction fronts propagate through the
+packing and stop at the outlet mesh, and the bead mass ``Σ ρ_s A`` is conserved to
+round-off.
+
+Beads (speckles, material points) move with the cell-centred velocity, interpolated
+bilinearly, one explicit step per frame; their positions define the exact
+frame-to-frame and total Lagrangian displacements that the images show.
+
+Layout: fields are ``[x, y]`` arrays on a cell-centred grid with square or
+rectangular cells; SI units throughout. Nothing here imports the analysis code.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy import ndimage
 
-from ..validation import check_bool_array, check_positive
-from ..analysis.profiles import pressure_gradient
 from ..geometry import HeleShawCell
+from ..validation import check_bool_array, check_positive
+from .growth import grid_gradient
 
 __all__ = [
+    "RANDOM_CLOSE_PACKING",
     "FlowStep",
-    "bingham_velocity",
-    "bingham_direction_field",
-    "interface_inflow",
-    "compaction_step",
-    "extend_into_channel",
-    "interpolate_field",
     "advect_points",
+    "bingham_direction_field",
+    "bingham_velocity",
+    "deposit_invaded",
+    "extend_into_channel",
+    "flow_step",
+    "interpolate_field",
+    "jamming_projection",
     "pressure_gradient_with_channel",
 ]
+
+#: random close packing of monodisperse spheres (solid volume fraction)
+RANDOM_CLOSE_PACKING = 0.64
 
 
 @dataclass(frozen=True)
@@ -62,19 +79,27 @@ class FlowStep:
     Attributes
     ----------
     velocity : numpy.ndarray, shape (2, nx, ny)
-        Bead velocity ``(v_x, v_y)`` [m/s] during the frame, zero in the channel.
-    mobility : float
-        ``λ = h²/μ_B`` [m²/(Pa s)] of the frame (0 when the channel did not grow).
+        Cell-centred bead velocity ``(v_x, v_y)`` [m/s] during the frame, the mean of
+        the face velocities; zero in the channel.
+    divergence : numpy.ndarray, shape (nx, ny)
+        ``∇·v_g`` [s⁻¹] of the face velocities (finite-volume), zero in the channel.
     solid_fraction : numpy.ndarray, shape (nx, ny)
         Solid (bead) area fraction after the frame, 0 in the channel.
-    area_gained : float
-        Channel area opened during the frame [m²].
+    jammed : numpy.ndarray of bool, shape (nx, ny)
+        Cells held at ``ρ_max`` by the projection in this frame.
+    solves : int
+        Sparse Poisson solves of the projection.
+    overflow : float
+        Bead area [m²] the projection could not place (a jammed zone enclosed by
+        walls and channel); 0 in a healthy run.
     """
 
     velocity: np.ndarray
-    mobility: float
+    divergence: np.ndarray
     solid_fraction: np.ndarray
-    area_gained: float
+    jammed: np.ndarray
+    solves: int
+    overflow: float
 
 
 def _spacings(spacing) -> tuple[float, float]:
@@ -114,7 +139,7 @@ def bingham_direction_field(grad_x, grad_y, threshold) -> np.ndarray:
 
 
 def bingham_velocity(grad_x, grad_y, threshold, mobility: float) -> np.ndarray:
-    """Bingham bead velocity ``v = −λ (|∇P| − ∇P_c)₊ ∇P/|∇P|`` [m/s] (eq:Bingham).
+    """Bingham bead velocity ``v = −α_B (|∇P| − ∇P_c)₊ ∇P/|∇P|`` [m/s] (eq:Bingham).
 
     Parameters
     ----------
@@ -123,7 +148,7 @@ def bingham_velocity(grad_x, grad_y, threshold, mobility: float) -> np.ndarray:
     threshold : float or array_like
         ``∇P_c`` [Pa/m].
     mobility : float
-        ``λ = h²/μ_B`` [m²/(Pa s)]; the paper's fit gives ``α ≈ 9.8e-7 t/t_c``.
+        ``α_B = h²/μ_B`` [m²/(Pa s)]; the paper's fit gives ``α ≈ 9.8e-7 t/t_c``.
 
     Returns
     -------
@@ -134,100 +159,246 @@ def bingham_velocity(grad_x, grad_y, threshold, mobility: float) -> np.ndarray:
     return mobility * bingham_direction_field(grad_x, grad_y, threshold)
 
 
-def interface_inflow(direction, channel_mask, spacing) -> np.ndarray:
-    """Area inflow rate per unit mobility into each packing cell from the channel.
+def pressure_gradient_with_channel(pressure, channel_mask, spacing, p_in, p_out=0.0):
+    """``(∂P/∂x, ∂P/∂y)`` [Pa/m] with the channel held at ``p_in`` and NaN inside it."""
+    mask = np.asarray(channel_mask, dtype=bool)
+    gx, gy = grid_gradient(pressure, spacing, p_in, p_out, mask)
+    gx[mask] = np.nan
+    gy[mask] = np.nan
+    return gx, gy
 
-    For every face between a channel cell and a packing cell, the inflow is the part
-    of the packing cell's Bingham field pointing away from the channel, times the face
-    length: ``max(w·n, 0) · L`` [m²/s per m²/(Pa s)]. The inlet face is a wall for the
-    beads and contributes nothing.
+
+def deposit_invaded(solid_fraction, old_mask, new_mask, direction=None) -> np.ndarray:
+    """Move the beads of newly invaded cells into their packing neighbours.
+
+    Each invaded cell hands its beads to the face neighbours that are still packing,
+    in proportion to the part of the Bingham field ``direction`` pointing away from
+    it (equal shares where none does); a cell with no packing neighbour hands them to
+    the nearest packing cell. Bead mass is conserved exactly.
 
     Parameters
     ----------
-    direction : array_like, shape (2, nx, ny)
-        Bingham field from :func:`bingham_direction_field` [Pa/m].
-    channel_mask : array_like of bool, shape (nx, ny)
-    spacing : float or (float, float)
+    solid_fraction : array_like, shape (nx, ny)
+    old_mask, new_mask : array_like of bool
+        Channel before and after the frame's growth (``new`` contains ``old``).
+    direction : array_like, shape (2, nx, ny), optional
+        Bingham field per unit mobility [Pa/m].
 
     Returns
     -------
-    numpy.ndarray, shape (nx, ny)
-        Inflow of each packing cell (0 elsewhere).
+    numpy.ndarray
+        The solid fraction after the deposit, 0 in the new channel.
     """
-    w = np.asarray(direction, dtype=float)
-    mask = check_bool_array("channel_mask", channel_mask, w.shape[1:])
-    dx, dy = _spacings(spacing)
-    wx, wy = w[0], w[1]
-    free = ~mask
-    q = np.zeros(mask.shape)
-    # channel on the left (x−) of a packing cell: inflow along +x
-    left = np.zeros_like(mask)
-    left[1:] = mask[:-1] & free[1:]
-    q += np.where(left, np.clip(wx, 0, None), 0.0) * dy
-    right = np.zeros_like(mask)
-    right[:-1] = mask[1:] & free[:-1]
-    q += np.where(right, np.clip(-wx, 0, None), 0.0) * dy
-    below = np.zeros_like(mask)
-    below[:, 1:] = mask[:, :-1] & free[:, 1:]
-    q += np.where(below, np.clip(wy, 0, None), 0.0) * dx
-    above = np.zeros_like(mask)
-    above[:, :-1] = mask[:, 1:] & free[:, :-1]
-    q += np.where(above, np.clip(-wy, 0, None), 0.0) * dx
-    return q
+    rho = np.array(solid_fraction, dtype=float)
+    old = check_bool_array("old_mask", old_mask, rho.shape)
+    new = check_bool_array("new_mask", new_mask, rho.shape)
+    if np.any(old & ~new):
+        raise ValueError("`new_mask` must contain `old_mask`: the channel only grows")
+    opened = np.argwhere(new & ~old)
+    rho[old] = 0.0
+    if opened.size == 0:
+        return rho
+    nx, ny = rho.shape
+    free = ~new
+    if not free.any():
+        raise ValueError("the channel fills the whole cell: its beads have nowhere to go")
+    w = np.zeros((2,) + rho.shape) if direction is None else np.asarray(direction, float)
+    nearest = None
+    for i, j in opened:
+        mass = rho[i, j]
+        rho[i, j] = 0.0
+        if mass == 0.0:
+            continue
+        targets, weights = [], []
+        for di, dj, comp, sign in ((1, 0, 0, 1), (-1, 0, 0, -1), (0, 1, 1, 1), (0, -1, 1, -1)):
+            a, b = i + di, j + dj
+            if 0 <= a < nx and 0 <= b < ny and free[a, b]:
+                targets.append((a, b))
+                weights.append(max(sign * w[comp, a, b], 0.0))
+        if not targets:
+            if nearest is None:
+                _, nearest = ndimage.distance_transform_edt(new, return_indices=True)
+            targets, weights = [(nearest[0][i, j], nearest[1][i, j])], [1.0]
+        wsum = float(sum(weights))
+        shares = [1.0 / len(targets)] * len(targets) if wsum <= 0 else [x / wsum for x in weights]
+        for (a, b), s in zip(targets, shares):
+            rho[a, b] += mass * s
+    return rho
 
 
-def _advect(rho, wx, wy, free, factor, dx, dy):
-    """Donor-cell update of ``rho`` by the field ``factor · w`` (factor = λ·dt) in place.
+def _face_fluxes(rho, vel, free, dt, dx, dy, limit=0.9):
+    """Donor-cell bead area crossing each interior face in one frame [m²].
 
-    Only faces between two packing cells carry flux; outer faces are closed. The mass
-    leaving one cell is exactly the mass entering its neighbour, so the total is kept
-    to round-off.
+    ``vel`` is the cell-centred velocity; face velocities are the mean of the two
+    cells. Fluxes leaving a cell are scaled so that it keeps at least ``1 − limit`` of
+    its beads (keeps ρ ≥ 0 at any velocity, and conserves mass since each face flux
+    is counted once with either sign).
     """
-    area = dx * dy
-    # x faces between (i, j) and (i+1, j)
-    ux = 0.5 * (wx[:-1] + wx[1:]) * factor
-    open_x = free[:-1] & free[1:]
-    fx = np.where(ux > 0, ux * rho[:-1], ux * rho[1:]) * dy * open_x
-    uy = 0.5 * (wy[:, :-1] + wy[:, 1:]) * factor
-    open_y = free[:, :-1] & free[:, 1:]
-    fy = np.where(uy > 0, uy * rho[:, :-1], uy * rho[:, 1:]) * dx * open_y
+    ux = 0.5 * (vel[0][:-1] + vel[0][1:]) * (free[:-1] & free[1:])
+    uy = 0.5 * (vel[1][:, :-1] + vel[1][:, 1:]) * (free[:, :-1] & free[:, 1:])
+    fx = np.where(ux > 0, ux * rho[:-1], ux * rho[1:]) * dy * dt
+    fy = np.where(uy > 0, uy * rho[:, :-1], uy * rho[:, 1:]) * dx * dt
+    out = np.zeros_like(rho)
+    out[:-1] += np.clip(fx, 0, None)
+    out[1:] += np.clip(-fx, 0, None)
+    out[:, :-1] += np.clip(fy, 0, None)
+    out[:, 1:] += np.clip(-fy, 0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(out > 0, np.minimum(1.0, limit * rho * dx * dy / out), 1.0)
+    fx = np.where(fx > 0, fx * scale[:-1], fx * scale[1:])
+    fy = np.where(fy > 0, fy * scale[:, :-1], fy * scale[:, 1:])
+    return fx, fy
+
+
+def _apply(rho, fx, fy, area):
     change = np.zeros_like(rho)
     change[:-1] -= fx
     change[1:] += fx
     change[:, :-1] -= fy
     change[:, 1:] += fy
-    rho += change / area
+    return rho + change / area
 
 
-def compaction_step(
+def jamming_projection(solid_fraction, channel_mask, spacing, *,
+                       packing_limit: float = RANDOM_CLOSE_PACKING,
+                       max_iterations: int = 100):
+    """Correction fluxes that bring every cell down to ``packing_limit``.
+
+    Solves the active-set Poisson problem of the module docstring. The correction
+    fluxes only move beads, so ``Σ ρ`` is unchanged.
+
+    Parameters
+    ----------
+    solid_fraction : array_like, shape (nx, ny)
+        Predicted solid fraction, possibly above the limit.
+    channel_mask : array_like of bool
+        Channel cells (no beads, no flux).
+    spacing : float or (float, float)
+        Grid spacing [m].
+    packing_limit : float
+        Largest solid fraction ``ρ_max``.
+    max_iterations : int
+        Bound on the active-set iterations.
+
+    Returns
+    -------
+    gx, gy : numpy.ndarray
+        Bead area [m²] moved across the x faces ``(nx−1, ny)`` and y faces
+        ``(nx, ny−1)``, positive towards larger index.
+    jammed : numpy.ndarray of bool
+        The final active set.
+    solves : int
+        Number of sparse solves.
+    overflow : float
+        Excess bead area [m²] left where a jammed zone has no unjammed neighbour.
+    """
+    dx, dy = _spacings(spacing)
+    area = dx * dy
+    rho = np.array(solid_fraction, dtype=float)
+    chan = check_bool_array("channel_mask", channel_mask, rho.shape)
+    free = ~chan
+    nx, ny = rho.shape
+    gx = np.zeros((nx - 1, ny))
+    gy = np.zeros((nx, ny - 1))
+    tol = 1e-12
+    jammed = free & (rho > packing_limit + tol)
+    solves = 0
+    overflow = 0.0
+    open_x = free[:-1] & free[1:]
+    open_y = free[:, :-1] & free[:, 1:]
+    # packing neighbours of each cell (the Poisson diagonal)
+    degree = np.zeros(rho.shape)
+    degree[:-1] += open_x
+    degree[1:] += open_x
+    degree[:, :-1] += open_y
+    degree[:, 1:] += open_y
+    for _ in range(max_iterations):
+        if not jammed.any():
+            break
+        labels, n_comp = ndimage.label(jammed)
+        # a jammed component needs an unjammed packing neighbour to shed its excess
+        edge = ndimage.binary_dilation(jammed) & free & ~jammed
+        sheds = np.unique(labels[ndimage.binary_dilation(edge) & jammed])
+        trapped = jammed & ~np.isin(labels, sheds[sheds > 0])
+        active = jammed & ~trapped
+        if trapped.any():
+            overflow += float(np.clip(rho[trapped] - packing_limit, 0, None).sum() * area)
+        if not active.any():
+            break
+        index = -np.ones(rho.shape, dtype=np.int64)
+        index[active] = np.arange(int(active.sum()))
+        n = int(active.sum())
+        ii = index[active]
+        rows = [ii]
+        cols = [ii]
+        vals = [degree[active]]
+        for sl_a, sl_b, opened in (((slice(0, -1), slice(None)), (slice(1, None), slice(None)), open_x),
+                                   ((slice(None), slice(0, -1)), (slice(None), slice(1, None)), open_y)):
+            ia, ib = index[sl_a], index[sl_b]
+            both = opened & (ia >= 0) & (ib >= 0)
+            rows += [ia[both], ib[both]]
+            cols += [ib[both], ia[both]]
+            vals += [-np.ones(both.sum()), -np.ones(both.sum())]
+        matrix = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                               shape=(n, n))
+        rhs = (rho[active] - packing_limit) * area
+        psi_active = spla.spsolve(matrix.tocsc(), rhs)
+        solves += 1
+        psi = np.zeros(rho.shape)
+        psi[active] = psi_active
+        # flux from cell a to cell b = ψ_a − ψ_b on open faces touching the active set
+        touch_x = open_x & (active[:-1] | active[1:])
+        touch_y = open_y & (active[:, :-1] | active[:, 1:])
+        cx = np.where(touch_x, psi[:-1] - psi[1:], 0.0)
+        cy = np.where(touch_y, psi[:, :-1] - psi[:, 1:], 0.0)
+        gx += cx
+        gy += cy
+        rho = _apply(rho, cx, cy, area)
+        # round-off: the active cells are at the limit by construction
+        rho[active] = np.minimum(rho[active], packing_limit)
+        grown = free & ~jammed & (rho > packing_limit + tol)
+        if not grown.any():
+            break
+        jammed = jammed | grown
+    return gx, gy, jammed, solves, overflow
+
+
+def flow_step(
     solid_fraction,
     old_mask,
     new_mask,
-    direction,
+    pressure,
+    threshold,
     spacing,
     dt: float,
     *,
-    courant: float = 0.5,
+    mobility: float,
+    p_in: float,
+    p_out: float = 0.0,
+    packing_limit: float = RANDOM_CLOSE_PACKING,
 ) -> FlowStep:
-    """Move the beads for one frame so that the packing absorbs the opened channel.
+    """Move the beads for one frame: deposit, Bingham transport, jamming projection.
 
     Parameters
     ----------
     solid_fraction : array_like, shape (nx, ny)
         Solid area fraction before the frame (0 in the old channel).
     old_mask, new_mask : array_like of bool
-        Channel before and after the frame's growth; ``new_mask`` must contain
-        ``old_mask``.
-    direction : array_like, shape (2, nx, ny)
-        Bingham field per unit mobility [Pa/m] of the frame, from
-        :func:`bingham_direction_field` with the new channel at ``p_in``.
+        Channel before and after the frame's growth.
+    pressure : array_like, shape (nx, ny)
+        Pore overpressure driving the frame [Pa].
+    threshold : float or array_like
+        ``∇P_c`` [Pa/m].
     spacing : float or (float, float)
         Grid spacing [m].
     dt : float
         Frame interval [s].
-    courant : float
-        Largest fraction of a cell's beads moved out in one sub-step of the donor-cell
-        update (sub-steps keep the solid fraction non-negative).
+    mobility : float
+        ``α_B`` [m²/(Pa s)].
+    p_in, p_out : float
+        Inlet and outlet overpressure [Pa].
+    packing_limit : float
+        Random close packing ``ρ_max``.
 
     Returns
     -------
@@ -235,45 +406,42 @@ def compaction_step(
     """
     dx, dy = _spacings(spacing)
     dt = check_positive("dt", dt)
-    rho = np.array(solid_fraction, dtype=float)
-    old = check_bool_array("old_mask", old_mask, rho.shape)
-    new = check_bool_array("new_mask", new_mask, rho.shape)
-    if np.any(old & ~new):
-        raise ValueError("`new_mask` must contain `old_mask`: the channel only grows")
-    w = np.array(direction, dtype=float)
-    if w.shape != (2,) + rho.shape:
-        raise ValueError(f"`direction` must have shape {(2,) + rho.shape}, got {w.shape}")
-    free = ~new
-    w[:, new] = 0.0
+    mobility = check_positive("mobility", mobility, allow_zero=True)
     area = dx * dy
-    opened = new & ~old
-    area_gained = float(np.count_nonzero(opened)) * area
-    mass = float(rho[opened].sum()) * area
+    rho0 = np.array(solid_fraction, dtype=float)
+    new = check_bool_array("new_mask", new_mask, rho0.shape)
+    free = ~new
+    gx, gy = pressure_gradient_with_channel(pressure, new, (dx, dy), p_in, p_out)
+    w = bingham_direction_field(gx, gy, threshold)
+    w[:, new] = 0.0
+    rho = deposit_invaded(rho0, old_mask, new, w)
+    vel_star = mobility * w
+    fx, fy = _face_fluxes(rho, vel_star, free, dt, dx, dy)
+    rho = _apply(rho, fx, fy, area)
+    cx, cy, jammed, solves, overflow = jamming_projection(
+        rho, new, (dx, dy), packing_limit=packing_limit)
+    rho = _apply(rho, cx, cy, area)
     rho[new] = 0.0
-    if area_gained == 0.0:
-        return FlowStep(np.zeros_like(w), 0.0, rho, 0.0)
-
-    q = interface_inflow(w, new, (dx, dy))
-    total = float(q.sum())
-    if total <= 0.0:
-        # the new interface is everywhere below threshold: the beads of the opened
-        # cells are shoved into their packing neighbours without a flow field
-        near = ndimage.binary_dilation(opened) & free
-        if not near.any():
-            near = free
-        rho[near] += mass / (area * np.count_nonzero(near))
-        return FlowStep(np.zeros_like(w), 0.0, rho, area_gained)
-
-    mobility = area_gained / (dt * total)
-    speed = np.abs(0.5 * (w[0][:-1] + w[0][1:])).max(initial=0.0) / dx + np.abs(
-        0.5 * (w[1][:, :-1] + w[1][:, 1:])
-    ).max(initial=0.0) / dy
-    n_sub = max(1, int(math.ceil(mobility * dt * speed / courant)))
-    source = mass * q / total / area / n_sub  # solid fraction added per sub-step
-    for _ in range(n_sub):
-        rho += source
-        _advect(rho, w[0], w[1], free, mobility * dt / n_sub, dx, dy)
-    return FlowStep(mobility * w, float(mobility), rho, area_gained)
+    # face velocities of the total flux (transport + projection), per unit of the
+    # solid fraction next to the face
+    tx, ty = fx + cx, fy + cy
+    rx = np.maximum(0.5 * (rho[:-1] + rho[1:]), 1e-3)
+    ry = np.maximum(0.5 * (rho[:, :-1] + rho[:, 1:]), 1e-3)
+    ux = tx / (rx * dy * dt)
+    uy = ty / (ry * dx * dt)
+    vel = np.zeros((2,) + rho.shape)
+    vel[0, :-1] += 0.5 * ux
+    vel[0, 1:] += 0.5 * ux
+    vel[1, :, :-1] += 0.5 * uy
+    vel[1, :, 1:] += 0.5 * uy
+    vel[:, new] = 0.0
+    div = np.zeros(rho.shape)
+    div[:-1] += ux / dx
+    div[1:] -= ux / dx
+    div[:, :-1] += uy / dy
+    div[:, 1:] -= uy / dy
+    div[new] = 0.0
+    return FlowStep(vel, div, rho, jammed, solves, overflow)
 
 
 def extend_into_channel(field, channel_mask, depth: float = 2.0) -> np.ndarray:
@@ -338,11 +506,3 @@ def advect_points(x, y, velocity, cell: HeleShawCell, dt: float) -> tuple[np.nda
     xn = np.clip(np.asarray(x, dtype=float) + v[0] * dt, 0.0, cell.length)
     yn = np.clip(np.asarray(y, dtype=float) + v[1] * dt, 0.0, cell.width)
     return xn, yn
-
-
-def pressure_gradient_with_channel(pressure, channel_mask, spacing, p_in, p_out=0.0):
-    """``(∂P/∂x, ∂P/∂y)`` [Pa/m] with the channel held at ``p_in`` and NaN inside it."""
-    p = np.array(getattr(pressure, "data", pressure), dtype=float)
-    mask = np.asarray(channel_mask, dtype=bool)
-    p[mask] = p_in
-    return pressure_gradient(p, spacing, p_in, p_out, channel_mask=mask)

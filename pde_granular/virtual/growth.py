@@ -1,50 +1,65 @@
-r"""Channel growth of the virtual experiment: a thresholded dielectric breakdown model.
+r"""Channel growth of the virtual experiment: a linear Bingham front on disordered thresholds.
 
-The air channel advances into the packing where the pore-pressure gradient at its
-interface beats the local displacement threshold of the beads. Following the paper's
-appendix A3 (eq:DBM_1 … eq:DBM_7), the threshold :math:`\nabla P_c` is a frozen random
-field drawn once per experiment from a flat distribution of width ``W``
-(eq:DBM_1), and an interface cell is invaded with probability
+Appendix A3 of the paper starts from the Bingham law (eq:Bingham): the packing at the
+air–solid interface moves, and the interface advances, with the local speed
 
 .. math::
 
-    p_i \propto \left(|\nabla P|_i - \nabla P_{c,i}\right)_+^{\eta},
+    v_i = \alpha_B \left(|\nabla P|_i - \nabla P_{c,i}\right)_+,
+    \qquad \alpha_B = h^2/\mu_B,
 
-so ``η = 1`` is DLA-like growth (eq:DBM_7) and ``η = 2`` the paper's
-moderate-pressure, disorder-dominated regime (eq:DBM_6). Cells whose gradient is below
-their threshold never grow, which is the Bingham cut-off of eq:Bingham.
+which is *linear* in the excess gradient. The threshold :math:`\nabla P_c` is a frozen
+random field, flat on ``[∇P_min, ∇P_max]`` (eq:DBM_1). Averaged over that disorder
+(eq:DBM_2) the mean interface speed is quadratic in the gradient inside the
+disorder band (eq:DBM_4, eq:DBM_6: a dielectric breakdown model with η = 2) and
+linear far above it (eq:DBM_5, eq:DBM_7: η = 1). So η is not put in here: it
+emerges, and :func:`mean_interface_speed` gives the law it should follow.
 
-This is a sane forward model, not a calibrated one: it produces channels whose truth is
-known so that the image analysis can be checked end to end. The growth happens on the
-pressure grid, one grid cell being the smallest unit of channel.
+Each interface cell carries an invaded fraction ``f`` that grows by ``v Δt / Δx``;
+the cell becomes channel when ``f`` reaches 1. The number of cells invaded in a frame
+therefore follows from the local speeds and the frame time, and it depends on the
+injection pressure and on the pressure field, as in the experiment. A frame is cut
+into sub-steps so that no cell advances more than one cell per sub-step; within a
+frame the pore pressure is frozen except that newly invaded cells are at ``p_in``.
 
 Conventions: masks are boolean arrays in py-pde's ``[x, y]`` layout (True = channel);
 the inlet face ``x = 0`` holds the injection pressure and counts as channel, so the
 cells of the first column are always on the interface, and every cell added is either
 in that column or shares a face with the channel. The channel therefore stays
-connected to the inlet and only grows.
+connected to the inlet and only grows. This module imports nothing from the analysis
+code it is meant to check; its gradient is its own.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..validation import check_bool_array, check_positive
-from ..analysis.profiles import gradient_magnitude
 
 __all__ = [
-    "threshold_field",
-    "interface_cells",
-    "growth_drive",
-    "growth_probabilities",
-    "grow_channel",
-    "growth_step",
+    "DEFAULT_MOBILITY",
+    "DEFAULT_THRESHOLD_MAX",
+    "DEFAULT_THRESHOLD_MIN",
+    "GrowthStep",
+    "advance_interface",
+    "grid_gradient",
     "inlet_connected",
+    "interface_cells",
+    "interface_speed",
+    "mean_interface_speed",
+    "threshold_field",
 ]
 
-#: paper: ∇P_c is 10–15 kPa/cm early in the injection (Fig. frontD); 1 kPa/cm = 1e5 Pa/m
-DEFAULT_THRESHOLD_MEAN = 1.25e6
-DEFAULT_THRESHOLD_WIDTH = 0.5e6
+#: α_B = h²/μ_B [m²/(Pa s)]; the paper's fit is 9.8 (t/t_c) cm²/(kPa s) = 9.8e-7 t/t_c
+#: before t_c and 41.68 e^{-1.61 t/t_c} cm²/(kPa s) after (eq:alphafit, Fig. frontC).
+DEFAULT_MOBILITY = 3e-7
+#: ∇P_min, ∇P_max [Pa/m]: the paper's fitted threshold falls from 10–15 kPa/cm early
+#: to 1–2 kPa/cm at t_c (Fig. frontD); the disorder band spans that range
+#: (1 kPa/cm = 1e5 Pa/m).
+DEFAULT_THRESHOLD_MIN = 0.5e5
+DEFAULT_THRESHOLD_MAX = 15e5
 
 
 def _rng(rng) -> np.random.Generator:
@@ -63,18 +78,25 @@ def _mask(name: str, value, shape=None) -> np.ndarray:
     return check_bool_array(name, arr, arr.shape if shape is None else shape)
 
 
+def _spacings(spacing) -> tuple[float, float]:
+    if np.ndim(spacing) == 0:
+        d = check_positive("spacing", spacing)
+        return d, d
+    dx, dy = spacing
+    return check_positive("spacing[0]", dx), check_positive("spacing[1]", dy)
+
+
 def threshold_field(
     shape: tuple[int, int],
     rng: np.random.Generator,
     *,
-    mean: float = DEFAULT_THRESHOLD_MEAN,
-    width: float = DEFAULT_THRESHOLD_WIDTH,
+    minimum: float = DEFAULT_THRESHOLD_MIN,
+    maximum: float = DEFAULT_THRESHOLD_MAX,
 ) -> np.ndarray:
     """Frozen disordered displacement threshold ``∇P_c`` [Pa/m] (eq:DBM_1).
 
     Each cell draws independently from the flat distribution on
-    ``[mean − width/2, mean + width/2]``; ``∇P_min`` and ``∇P_max`` of the paper are
-    the two ends.
+    ``[∇P_min, ∇P_max]``.
 
     Parameters
     ----------
@@ -82,28 +104,48 @@ def threshold_field(
         Grid shape ``(nx, ny)``.
     rng : numpy.random.Generator
         Source of the disorder (fixes it for one experiment).
-    mean : float
-        Mean threshold [Pa/m] (default 1.25e6 Pa/m = 12.5 kPa/cm, the paper's early
-        value).
-    width : float
-        Width ``W = ∇P_max − ∇P_min`` [Pa/m]; 0 gives a uniform threshold.
+    minimum, maximum : float
+        ``∇P_min`` and ``∇P_max`` [Pa/m]; equal values give a uniform threshold.
 
     Returns
     -------
     numpy.ndarray, shape ``shape``
     """
     rng = _rng(rng)
-    mean = check_positive("mean", mean, allow_zero=True)
-    width = check_positive("width", width, allow_zero=True)
-    if width > 2.0 * mean:
+    minimum = check_positive("minimum", minimum, allow_zero=True)
+    maximum = check_positive("maximum", maximum, allow_zero=True)
+    if maximum < minimum:
         raise ValueError(
-            f"`width` ({width} Pa/m) must be at most twice `mean` ({mean} Pa/m) so that "
-            "the lowest threshold ∇P_min = mean − width/2 is not negative"
+            f"`maximum` ({maximum} Pa/m) must not be below `minimum` ({minimum} Pa/m)"
         )
     shape = tuple(int(s) for s in shape)
     if len(shape) != 2 or min(shape) < 1:
         raise ValueError(f"`shape` must be two positive sizes (nx, ny), got {shape!r}")
-    return mean + width * (rng.random(shape) - 0.5)
+    return minimum + (maximum - minimum) * rng.random(shape)
+
+
+def mean_interface_speed(gradient, mobility: float, minimum: float, maximum: float):
+    """Disorder-averaged interface speed ``⟨v⟩`` [m/s] of appendix A3.
+
+    ``0`` below ``∇P_min``; ``α_B (|∇P| − ∇P_min)² / (2W)`` inside the band
+    (eq:DBM_4); ``α_B (|∇P| − (∇P_min + ∇P_max)/2)`` above it (eq:DBM_5).
+
+    Parameters
+    ----------
+    gradient : array_like
+        ``|∇P|`` [Pa/m].
+    mobility : float
+        ``α_B = h²/μ_B`` [m²/(Pa s)].
+    minimum, maximum : float
+        ``∇P_min``, ``∇P_max`` [Pa/m].
+    """
+    g = np.asarray(gradient, dtype=float)
+    w = maximum - minimum
+    if w <= 0:
+        return mobility * np.clip(g - minimum, 0.0, None)
+    inside = mobility * np.clip(g - minimum, 0.0, None) ** 2 / (2.0 * w)
+    above = mobility * (g - 0.5 * (minimum + maximum))
+    return np.where(g > maximum, above, inside)
 
 
 def interface_cells(channel_mask) -> np.ndarray:
@@ -131,160 +173,199 @@ def interface_cells(channel_mask) -> np.ndarray:
     return near & ~mask
 
 
-def growth_drive(
-    pressure,
-    channel_mask,
-    threshold,
-    spacing,
-    p_in: float,
-    p_out: float = 0.0,
-) -> np.ndarray:
-    """Excess gradient ``(|∇P| − ∇P_c)₊`` [Pa/m] on the interface, zero elsewhere.
+def grid_gradient(pressure, spacing, p_in: float, p_out: float = 0.0,
+                  channel_mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """Central-difference ``(∂P/∂x, ∂P/∂y)`` [Pa/m] on the cell-centred grid.
 
-    The gradient is the central difference of
-    :func:`~pde_granular.analysis.profiles.gradient_magnitude` with the channel cells
-    held at ``p_in`` (whatever ``pressure`` holds there), so a
-    cell next to the channel feels the full drop from the injection pressure.
+    Boundary values sit on the cell faces, as in the pressure model: ``p_in`` on the
+    inlet face, ``p_out`` on the outlet face (ghost ``2 v − P``), and zero flux on
+    the side walls (mirror ghost). Channel cells, when given, are set to ``p_in``
+    first, so a packing cell next to the channel feels the full drop from the
+    injection pressure.
 
     Parameters
     ----------
-    pressure : array_like or ScalarField, shape (nx, ny)
+    pressure : array_like, shape (nx, ny)
         Pore overpressure [Pa].
-    channel_mask : array_like of bool, shape (nx, ny)
-    threshold : float or array_like
-        Displacement threshold ``∇P_c`` [Pa/m], e.g. from :func:`threshold_field`.
     spacing : float or (float, float)
         Grid spacing [m].
     p_in, p_out : float
         Pressures on the inlet and outlet faces [Pa].
+    channel_mask : array_like of bool, optional
 
     Returns
     -------
-    numpy.ndarray, shape (nx, ny)
+    (numpy.ndarray, numpy.ndarray)
     """
+    dx, dy = _spacings(spacing)
     p = np.array(getattr(pressure, "data", pressure), dtype=float)
-    mask = _mask("channel_mask", channel_mask, p.shape)
-    thr = np.broadcast_to(np.asarray(threshold, dtype=float), p.shape)
-    if not np.all(np.isfinite(thr)) or np.any(thr < 0):
-        raise ValueError("`threshold` must be finite and non-negative [Pa/m]")
-    p[mask] = p_in
-    grad = gradient_magnitude(p, spacing, p_in, p_out)
-    drive = np.clip(grad - thr, 0.0, None)
-    drive[~interface_cells(mask)] = 0.0
-    return drive
+    if p.ndim != 2:
+        raise ValueError(f"`pressure` must be 2-D [x, y], got shape {p.shape}")
+    if channel_mask is not None:
+        p[_mask("channel_mask", channel_mask, p.shape)] = p_in
+    pad = np.empty((p.shape[0] + 2, p.shape[1] + 2))
+    pad[1:-1, 1:-1] = p
+    pad[0, 1:-1] = 2.0 * p_in - p[0]
+    pad[-1, 1:-1] = 2.0 * p_out - p[-1]
+    pad[:, 0] = pad[:, 1]
+    pad[:, -1] = pad[:, -2]
+    gx = (pad[2:, 1:-1] - pad[:-2, 1:-1]) / (2.0 * dx)
+    gy = (pad[1:-1, 2:] - pad[1:-1, :-2]) / (2.0 * dy)
+    return gx, gy
 
 
-def growth_probabilities(drive, eta: float) -> np.ndarray:
-    """Invasion probability ``∝ drive^η`` (eq:DBM_6 for η = 2), summing to one.
-
-    Cells with zero drive get probability zero for every ``η > 0``. Returns an all-zero
-    array when no cell has a positive drive.
-    """
-    d = np.asarray(drive, dtype=float)
-    eta = check_positive("eta", eta)
-    if np.any(d < 0) or not np.all(np.isfinite(d)):
-        raise ValueError("`drive` must be finite and non-negative")
-    # normalise before the power so large gradients and large η cannot overflow
-    top = d.max(initial=0.0)
-    if top <= 0:
-        return np.zeros_like(d)
-    w = np.power(d / top, eta)
-    return w / w.sum()
-
-
-def grow_channel(
-    channel_mask,
-    drive,
-    n_cells: int,
-    rng: np.random.Generator,
-    *,
-    eta: float = 2.0,
-) -> np.ndarray:
-    """Add up to ``n_cells`` interface cells, drawn without replacement ∝ drive^η.
+def interface_speed(pressure, channel_mask, threshold, spacing, p_in: float, *,
+                    mobility: float, p_out: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """A3 interface speed ``v = α_B (|∇P| − ∇P_c)₊`` [m/s] on the interface cells.
 
     Parameters
     ----------
+    pressure : array_like, shape (nx, ny)
+        Pore overpressure [Pa].
     channel_mask : array_like of bool, shape (nx, ny)
-        Current channel.
-    drive : array_like, shape (nx, ny)
-        Excess gradient from :func:`growth_drive` (only its interface values are used).
-    n_cells : int
-        Number of cells to add; fewer are added when fewer cells are above threshold.
-    rng : numpy.random.Generator
-    eta : float
-        Exponent η of the dielectric breakdown model.
-
-    Returns
-    -------
-    numpy.ndarray of bool
-        The new channel (a copy; it contains the old one).
-    """
-    rng = _rng(rng)
-    mask = _mask("channel_mask", channel_mask)
-    d = np.asarray(drive, dtype=float)
-    if d.shape != mask.shape:
-        raise ValueError(f"`drive` must have the mask's shape {mask.shape}, got {d.shape}")
-    if int(n_cells) != n_cells or n_cells < 0:
-        raise ValueError(f"`n_cells` must be a non-negative integer, got {n_cells!r}")
-    d = np.where(interface_cells(mask), d, 0.0)
-    p = growth_probabilities(d, eta).ravel()
-    candidates = np.flatnonzero(p > 0)
-    n = min(int(n_cells), candidates.size)
-    new = mask.copy()
-    if n == 0:
-        return new
-    chosen = rng.choice(candidates, size=n, replace=False, p=p[candidates] / p[candidates].sum())
-    new.ravel()[chosen] = True
-    return new
-
-
-def growth_step(
-    channel_mask,
-    pressure,
-    threshold,
-    spacing,
-    p_in: float,
-    rng: np.random.Generator,
-    *,
-    rate: float,
-    eta: float = 2.0,
-    p_out: float = 0.0,
-) -> np.ndarray:
-    """One frame of channel growth driven by the pressure field.
-
-    The number of cells added is Poisson distributed with mean ``rate`` (then capped by
-    the number of interface cells above threshold), so the growth speed is set by one
-    parameter while the *where* follows the dielectric breakdown rule.
-
-    Parameters
-    ----------
-    channel_mask : array_like of bool, shape (nx, ny)
-    pressure : array_like or ScalarField
-        Pore overpressure at the end of the frame [Pa].
     threshold : float or array_like
         ``∇P_c`` [Pa/m].
     spacing : float or (float, float)
         Grid spacing [m].
     p_in : float
         Injection overpressure [Pa].
-    rng : numpy.random.Generator
-    rate : float
-        Mean number of cells added per frame.
-    eta : float
-        DBM exponent η (1: DLA-like, 2: the paper's moderate-pressure regime).
+    mobility : float
+        ``α_B = h²/μ_B`` [m²/(Pa s)].
     p_out : float
         Outlet overpressure [Pa].
 
     Returns
     -------
-    numpy.ndarray of bool
-        The grown channel.
+    speed : numpy.ndarray
+        Zero off the interface [m/s].
+    gradient : numpy.ndarray
+        ``|∇P|`` [Pa/m] everywhere (channel at ``p_in``).
     """
-    rng = _rng(rng)
-    rate = check_positive("rate", rate, allow_zero=True)
-    drive = growth_drive(pressure, channel_mask, threshold, spacing, p_in, p_out)
-    n = int(rng.poisson(rate)) if rate > 0 else 0
-    return grow_channel(channel_mask, drive, n, rng, eta=eta)
+    mask = _mask("channel_mask", channel_mask)
+    mobility = check_positive("mobility", mobility, allow_zero=True)
+    thr = np.broadcast_to(np.asarray(threshold, dtype=float), mask.shape)
+    if not np.all(np.isfinite(thr)) or np.any(thr < 0):
+        raise ValueError("`threshold` must be finite and non-negative [Pa/m]")
+    gx, gy = grid_gradient(pressure, spacing, p_in, p_out, mask)
+    grad = np.hypot(gx, gy)
+    speed = mobility * np.clip(grad - thr, 0.0, None)
+    speed[~interface_cells(mask)] = 0.0
+    return speed, grad
+
+
+@dataclass(frozen=True)
+class GrowthStep:
+    """One frame of interface growth.
+
+    Attributes
+    ----------
+    mask : numpy.ndarray of bool
+        Channel after the frame.
+    fill : numpy.ndarray
+        Invaded fraction of every packing cell after the frame (0 in the channel).
+    substeps : int
+        Sub-steps the frame was cut into.
+    invaded_speed : numpy.ndarray
+        Interface speed [m/s] each cell had in the sub-step that completed it
+        (NaN where nothing was invaded), for measuring the growth law.
+    invaded_gradient : numpy.ndarray
+        ``|∇P|`` [Pa/m] at that moment (NaN where nothing was invaded).
+    """
+
+    mask: np.ndarray
+    fill: np.ndarray
+    substeps: int
+    invaded_speed: np.ndarray
+    invaded_gradient: np.ndarray
+
+
+def advance_interface(
+    channel_mask,
+    fill,
+    pressure,
+    threshold,
+    spacing,
+    p_in: float,
+    dt: float,
+    *,
+    mobility: float,
+    blocked=None,
+    p_out: float = 0.0,
+    max_substeps: int = 64,
+) -> GrowthStep:
+    """Advance the interface for one frame of length ``dt`` [s] with the A3 law.
+
+    Every interface cell gains ``v Δt_sub / Δx`` of invaded fraction per sub-step; a
+    cell whose fraction reaches 1 becomes channel (any excess is dropped: a cell is the
+    smallest unit of channel). Sub-steps are short enough that the fastest cell gains
+    at most one cell per sub-step, and the gradient is re-evaluated after each with
+    the newly invaded cells at ``p_in``.
+
+    Parameters
+    ----------
+    channel_mask : array_like of bool, shape (nx, ny)
+    fill : array_like, shape (nx, ny)
+        Invaded fraction in [0, 1) of each packing cell (kept between frames).
+    pressure : array_like, shape (nx, ny)
+        Pore overpressure at the start of the frame [Pa].
+    threshold : float or array_like
+        ``∇P_c`` [Pa/m].
+    spacing : float or (float, float)
+        Grid spacing [m].
+    p_in : float
+        Injection overpressure [Pa].
+    dt : float
+        Frame time [s].
+    mobility : float
+        ``α_B`` [m²/(Pa s)].
+    blocked : array_like of bool, optional
+        Cells that may not be invaded in this frame (e.g. their beads have nowhere
+        to go because the packing they would enter is jammed); their speed is zero.
+    p_out : float
+        Outlet overpressure [Pa].
+    max_substeps : int
+        Upper bound on the sub-steps of one frame.
+
+    Returns
+    -------
+    GrowthStep
+    """
+    dx, dy = _spacings(spacing)
+    dt = check_positive("dt", dt)
+    mask = _mask("channel_mask", channel_mask).copy()
+    f = np.array(fill, dtype=float)
+    if f.shape != mask.shape:
+        raise ValueError(f"`fill` must have the mask's shape {mask.shape}, got {f.shape}")
+    p = np.array(getattr(pressure, "data", pressure), dtype=float)
+    stop = np.zeros(mask.shape, bool) if blocked is None else _mask("blocked", blocked, mask.shape)
+    h = min(dx, dy)
+    inv_speed = np.full(mask.shape, np.nan)
+    inv_grad = np.full(mask.shape, np.nan)
+    t_left = dt
+    n = 0
+    while t_left > 1e-15 * dt and n < max_substeps:
+        speed, grad = interface_speed(p, mask, threshold, (dx, dy), p_in,
+                                      mobility=mobility, p_out=p_out)
+        speed[stop] = 0.0
+        vmax = float(speed.max(initial=0.0))
+        if vmax <= 0.0:
+            break
+        # the remaining time, or the time for the fastest cell to cross one cell
+        step = min(t_left, h / vmax)
+        if n == max_substeps - 1:
+            step = t_left
+        f += speed * step / h
+        done = f >= 1.0
+        if done.any():
+            inv_speed[done] = speed[done]
+            inv_grad[done] = grad[done]
+            mask |= done
+            f[done] = 0.0
+            p[done] = p_in
+        t_left -= step
+        n += 1
+    f[mask] = 0.0
+    return GrowthStep(mask, f, n, inv_speed, inv_grad)
 
 
 def inlet_connected(channel_mask) -> bool:

@@ -177,23 +177,32 @@ class FramesTable(_Table):
 
 @dataclass(frozen=True)
 class VirtualTable(_Table):
-    """``[virtual]``: the forward model's growth, camera and random seed."""
+    """``[virtual]``: the forward model's rheology, grid, camera and random seed.
+
+    Unset model entries take the forward model's defaults
+    (:func:`pde_granular.virtual.run_virtual_experiment`).
+    """
 
     table_name = "virtual"
-    eta: float = _field(2.0, "positive")
-    growth_rate: float = _field(4.0, "positive")
     noise: float = _field(0.01, "number")
     blur: float = _field(0.0, "number")
     bit_depth: int = _field(8, "count")
     seed: int = _field(0, "whole")
     tracer_fraction: float = _field(0.1, "fraction")
-    threshold_mean: float | None = _field(None, "positive", optional=True)
-    threshold_width: float | None = _field(None, "positive", optional=True)
+    mobility: float | None = _field(None, "positive", optional=True)
+    threshold_min: float | None = _field(None, "positive", optional=True)
+    threshold_max: float | None = _field(None, "positive", optional=True)
+    packing_limit: float | None = _field(None, "fraction", optional=True)
+    fluidisation_time: float | None = _field(None, "positive", optional=True)
+    refinement: int | None = _field(None, "count", optional=True)
+    pressure_substeps: int | None = _field(None, "count", optional=True)
 
-    def thresholds(self) -> dict[str, float]:
-        """The growth thresholds the scene sets (the forward model's defaults otherwise)."""
-        return {k: getattr(self, k) for k in ("threshold_mean", "threshold_width")
-                if getattr(self, k) is not None}
+    _MODEL = ("mobility", "threshold_min", "threshold_max", "packing_limit",
+              "fluidisation_time", "refinement", "pressure_substeps")
+
+    def model(self) -> dict[str, float]:
+        """The forward-model entries the scene sets (the model's defaults otherwise)."""
+        return {k: getattr(self, k) for k in self._MODEL if getattr(self, k) is not None}
 
 
 @dataclass(frozen=True)

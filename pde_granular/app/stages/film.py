@@ -38,10 +38,9 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
     return run_virtual_experiment(
         output / "virtual", p_in=scene.injection.p_in, n_frames=tm.n_frames,
         length=cell.length, width=cell.width, spacing=cell.spacings[0],
-        pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, eta=v.eta,
-        growth_rate=v.growth_rate, gap=cell.gap, tracer_fraction=v.tracer_fraction,
-        noise=v.noise, blur=v.blur, bit_depth=v.bit_depth, seed=v.seed,
-        progress=progress, **v.thresholds())
+        pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, gap=cell.gap,
+        tracer_fraction=v.tracer_fraction, noise=v.noise, blur=v.blur,
+        bit_depth=v.bit_depth, seed=v.seed, progress=progress, **v.model())
 
 
 def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = False,

@@ -75,7 +75,8 @@ def velocity_tracker(eq, scene: Scene, cell: HeleShawCell, dic: Any, experiment:
             res = dic.last_result
             return None if res is None else dic_velocity_on_grid(res, cell)
     else:
-        truth_velocity = np.nan_to_num(experiment.velocity)
+        # the forward model's velocity, averaged from its finer grid onto the analysis grid
+        truth_velocity = np.nan_to_num(experiment.on_grid(experiment.velocity, cell))
 
         def velocity_source(k, t):
             # the velocity of the frame starting at t_k ends at t_{k+1}

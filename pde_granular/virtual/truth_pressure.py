@@ -1,0 +1,238 @@
+r"""The truth pressure of the virtual experiment: its own operator, its own integrator.
+
+The truth must be independent of the analysis it checks, so nothing here uses the
+project's PDE kernels or solvers. The full pore-pressure equation (eq:airevolution,
+with the absolute pressure in the compaction source and the diffusion in flux form)
+
+.. math::
+
+    \partial_t p = \frac{1}{\phi}\nabla\cdot\left(\frac{\kappa(\phi) P_0}{\mu}\nabla p\right)
+                   - \vec v_g\cdot\nabla p - \frac{p + P_0}{\phi}\nabla\cdot\vec v_g
+
+is discretised on a cell-centred grid with a porosity *field* ``φ = 1 − ρ_s``: the
+face conductance ``κ P0/μ = φ D(φ)`` (Carman–Kozeny, eq:diffconst) is the harmonic
+mean of the two cells, ``1/φ`` stays outside the divergence, advection is first-order
+upwind, and the compaction source uses the finite-volume ``∇·v_g`` of the bead flow.
+Boundaries are those of the experiment: ``p_in`` on the inlet face ``x = 0`` and
+inside the channel (cells held at ``p_in``), ``0`` on the outlet face ``x = L``, no
+flux through the side walls. The result is the affine system ``dp/dt = A p + b`` on
+the packing cells.
+
+Each frame is integrated with Crank–Nicolson steps whose matrix ``I − (k/2) A`` is
+factorised once (sparse LU); the first step of every frame is replaced by two
+backward-Euler half steps (Rannacher start-up), which share that matrix and damp the
+ringing Crank–Nicolson shows after the step change of a new channel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..material import ATMOSPHERIC_PRESSURE, diffusivity
+from ..validation import check_bool_array, check_positive
+
+__all__ = ["TruthPressure", "pressure_operator"]
+
+#: smallest porosity used for the conductance (random close packing leaves 0.36)
+_MIN_POROSITY = 0.05
+
+
+def _harmonic(a, b):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((a > 0) & (b > 0), 2.0 * a * b / (a + b), 0.0)
+
+
+def pressure_operator(channel_mask, porosity, spacing, p_in: float, *, p_out: float = 0.0,
+                      velocity=None, divergence=None, p0: float = ATMOSPHERIC_PRESSURE):
+    """Sparse ``A`` and ``b`` of ``dp/dt = A p + b`` on the packing cells.
+
+    Parameters
+    ----------
+    channel_mask : array_like of bool, shape (nx, ny)
+        Cells held at ``p_in``.
+    porosity : float or array_like, shape (nx, ny)
+        Porosity ``φ`` of each cell (channel values are not used).
+    spacing : float or (float, float)
+        Grid spacing [m].
+    p_in, p_out : float
+        Inlet and outlet overpressure [Pa].
+    velocity : array_like, shape (2, nx, ny), optional
+        Cell-centred bead velocity [m/s] (upwind advection); None for none.
+    divergence : array_like, shape (nx, ny), optional
+        ``∇·v_g`` [s⁻¹] (compaction source with the absolute pressure).
+    p0 : float
+        Absolute reference pressure ``P0`` [Pa].
+
+    Returns
+    -------
+    A : scipy.sparse.csr_matrix, (n, n)
+        n = number of packing cells, in C order of the grid.
+    b : numpy.ndarray, (n,)
+        [Pa/s].
+    index : numpy.ndarray of int, shape (nx, ny)
+        Unknown number of each packing cell, −1 in the channel.
+    """
+    mask = np.asarray(channel_mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"`channel_mask` must be 2-D [x, y], got shape {mask.shape}")
+    nx, ny = mask.shape
+    if np.ndim(spacing) == 0:
+        dx = dy = check_positive("spacing", spacing)
+    else:
+        dx, dy = (check_positive("spacing", s) for s in spacing)
+    phi = np.clip(np.broadcast_to(np.asarray(porosity, dtype=float), mask.shape),
+                  _MIN_POROSITY, 0.999)
+    # κ P0 / μ = φ D(φ) [m²/s]: the conductance inside the divergence (eq:diffconst)
+    cond = phi * diffusivity(phi, p0=p0)
+    free = ~mask
+    index = -np.ones(mask.shape, dtype=np.int64)
+    n = int(free.sum())
+    index[free] = np.arange(n)
+    diag = np.zeros(mask.shape)
+    rhs = np.zeros(mask.shape)
+    rows, cols, vals = [], [], []
+
+    def couple(sa, sb, coef):
+        # coef[k] (p_b − p_a) acting on cell a, for the pairs selected by sa, sb
+        ia, ib = index[sa], index[sb]
+        a_free, b_free = ia >= 0, ib >= 0
+        both = a_free & b_free & (coef != 0)
+        rows.append(ia[both])
+        cols.append(ib[both])
+        vals.append(coef[both])
+        d = np.zeros(ia.shape)
+        d[a_free] -= coef[a_free]
+        diag[sa] += d
+        # a channel neighbour is a fixed p_in
+        r = np.where(a_free & ~b_free, coef * p_in, 0.0)
+        rhs[sa] += r
+
+    inv_phi = 1.0 / phi
+    # diffusion through interior faces
+    kx = _harmonic(cond[:-1], cond[1:]) / (dx * dx)
+    ky = _harmonic(cond[:, :-1], cond[:, 1:]) / (dy * dy)
+    lo_x, hi_x = (slice(0, -1), slice(None)), (slice(1, None), slice(None))
+    lo_y, hi_y = (slice(None), slice(0, -1)), (slice(None), slice(1, None))
+    couple(lo_x, hi_x, kx * inv_phi[lo_x])
+    couple(hi_x, lo_x, kx * inv_phi[hi_x])
+    couple(lo_y, hi_y, ky * inv_phi[lo_y])
+    couple(hi_y, lo_y, ky * inv_phi[hi_y])
+    # inlet and outlet faces, half a cell from the centre
+    k_in = 2.0 * cond[0] / (dx * dx) * inv_phi[0]
+    k_out = 2.0 * cond[-1] / (dx * dx) * inv_phi[-1]
+    diag[0] -= k_in
+    rhs[0] += k_in * p_in
+    diag[-1] -= k_out
+    rhs[-1] += k_out * p_out
+
+    if velocity is not None:
+        v = np.nan_to_num(np.asarray(velocity, dtype=float))
+        if v.shape != (2, nx, ny):
+            raise ValueError(f"`velocity` must have shape {(2, nx, ny)}, got {v.shape}")
+        vx, vy = v[0] * free, v[1] * free
+        # −v·∇p, upwind: v_x > 0 takes the difference to the x− neighbour
+        ax_pos = np.clip(vx, 0, None) / dx
+        ax_neg = np.clip(-vx, 0, None) / dx
+        ay_pos = np.clip(vy, 0, None) / dy
+        ay_neg = np.clip(-vy, 0, None) / dy
+        couple(hi_x, lo_x, ax_pos[hi_x])
+        couple(lo_x, hi_x, ax_neg[lo_x])
+        couple(hi_y, lo_y, ay_pos[hi_y])
+        couple(lo_y, hi_y, ay_neg[lo_y])
+        # the inlet and outlet faces hold p_in and p_out half a cell away
+        diag[0] -= 2.0 * ax_pos[0]
+        rhs[0] += 2.0 * ax_pos[0] * p_in
+        diag[-1] -= 2.0 * ax_neg[-1]
+        rhs[-1] += 2.0 * ax_neg[-1] * p_out
+        # side walls: zero normal gradient, no advective contribution
+    if divergence is not None:
+        div = np.nan_to_num(np.broadcast_to(np.asarray(divergence, dtype=float), mask.shape)) * free
+        # −(p + P0) ∇·v / φ: linear part and the P0 constant
+        diag -= div * inv_phi
+        rhs -= p0 * div * inv_phi
+    rows.append(index[free])
+    cols.append(index[free])
+    vals.append(diag[free])
+    matrix = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                           shape=(n, n))
+    return matrix, rhs[free], index
+
+
+class TruthPressure:
+    """Frame-by-frame Crank–Nicolson integration of the truth pressure.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Grid shape ``(nx, ny)``.
+    spacing : float or (float, float)
+        Grid spacing [m].
+    p_in, p_out : float
+        Inlet and outlet overpressure [Pa].
+    substeps : int
+        Crank–Nicolson steps per frame (the first as two backward-Euler half steps).
+    p0 : float
+        Absolute reference pressure [Pa].
+    """
+
+    def __init__(self, shape, spacing, p_in: float, *, p_out: float = 0.0,
+                 substeps: int = 4, p0: float = ATMOSPHERIC_PRESSURE):
+        self.shape = tuple(int(s) for s in shape)
+        self.spacing = spacing
+        self.p_in = check_positive("p_in", p_in)
+        self.p_out = float(p_out)
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"`substeps` must be a positive integer, got {substeps!r}")
+        self.substeps = int(substeps)
+        self.p0 = float(p0)
+        self.pressure = np.zeros(self.shape)
+        self.mask = np.zeros(self.shape, dtype=bool)
+        self.factorisations = 0
+        self.solves = 0
+
+    def set_channel_mask(self, mask) -> None:
+        """Replace the channel and hold ``p_in`` inside it."""
+        self.mask = check_bool_array("mask", mask, self.shape).copy()
+        self.pressure[self.mask] = self.p_in
+
+    def advance(self, interval: float, porosity, *, velocity=None, divergence=None) -> np.ndarray:
+        """Advance the pressure by ``interval`` [s] with the frame's fields frozen.
+
+        Parameters
+        ----------
+        interval : float
+            Frame time [s].
+        porosity : float or array_like
+            Porosity field ``φ`` of the frame.
+        velocity, divergence : array_like, optional
+            Bead velocity [m/s] and ``∇·v_g`` [s⁻¹] of the frame.
+
+        Returns
+        -------
+        numpy.ndarray
+            The pressure [Pa] at the end of the frame (the live array).
+        """
+        interval = check_positive("interval", interval)
+        a, b, index = pressure_operator(self.mask, porosity, self.spacing, self.p_in,
+                                        p_out=self.p_out, velocity=velocity,
+                                        divergence=divergence, p0=self.p0)
+        free = index >= 0
+        p = self.pressure[free]
+        k = interval / self.substeps
+        n = a.shape[0]
+        eye = sp.identity(n, format="csc")
+        lu = spla.splu((eye - 0.5 * k * a).tocsc(), permc_spec="MMD_AT_PLUS_A")
+        self.factorisations += 1
+        # Rannacher start-up: two backward-Euler half steps with the same matrix
+        for _ in range(2):
+            p = lu.solve(p + 0.5 * k * b)
+        self.solves += 2
+        explicit = (eye + 0.5 * k * a).tocsr()
+        for _ in range(self.substeps - 1):
+            p = lu.solve(explicit @ p + k * b)
+        self.solves += self.substeps - 1
+        self.pressure[free] = p
+        self.pressure[~free] = self.p_in
+        return self.pressure
