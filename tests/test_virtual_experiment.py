@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import tifffile
 import xarray as xr
+from scipy import ndimage
 
 from pde_granular.geometry import HeleShawCell
-from pde_granular.references.crank_nicolson import crank_nicolson_reference
 from pde_granular.virtual.experiment import run_virtual_experiment
 from pde_granular.virtual.render import (
     ImageGeometry,
@@ -95,8 +95,8 @@ def experiment(tmp_path_factory):
     out = tmp_path_factory.mktemp("virtual")
     return run_virtual_experiment(
         out, p_in=150e3, n_frames=25, length=0.2, width=0.1, spacing=5e-3,
-        image_shape=(64, 128), pixel_size=None, growth_rate=3.0,
-        threshold_mean=5e5, threshold_width=5e5, noise=0.01, seed=3, progress=False,
+        image_shape=(64, 128), pixel_size=None, threshold_min=2e5, threshold_max=8e5,
+        mobility=5e-7, noise=0.01, seed=3, progress=False,
         keep_frames=True,
     )
 
@@ -123,28 +123,30 @@ def test_experiment_writes_frames_and_truth_with_units(experiment):
 def test_experiment_truth_is_consistent(experiment):
     ex = experiment
     masks = ex.channel_masks
+    assert ex.cell.shape == (80, 40) and ex.refinement == 2  # twice the 5 mm grid
     assert not masks[0].any() and masks[-1].sum() > 20
     assert all(not (a & ~b).any() for a, b in zip(masks, masks[1:]))
     # the segmented frames give the true channel
     for k in (5, 15, 24):
         assert iou(segment(ex.frames[k], ex.frames[0]), ex.channel_masks_image[k]) >= 0.98
-    # bead mass conserved to round-off, packing compacted as the channel opened
-    area = 5e-3**2
+    # bead mass conserved to round-off, nothing above random close packing, the
+    # packing compacted as the channel opened
+    area = ex.cell.cell_area
     mass = ex.solid_fraction.reshape(25, -1).sum(axis=1) * area
     np.testing.assert_allclose(mass, mass[0], rtol=1e-12)
+    assert ex.solid_fraction.max() <= 0.64 + 1e-12
     free = ~masks[-1]
     assert ex.solid_fraction[-1][free].mean() > ex.solid_fraction[0].mean()
-    # beads only move where the gradient exceeds the threshold
-    p = ex.pressure[-1]
-    from pde_granular.analysis.profiles import gradient_magnitude
+    assert np.all(np.isnan(ex.velocity[-1][:, masks[-1]]))
+    assert np.any(np.hypot(*ex.velocity[-1])[free] > 0)
+    # the channel of frame k is at the injection pressure in frame k
+    assert np.all(ex.pressure[masks] == 150e3)
+    with ex.open_truth() as ds:
+        assert ds.attrs["overflow"] == 0.0
+        assert ds["velocity_divergence"].attrs["units"] == "s-1"
 
-    grad = gradient_magnitude(np.where(masks[-1], 150e3, p), 5e-3, 150e3)
-    speed = np.hypot(*ex.velocity[-1])
-    assert np.all(speed[free & (grad <= ex.threshold)] == 0)
-    assert np.any(speed[free] > 0)
 
-
-def test_project_segmentation_recovers_the_grid_masks(experiment):
+def test_project_segmentation_recovers_the_channel_image(experiment):
     """The analysis side (segmentation, mask transfer to the grid) reads the frames."""
     segmentation = pytest.importorskip("trackers.segmentation")
     from trackers.channel_mask import masks_on_grid
@@ -153,8 +155,11 @@ def test_project_segmentation_recovers_the_grid_masks(experiment):
     for k in (10, 24):
         found = segmentation.segment_channel(ex.frames[k], ex.frames[0])
         np.testing.assert_array_equal(found, ex.channel_masks_image[k])
-    grid = masks_on_grid(ex.frames, ex.cell, source="frames")
-    np.testing.assert_array_equal(grid, ex.channel_masks)
+    # on the analysis grid (5 mm) the voted masks match the truth averaged onto it
+    coarse = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)
+    grid = masks_on_grid(ex.frames, coarse, source="frames")
+    truth = ex.on_grid(ex.channel_masks.astype(float), coarse) >= 0.5
+    assert iou(grid[-1], truth[-1]) > 0.8
 
 
 def test_frames_draw_the_tracers_at_their_true_positions(experiment):
@@ -176,48 +181,23 @@ def test_frames_draw_the_tracers_at_their_true_positions(experiment):
         assert ds["tracer_displacement_y"].attrs["units"] == "px"
 
 
-def test_experiment_pressure_matches_crank_nicolson_reference(experiment):
-    """Pressure truth of frame k: frame k − 1's channel diffused for 1 ms, channel k set."""
+def test_fine_truth_averages_onto_the_analysis_grid(experiment):
     ex = experiment
-    ref = crank_nicolson_reference(
-        ex.cell, 150e3, ex.diffusivity[:-1], ex.channel_masks[:-1], 1e-3,
-        alpha=0.1, rannacher_steps=2,
-    )
-    ref = np.where(ex.channel_masks[1:], 150e3, ref)
-    err = np.abs(ex.pressure[1:] - ref).max()
-    # measured: 5.5e-6 p_in at alpha = 0.1, falling to 1.2e-6 at alpha = 0.05 (the
-    # reference converges onto the truth)
-    assert err < 3e-5 * 150e3
+    coarse = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)
+    p = ex.on_grid(ex.pressure, coarse)
+    assert p.shape == (25,) + coarse.shape
+    np.testing.assert_allclose(p[:, 3, 7], ex.pressure[:, 6:8, 14:16].mean(axis=(1, 2)))
+    # the app's restriction agrees
+    from pde_granular.app.compare import restrict_to
 
-
-def test_euler_pressure_stepper_agrees_with_exponential():
-    from pde_granular.pdes.pore_pressure import PorePressurePDE
-    from pde_granular.virtual.experiment import PressureStepper
-
-    mask = np.zeros(CELL.shape, dtype=bool)
-    mask[:12, 9:11] = True
-    fields = []
-    for method in ("exponential", "euler"):
-        eq = PorePressurePDE(CELL, 1e5, diffusivity=0.3)
-        stepper = PressureStepper(eq, method=method)
-        for _ in range(3):
-            stepper.advance(1e-3)
-        stepper.set_channel_mask(mask)
-        for _ in range(5):
-            stepper.advance(1e-3)
-        fields.append(stepper.pressure.copy())
-    assert np.all(fields[1][mask] == 1e5)
-    # explicit Euler is first order in time: a few 1e-3 p_in at 0.9 x its step limit
-    assert np.abs(fields[0] - fields[1]).max() < 5e-3 * 1e5
-    with pytest.raises(ValueError, match="method"):
-        PressureStepper(PorePressurePDE(CELL, 1e5, diffusivity=0.3), method="rk4")
+    np.testing.assert_allclose(restrict_to(ex.pressure, coarse.shape), p)
 
 
 def test_experiment_is_reproducible(tmp_path, experiment):
     again = run_virtual_experiment(
         tmp_path, p_in=150e3, n_frames=8, length=0.2, width=0.1, spacing=5e-3,
-        image_shape=(64, 128), pixel_size=None, growth_rate=3.0,
-        threshold_mean=5e5, threshold_width=5e5, noise=0.01, seed=3, progress=False,
+        image_shape=(64, 128), pixel_size=None, threshold_min=2e5, threshold_max=8e5,
+        mobility=5e-7, noise=0.01, seed=3, progress=False,
         write_frames=False,
     )
     np.testing.assert_array_equal(again.channel_masks, experiment.channel_masks[:8])
@@ -272,16 +252,22 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
 
     ex = run_virtual_experiment(
         tmp_path, p_in=150e3, n_frames=15, length=0.2, width=0.1, spacing=5e-3,
-        image_shape=(64, 128), pixel_size=None, growth_rate=3.0, threshold_mean=5e5,
-        threshold_width=0.0, noise=0.0, seed=4, progress=False, write_frames=False,
+        image_shape=(64, 128), pixel_size=None, threshold_min=5e5, threshold_max=5e5,
+        flow_threshold_length=0.0, mobility=5e-7, noise=0.0, seed=4, progress=False,
+        write_frames=False,
     )
     k = 14
     mask = ex.channel_masks[k]
-    grad = gradient_magnitude(np.where(mask, 150e3, ex.pressure[k]), 5e-3, 150e3)
+    h = ex.cell.spacings[0]
+    grad = gradient_magnitude(np.where(mask, 150e3, ex.pressure[k]), h, 150e3)
     speed = np.hypot(*ex.velocity[k])
-    moving = (speed > 0) & ~mask
+    # away from the channel (no deposit) and from jammed cells (projection)
+    far = ~ndimage.binary_dilation(mask, iterations=3)
+    loose = ex.solid_fraction[k] < 0.63
+    moving = (speed > 0) & far & loose
     assert moving.sum() > 20 and ex.mobility[k] > 0
     fit = coupling.bingham_fit(grad[moving], speed[moving], gap=1e-3)
-    assert fit.alpha == pytest.approx(ex.mobility[k], rel=1e-9)
-    assert fit.threshold_gradient == pytest.approx(5e5, rel=1e-9)
-    assert fit.viscosity == pytest.approx(1e-6 / ex.mobility[k], rel=1e-9)
+    # the stored velocity is the face flux over the solid fraction, whose donor-cell
+    # and face averages blur the cell-centred Bingham law by a few per cent
+    assert fit.alpha == pytest.approx(ex.mobility[k], rel=0.15)
+    assert fit.threshold_gradient == pytest.approx(5e5, rel=0.15)

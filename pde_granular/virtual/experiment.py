@@ -62,6 +62,7 @@ from ..material import INITIAL_SOLID_FRACTION, diffusivity as _diffusivity
 from . import growth as _growth
 from .granular_flow import (
     RANDOM_CLOSE_PACKING,
+    admissible_growth,
     advect_points,
     extend_into_channel,
     flow_step,
@@ -543,7 +544,9 @@ def run_virtual_experiment(
             mask, fill = grown.mask, grown.fill
             if open_fraction > 0:
                 mask = mask | (_growth.interface_cells(old) & (rho < open_fraction) & ~blocked)
-                fill[mask] = 0.0
+            # the packing must be able to take the beads of every opened cell
+            mask = admissible_growth(rho, old, mask, dx * dy, packing_limit)
+            fill[mask] = 0.0
             stepper.set_channel_mask(mask)
             step = flow_step(rho, old, mask, stepper.pressure, flow_threshold, (dx, dy),
                              frame_interval, mobility=mobility_k[k], p_in=p_in,

@@ -57,6 +57,7 @@ from .growth import grid_gradient
 __all__ = [
     "RANDOM_CLOSE_PACKING",
     "FlowStep",
+    "admissible_growth",
     "advect_points",
     "bingham_direction_field",
     "bingham_velocity",
@@ -303,7 +304,6 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
     tol = 1e-12
     jammed = free & (rho > packing_limit + tol)
     solves = 0
-    overflow = 0.0
     open_x = free[:-1] & free[1:]
     open_y = free[:, :-1] & free[:, 1:]
     # packing neighbours of each cell (the Poisson diagonal)
@@ -321,8 +321,6 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
         sheds = np.unique(labels[ndimage.binary_dilation(edge) & jammed])
         trapped = jammed & ~np.isin(labels, sheds[sheds > 0])
         active = jammed & ~trapped
-        if trapped.any():
-            overflow += float(np.clip(rho[trapped] - packing_limit, 0, None).sum() * area)
         if not active.any():
             break
         index = -np.ones(rho.shape, dtype=np.int64)
@@ -360,7 +358,82 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
         if not grown.any():
             break
         jammed = jammed | grown
+    # excess left where a jammed zone is enclosed by walls and channel
+    overflow = float(np.clip(rho[free] - packing_limit, 0, None).sum() * area)
     return gx, gy, jammed, solves, overflow
+
+
+def admissible_growth(solid_fraction, old_mask, new_mask, cell_area: float,
+                      packing_limit: float = RANDOM_CLOSE_PACKING,
+                      max_rounds: int = 50) -> np.ndarray:
+    """The new channel without the invaded cells whose beads could not be packed.
+
+    The beads of an invaded cell go into the packing component (face-connected packing
+    cells) next to it. When a component cannot hold its own beads plus those of the
+    invaded cells next to it at ``packing_limit``, those cells are given back to the
+    packing (they stay closed this frame); this is repeated until every component can
+    hold its beads. It keeps the jamming projection solvable: a jammed zone then
+    always has room to shed its excess into, and the channel stops growing where the
+    packing is jammed throughout.
+
+    Parameters
+    ----------
+    solid_fraction : array_like, shape (nx, ny)
+        Solid fraction before the frame.
+    old_mask, new_mask : array_like of bool
+        Channel before and after the proposed growth.
+    cell_area : float
+        Area of one cell [m²].
+    packing_limit : float
+        ``ρ_max``.
+    max_rounds : int
+        Bound on the repetitions.
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        The admissible new channel (contains ``old_mask``).
+    """
+    rho = np.asarray(solid_fraction, dtype=float)
+    old = check_bool_array("old_mask", old_mask, rho.shape)
+    new = check_bool_array("new_mask", new_mask, rho.shape).copy()
+    for _ in range(max_rounds):
+        opened = new & ~old
+        if not opened.any():
+            break
+        labels, n = ndimage.label(~new)
+        if n == 0:
+            return old.copy()
+        index = np.arange(1, n + 1)
+        beads = ndimage.sum(np.where(new, 0.0, rho), labels, index)
+        cells = ndimage.sum(~new, labels, index)
+        # each opened cell's beads are counted in every component it touches
+        extra = np.zeros(n + 1)
+        pad = np.pad(labels, 1)
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nb = pad[1 + di: pad.shape[0] - 1 + di, 1 + dj: pad.shape[1] - 1 + dj]
+            hit = opened & (nb > 0)
+            np.add.at(extra, nb[hit], rho[hit])
+        full = np.zeros(n + 1, dtype=bool)
+        full[1:] = beads + extra[1:] > packing_limit * cells * (1 - 1e-12)
+        if not full.any():
+            break
+        revert = np.zeros_like(new)
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nb = pad[1 + di: pad.shape[0] - 1 + di, 1 + dj: pad.shape[1] - 1 + dj]
+            revert |= opened & full[nb]
+        # an opened cell with no packing neighbour goes with its nearest component
+        lonely = opened
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nb = pad[1 + di: pad.shape[0] - 1 + di, 1 + dj: pad.shape[1] - 1 + dj]
+            lonely = lonely & (nb == 0)
+        if lonely.any():
+            _, (ii, jj) = ndimage.distance_transform_edt(new, return_indices=True)
+            revert |= lonely & full[labels[ii, jj]]
+        if not revert.any():
+            break
+        new &= ~revert
+    return new
 
 
 def flow_step(
@@ -425,8 +498,10 @@ def flow_step(
     # face velocities of the total flux (transport + projection), per unit of the
     # solid fraction next to the face
     tx, ty = fx + cx, fy + cy
-    rx = np.maximum(0.5 * (rho[:-1] + rho[1:]), 1e-3)
-    ry = np.maximum(0.5 * (rho[:, :-1] + rho[:, 1:]), 1e-3)
+    # a floor keeps the velocity of the last beads leaving a cell finite
+    floor = 0.25 * packing_limit
+    rx = np.maximum(0.5 * (rho[:-1] + rho[1:]), floor)
+    ry = np.maximum(0.5 * (rho[:, :-1] + rho[:, 1:]), floor)
     ux = tx / (rx * dy * dt)
     uy = ty / (ry * dx * dt)
     vel = np.zeros((2,) + rho.shape)

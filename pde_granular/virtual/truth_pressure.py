@@ -19,9 +19,10 @@ flux through the side walls. The result is the affine system ``dp/dt = A p + b``
 the packing cells.
 
 Each frame is integrated with Crank–Nicolson steps whose matrix ``I − (k/2) A`` is
-factorised once (sparse LU); the first step of every frame is replaced by two
-backward-Euler half steps (Rannacher start-up), which share that matrix and damp the
-ringing Crank–Nicolson shows after the step change of a new channel.
+factorised once (sparse LU). After a step change (the start, and every frame whose
+channel grew) the first two steps are replaced by four backward-Euler half steps
+(Rannacher start-up), which share that matrix and damp the ringing Crank–Nicolson
+shows after a step change.
 """
 
 from __future__ import annotations
@@ -172,7 +173,8 @@ class TruthPressure:
     p_in, p_out : float
         Inlet and outlet overpressure [Pa].
     substeps : int
-        Crank–Nicolson steps per frame (the first as two backward-Euler half steps).
+        Steps per frame (the first two as four backward-Euler half steps, the rest
+        Crank–Nicolson).
     p0 : float
         Absolute reference pressure [Pa].
     """
@@ -191,10 +193,14 @@ class TruthPressure:
         self.mask = np.zeros(self.shape, dtype=bool)
         self.factorisations = 0
         self.solves = 0
+        # the start (p_in against 0 at the inlet face) is a step change
+        self._stepped = True
 
     def set_channel_mask(self, mask) -> None:
         """Replace the channel and hold ``p_in`` inside it."""
-        self.mask = check_bool_array("mask", mask, self.shape).copy()
+        mask = check_bool_array("mask", mask, self.shape)
+        self._stepped |= bool(np.any(mask != self.mask))
+        self.mask = mask.copy()
         self.pressure[self.mask] = self.p_in
 
     def advance(self, interval: float, porosity, *, velocity=None, divergence=None) -> np.ndarray:
@@ -225,14 +231,17 @@ class TruthPressure:
         eye = sp.identity(n, format="csc")
         lu = spla.splu((eye - 0.5 * k * a).tocsc(), permc_spec="MMD_AT_PLUS_A")
         self.factorisations += 1
-        # Rannacher start-up: two backward-Euler half steps with the same matrix
-        for _ in range(2):
+        # Rannacher start-up: the first two steps as four backward-Euler half steps
+        # with the same matrix (L-stable: they damp the stiff modes a new channel
+        # excites, which Crank–Nicolson alone would carry on as ringing)
+        start = min(2, self.substeps) if self._stepped else 0
+        self._stepped = False
+        for _ in range(2 * start):
             p = lu.solve(p + 0.5 * k * b)
-        self.solves += 2
         explicit = (eye + 0.5 * k * a).tocsr()
-        for _ in range(self.substeps - 1):
+        for _ in range(self.substeps - start):
             p = lu.solve(explicit @ p + k * b)
-        self.solves += self.substeps - 1
+        self.solves += 2 * start + self.substeps - start
         self.pressure[free] = p
         self.pressure[~free] = self.p_in
         return self.pressure
