@@ -51,6 +51,8 @@ PAPER = {
     "t_c_ms": {50: 380, 100: 240, 150: 230, 200: 250, 250: 170},
     "peak_speed_m_s": "≈ 1",
     "peak_divergence_1_s": "≈ 2.5",
+    "typical_divergence_1_s": "≈ 2.5",
+    "typical_speed_m_s": "≈ 1",
     "threshold_early_kPa_cm": "10–15",
     "threshold_tc_kPa_cm": "1–2",
     "tip_gradient_kPa_cm": "40–60 (250 kPa)",
@@ -106,6 +108,9 @@ def measure(exp) -> dict:
         peaks_div.append(np.percentile(np.abs(div[packing]), 99.9))
     out["peak_speed_m_s"] = float(np.max(peaks_v)) if peaks_v else float("nan")
     out["peak_divergence_1_s"] = float(np.max(peaks_div)) if peaks_div else float("nan")
+    # the typical peak: median over the frames of each frame's peak
+    out["typical_divergence_1_s"] = float(np.median(peaks_div)) if peaks_div else float("nan")
+    out["typical_speed_m_s"] = float(np.median(peaks_v)) if peaks_v else float("nan")
     raw = np.abs(np.nan_to_num(exp.divergence[1: last + 1]))
     out["divergence_cell_p50_p99_max_1_s"] = [float(np.percentile(raw[raw > 0], q))
                                               if (raw > 0).any() else 0.0 for q in (50, 99, 100)]
@@ -191,7 +196,9 @@ ROWS = [
     ("front speed, after (m/s)", "front_speed_late_m_s"),
     ("t_c (ms)", "t_c_ms"),
     ("peak \\|v\\| (m/s)", "peak_speed_m_s"),
+    ("typical peak \\|v\\| (median over frames, m/s)", "typical_speed_m_s"),
     ("peak ∇·v at the 14 mm DIC scale (1/s)", "peak_divergence_1_s"),
+    ("typical peak ∇·v (median over frames, 1/s)", "typical_divergence_1_s"),
     ("∇P_c ahead of the tip, early (kPa/cm)", "threshold_early_kPa_cm"),
     ("∇P_c ahead of the tip, at t_c (kPa/cm)", "threshold_tc_kPa_cm"),
     ("\\|∇P\\| at the most advanced tips (kPa/cm)", "tip_gradient_kPa_cm"),
@@ -224,6 +231,8 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--frames", type=int, default=400, help="frames per run (1 ms each)")
     ap.add_argument("--output", type=Path, default=Path("paper_trends_runs"))
+    ap.add_argument("--merge", type=Path, nargs="*", default=[],
+                    help="further output folders whose paper_trends.json joins the table")
     args = ap.parse_args(argv)
     args.output.mkdir(parents=True, exist_ok=True)
     json_path = args.output / "paper_trends.json"
@@ -243,6 +252,8 @@ def main(argv=None):
             json_path.write_text(json.dumps(results, indent=1))
             print(name, {k: r[k] for k in ("t_c_ms", "fractal_dimension", "peak_divergence_1_s",
                                            "max_solid_fraction", "seconds")}, flush=True)
+    for other in args.merge:
+        results.update(json.loads((other / "paper_trends.json").read_text()))
     (args.output / "paper_trends.md").write_text(table(results) + "\n")
     print(table(results))
 

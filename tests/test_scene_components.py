@@ -130,8 +130,20 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
         # fits only where the pressure was stored (frames 2, 4, 6, 8)
         np.testing.assert_allclose(r["time"].values, p["time"].values[1:])
     assert len(result.figures) == 8  # the figures, too, pair DIC with stored pressures
-    # the truth comparison matches the stored records by time, not by record number
-    assert result.measurements["truth"]["pressure_error"] < 1e-3
+    # the truth comparison matches the stored records by time, not by record number:
+    # the truth is independent (finer grid, porosity field, transport terms), so its
+    # error is the analysis's real one, but matching by record number is far worse
+    from pde_granular.app.compare import restrict_to
+
+    truth = result.measurements["truth"]
+    with xr.open_dataset(result.results) as p, \
+            xr.open_dataset(tmp_path / "virtual" / "truth.nc") as t:
+        got = p["pressure"].values
+        fine = restrict_to(t["pressure"].values, got.shape[-2:])
+        p_in = float(t.attrs["p_in"])
+    by_record = np.sqrt(np.mean((got - fine[: len(got)]) ** 2)) / p_in
+    assert truth["pressure_truth_refinement"] == 2
+    assert truth["pressure_error_rms"] < 0.75 * by_record  # measured: 0.034 against 0.065
     # the manifest counts film frames, committed at the stored ones
     from pde_granular.io.checkpoint import read_manifest
 

@@ -96,7 +96,7 @@ def experiment(tmp_path_factory):
     return run_virtual_experiment(
         out, p_in=150e3, n_frames=25, length=0.2, width=0.1, spacing=5e-3,
         image_shape=(64, 128), pixel_size=None, threshold_min=2e5, threshold_max=8e5,
-        mobility=5e-7, noise=0.01, seed=3, progress=False,
+        mobility=5e-7, fluidisation_time=0.0, noise=0.01, seed=3, progress=False,
         keep_frames=True,
     )
 
@@ -197,7 +197,7 @@ def test_experiment_is_reproducible(tmp_path, experiment):
     again = run_virtual_experiment(
         tmp_path, p_in=150e3, n_frames=8, length=0.2, width=0.1, spacing=5e-3,
         image_shape=(64, 128), pixel_size=None, threshold_min=2e5, threshold_max=8e5,
-        mobility=5e-7, noise=0.01, seed=3, progress=False,
+        mobility=5e-7, fluidisation_time=0.0, noise=0.01, seed=3, progress=False,
         write_frames=False,
     )
     np.testing.assert_array_equal(again.channel_masks, experiment.channel_masks[:8])
@@ -253,7 +253,8 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
     ex = run_virtual_experiment(
         tmp_path, p_in=150e3, n_frames=15, length=0.2, width=0.1, spacing=5e-3,
         image_shape=(64, 128), pixel_size=None, threshold_min=5e5, threshold_max=5e5,
-        flow_threshold_length=0.0, mobility=5e-7, noise=0.0, seed=4, progress=False,
+        flow_threshold_length=0.0, flow_threshold_factor=1.0, fluidisation_time=0.0,
+        mobility=5e-7, noise=0.0, seed=4, progress=False,
         write_frames=False,
     )
     k = 14

@@ -79,7 +79,7 @@ from .render import (
 )
 
 __all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment",
-           "restrict", "blocked_by_jamming"]
+           "restrict", "blocked_by_jamming", "open_emptied"]
 
 
 def restrict(field, factor: int) -> np.ndarray:
@@ -100,6 +100,27 @@ def restrict(field, factor: int) -> np.ndarray:
     total = np.nansum(blocks, axis=(-3, -1))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def open_emptied(channel_mask, solid_fraction, open_fraction: float, blocked=None) -> np.ndarray:
+    """The channel plus the nearly empty cells connected to it.
+
+    Beads that flow away leave cells with hardly any beads; where such cells touch the
+    channel (or the inlet face) through other such cells they are air, i.e. channel.
+    """
+    mask = np.asarray(channel_mask, dtype=bool)
+    low = (np.asarray(solid_fraction) < open_fraction) & ~mask
+    if blocked is not None:
+        low &= ~np.asarray(blocked, dtype=bool)
+    if not low.any():
+        return mask.copy()
+    seeds = np.zeros_like(mask)
+    seeds[0] = True  # the inlet face is air
+    seeds |= mask
+    labels, _ = ndimage.label(low | mask)
+    touching = np.unique(labels[(seeds & (low | mask)) | (_growth.interface_cells(mask) & low)])
+    reach = np.isin(labels, touching[touching > 0]) & low
+    return mask | reach
 
 
 def blocked_by_jamming(channel_mask, solid_fraction, cell_area: float,
@@ -237,8 +258,9 @@ def run_virtual_experiment(
     threshold_min: float = _growth.DEFAULT_THRESHOLD_MIN,
     threshold_max: float = _growth.DEFAULT_THRESHOLD_MAX,
     packing_limit: float = RANDOM_CLOSE_PACKING,
-    fluidisation_time: float = 0.0,
-    flow_threshold_length: float = 0.01,
+    fluidisation_time: float = 0.01,
+    flow_threshold_length: float = 2.5e-3,
+    flow_threshold_factor: float = 0.2,
     solid_fraction0: float = INITIAL_SOLID_FRACTION,
     gap: float = 1e-3,
     tracer_fraction: float = 0.1,
@@ -248,6 +270,7 @@ def run_virtual_experiment(
     seed: int = 0,
     pressure_substeps: int = 4,
     coupling: bool = True,
+    coupling_length: float = 5e-3,
     open_fraction: float = 0.2,
     write_frames: bool = True,
     keep_frames: bool = False,
@@ -295,6 +318,11 @@ def run_virtual_experiment(
         width): beads in contact drag their neighbours, so the bulk velocity is not
         the cell-by-cell Bingham law of uncorrelated thresholds; the interface feels
         each cell's own threshold (appendix A3). 0 uses the raw field.
+    flow_threshold_factor : float
+        Bulk flow threshold relative to the interface threshold. Opening a channel
+        empties a cell against the confinement of the plates; shearing the packing
+        ahead of it takes less: the paper's bulk fit gives 1–2 kPa/cm at t_c
+        (Fig. frontD) where tips grow at 40–60 kPa/cm.
     solid_fraction0 : float
         Initial solid fraction ρ_s0.
     gap : float
@@ -312,10 +340,14 @@ def run_virtual_experiment(
     coupling : bool
         Feed the bead velocity back into the pressure (advection and compaction
         source); False gives the rigid-medium diffusion with the porosity field.
+    coupling_length : float
+        Gaussian width [m] over which the bead velocity and its divergence are
+        averaged before they enter the pressure (0: cell by cell).
     open_fraction : float
-        Interface cells whose solid fraction the flow has lowered below this value
-        open as channel (their remaining beads are pushed into the packing like those
-        of grown cells); 0 disables it.
+        Cells whose solid fraction the flow has lowered below this value open as
+        channel when they are connected to the channel through such cells (their
+        remaining beads are pushed into the packing like those of grown cells); 0
+        disables it.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
@@ -396,11 +428,11 @@ def run_virtual_experiment(
     dx, dy = cell.spacings
     threshold = _growth.threshold_field(shape, rng_threshold, minimum=threshold_min,
                                         maximum=threshold_max)
+    flow_threshold = flow_threshold_factor * threshold
     if flow_threshold_length > 0:
         flow_threshold = ndimage.gaussian_filter(
-            threshold, (flow_threshold_length / dx, flow_threshold_length / dy), mode="nearest")
-    else:
-        flow_threshold = threshold
+            flow_threshold, (flow_threshold_length / dx, flow_threshold_length / dy),
+            mode="nearest")
     stepper = TruthPressure(shape, (dx, dy), p_in, substeps=pressure_substeps)
     pattern = tracer_pattern(geometry, rng_tracers, tracer_fraction=tracer_fraction)
 
@@ -418,9 +450,11 @@ def run_virtual_experiment(
         threshold_min=threshold_min, threshold_max=threshold_max,
         packing_limit=packing_limit, fluidisation_time=fluidisation_time,
         flow_threshold_length=flow_threshold_length,
+        flow_threshold_factor=flow_threshold_factor,
         solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
         pressure_substeps=pressure_substeps, coupling=int(bool(coupling)),
+        coupling_length=coupling_length,
         open_fraction=open_fraction,
     )
     coords = {
@@ -530,9 +564,18 @@ def run_virtual_experiment(
         for k in range(1, n_frames):
             old = mask
             phi = np.where(old, 1.0, 1.0 - rho)
+            if coupling and coupling_length > 0:
+                # the explicit coupling feeds back at the grid scale (a compacting cell
+                # raises its pressure, which drives more flow into the next frame), so
+                # the transport terms see the bead motion averaged over a few cells
+                sig = (coupling_length / dx, coupling_length / dy)
+                vel_c = np.stack([ndimage.gaussian_filter(c, sig, mode="nearest") for c in vel])
+                div_c = ndimage.gaussian_filter(div, sig, mode="nearest")
+            else:
+                vel_c, div_c = vel, div
             p = stepper.advance(frame_interval, phi,
-                                velocity=vel if coupling else None,
-                                divergence=div if coupling else None)
+                                velocity=vel_c if coupling else None,
+                                divergence=div_c if coupling else None)
             blocked = blocked_by_jamming(old, rho, dx * dy, packing_limit)
             counters["blocked_frames"] += int(blocked.any())
             ramp = 1.0 if fluidisation_time <= 0 else min(1.0, times[k] / fluidisation_time)
@@ -543,7 +586,7 @@ def run_virtual_experiment(
             counters["growth_substeps"] += grown.substeps
             mask, fill = grown.mask, grown.fill
             if open_fraction > 0:
-                mask = mask | (_growth.interface_cells(old) & (rho < open_fraction) & ~blocked)
+                mask = open_emptied(mask, rho, open_fraction, blocked)
             # the packing must be able to take the beads of every opened cell
             mask = admissible_growth(rho, old, mask, dx * dy, packing_limit)
             fill[mask] = 0.0
@@ -630,9 +673,9 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         "p_in", "n_frames", "length", "width", "spacing", "image_rows", "image_cols",
         "pixel_size_x", "pixel_size_y", "frame_interval", "refinement", "mobility",
         "threshold_min", "threshold_max", "packing_limit", "fluidisation_time",
-        "flow_threshold_length", "solid_fraction0", "gap",
+        "flow_threshold_length", "flow_threshold_factor", "solid_fraction0", "gap",
         "tracer_fraction", "noise", "blur", "bit_depth", "seed", "pressure_substeps",
-        "coupling", "open_fraction")}
+        "coupling", "coupling_length", "open_fraction")}
     refinement = int(attrs["refinement"])
     cell = HeleShawCell(length=float(attrs["length"]), width=float(attrs["width"]),
                         spacing=float(attrs["spacing"]) / refinement, gap=float(attrs["gap"]),

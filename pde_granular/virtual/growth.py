@@ -54,12 +54,13 @@ __all__ = [
 
 #: α_B = h²/μ_B [m²/(Pa s)]; the paper's fit is 9.8 (t/t_c) cm²/(kPa s) = 9.8e-7 t/t_c
 #: before t_c and 41.68 e^{-1.61 t/t_c} cm²/(kPa s) after (eq:alphafit, Fig. frontC).
-DEFAULT_MOBILITY = 3e-7
-#: ∇P_min, ∇P_max [Pa/m]: the paper's fitted threshold falls from 10–15 kPa/cm early
-#: to 1–2 kPa/cm at t_c (Fig. frontD); the disorder band spans that range
-#: (1 kPa/cm = 1e5 Pa/m).
-DEFAULT_THRESHOLD_MIN = 0.5e5
-DEFAULT_THRESHOLD_MAX = 15e5
+DEFAULT_MOBILITY = 1e-6
+#: ∇P_min, ∇P_max [Pa/m] (1 kPa/cm = 1e5 Pa/m): the paper's fitted threshold reaches
+#: 1–2 kPa/cm at t_c (Fig. frontD), and the mean gradient p_in/L of 0.7–3.6 kPa/cm must
+#: fall inside the band for the disorder to select the growth (eq:DBM_4). A band up
+#: to the early fitted 10–15 kPa/cm stalls every interface below 250 kPa on this model.
+DEFAULT_THRESHOLD_MIN = 0.2e5
+DEFAULT_THRESHOLD_MAX = 5e5
 
 
 def _rng(rng) -> np.random.Generator:
