@@ -39,11 +39,8 @@ def _scene(p_in: float, n_frames: int, variant: str):
     overrides = {
         "injection__p_in": p_in,
         "time__n_frames": n_frames,
-        # one threshold for all pressures, low enough that 50 kPa grows a channel
-        # (with a threshold proportional to p_in the linear model is scale-free and
-        # every pressure gives the same pattern)
-        "virtual__threshold_mean": 2.5e5,
-        "virtual__threshold_width": 1.0e5,
+        # the forward model's defaults (linear A3 growth on thresholds flat in
+        # 0.2-5 kPa/cm, jamming at 0.64), one threshold field for all pressures
         # the camera the README table was measured with (the default scene's camera is
         # finer, for the compaction front, at about three times the cost per run)
         "cell__pixel_size": 2.5e-3,

@@ -8,9 +8,11 @@ grid), and shares no code with the analysis it checks. Every frame
 1. the pore pressure diffuses for one frame with the channel of the previous frame
    held at ``p_in`` (:mod:`~pde_granular.virtual.truth_pressure`: the full
    eq:airevolution with a porosity field ``φ = 1 − ρ_s`` in the Carman–Kozeny
-   conductance of eq:diffconst, upwind advection by the bead velocity and the
-   absolute-pressure compaction source ``−(p + P0)/φ ∇·v_g`` of the previous frame,
-   integrated by sparse-LU Crank–Nicolson);
+   conductance of eq:diffconst, upwind advection by the bead velocity of the
+   previous frame and the absolute-pressure compaction source
+   ``−(p + P0)/φ ∇·v_g`` of its Bingham flow, written implicitly as a conductance
+   (an explicit, lagged source is unstable on this grid), integrated by sparse-LU
+   Crank–Nicolson);
 2. the channel interface advances with the linear Bingham speed
    ``α_B (|∇P| − ∇P_c)₊`` on disordered thresholds (appendix A3,
    :mod:`~pde_granular.virtual.growth`): how many cells open follows from the
@@ -58,7 +60,7 @@ from ..validation import check_positive
 from ..geometry import HeleShawCell
 from ..io.netcdf import FrameWriter
 from ..io.schema import TRUTH_VARIABLES
-from ..material import INITIAL_SOLID_FRACTION, diffusivity as _diffusivity
+from ..material import ATMOSPHERIC_PRESSURE, INITIAL_SOLID_FRACTION, diffusivity as _diffusivity
 from . import growth as _growth
 from .granular_flow import (
     RANDOM_CLOSE_PACKING,
@@ -557,6 +559,7 @@ def run_virtual_experiment(
     zero_img = np.zeros((2,) + geometry.shape)
     vel = np.zeros((2,) + shape)
     div = np.zeros(shape)
+    cond_c = np.zeros(shape)
     try:
         record(0, vel, div, zero_img, zero_img)
         bar = tqdm(total=n_frames - 1, desc="virtual experiment", unit="frame",
@@ -565,17 +568,14 @@ def run_virtual_experiment(
             old = mask
             phi = np.where(old, 1.0, 1.0 - rho)
             if coupling and coupling_length > 0:
-                # the explicit coupling feeds back at the grid scale (a compacting cell
-                # raises its pressure, which drives more flow into the next frame), so
-                # the transport terms see the bead motion averaged over a few cells
+                # advection sees the bead motion averaged over a few cells
                 sig = (coupling_length / dx, coupling_length / dy)
                 vel_c = np.stack([ndimage.gaussian_filter(c, sig, mode="nearest") for c in vel])
-                div_c = ndimage.gaussian_filter(div, sig, mode="nearest")
             else:
-                vel_c, div_c = vel, div
+                vel_c = vel
             p = stepper.advance(frame_interval, phi,
                                 velocity=vel_c if coupling else None,
-                                divergence=div_c if coupling else None)
+                                compaction_conductance=cond_c if coupling else None)
             blocked = blocked_by_jamming(old, rho, dx * dy, packing_limit)
             counters["blocked_frames"] += int(blocked.any())
             ramp = 1.0 if fluidisation_time <= 0 else min(1.0, times[k] / fluidisation_time)
@@ -595,6 +595,15 @@ def run_virtual_experiment(
                              frame_interval, mobility=mobility_k[k], p_in=p_in,
                              packing_limit=packing_limit)
             rho, vel, div = step.solid_fraction, step.velocity, step.divergence
+            # the compaction source of the next frame, implicit: the Bingham flow is
+            # v = −α_eff ∇p with the secant mobility α_eff = α_B (1 − ∇P_c/|∇P|)₊,
+            # zero where the packing is jammed (there the projection keeps ∇·v = 0)
+            ggx, ggy = _growth.grid_gradient(stepper.pressure, (dx, dy), p_in, 0.0, mask)
+            gmag = np.hypot(ggx, ggy)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                secant = np.where(gmag > 0, np.clip(1.0 - flow_threshold / gmag, 0.0, None), 0.0)
+            secant[mask | step.jammed | (rho >= packing_limit - 1e-9)] = 0.0
+            cond_c = mobility_k[k] * secant * (stepper.pressure + ATMOSPHERIC_PRESSURE)
             counters["projection_solves"] += step.solves
             counters["overflow"] += step.overflow
             # beads pushed out of the opening cells move with the packing beside them

@@ -46,7 +46,8 @@ def _harmonic(a, b):
 
 
 def pressure_operator(channel_mask, porosity, spacing, p_in: float, *, p_out: float = 0.0,
-                      velocity=None, divergence=None, p0: float = ATMOSPHERIC_PRESSURE):
+                      velocity=None, divergence=None, compaction_conductance=None,
+                      p0: float = ATMOSPHERIC_PRESSURE):
     """Sparse ``A`` and ``b`` of ``dp/dt = A p + b`` on the packing cells.
 
     Parameters
@@ -62,7 +63,14 @@ def pressure_operator(channel_mask, porosity, spacing, p_in: float, *, p_out: fl
     velocity : array_like, shape (2, nx, ny), optional
         Cell-centred bead velocity [m/s] (upwind advection); None for none.
     divergence : array_like, shape (nx, ny), optional
-        ``∇·v_g`` [s⁻¹] (compaction source with the absolute pressure).
+        ``∇·v_g`` [s⁻¹] (compaction source with the absolute pressure), explicit.
+    compaction_conductance : array_like, shape (nx, ny), optional
+        ``α_eff (p + P0)`` [m²/s]: the compaction source of a Bingham flow
+        ``v_g = −α_eff ∇p`` written implicitly. Then
+        ``−(p + P0)/φ ∇·v_g ≈ (1/φ) ∇·(α_eff (p + P0) ∇p)`` (dropping
+        ``α_eff |∇p|²/φ``) adds to the conductance. Lagged explicitly, this feedback
+        acts like a diffusivity ``α_eff (p + P0)/φ`` of order 1 m²/s and is unstable
+        at 1 ms frames on a 2.5 mm grid; implicit it is unconditionally stable.
     p0 : float
         Absolute reference pressure ``P0`` [Pa].
 
@@ -87,6 +95,11 @@ def pressure_operator(channel_mask, porosity, spacing, p_in: float, *, p_out: fl
                   _MIN_POROSITY, 0.999)
     # κ P0 / μ = φ D(φ) [m²/s]: the conductance inside the divergence (eq:diffconst)
     cond = phi * diffusivity(phi, p0=p0)
+    if compaction_conductance is not None:
+        extra = np.nan_to_num(np.broadcast_to(np.asarray(compaction_conductance, float), mask.shape))
+        if np.any(extra < 0):
+            raise ValueError("`compaction_conductance` must be non-negative [m²/s]")
+        cond = cond + extra
     free = ~mask
     index = -np.ones(mask.shape, dtype=np.int64)
     n = int(free.sum())
@@ -203,7 +216,8 @@ class TruthPressure:
         self.mask = mask.copy()
         self.pressure[self.mask] = self.p_in
 
-    def advance(self, interval: float, porosity, *, velocity=None, divergence=None) -> np.ndarray:
+    def advance(self, interval: float, porosity, *, velocity=None, divergence=None,
+                compaction_conductance=None) -> np.ndarray:
         """Advance the pressure by ``interval`` [s] with the frame's fields frozen.
 
         Parameters
@@ -214,6 +228,8 @@ class TruthPressure:
             Porosity field ``φ`` of the frame.
         velocity, divergence : array_like, optional
             Bead velocity [m/s] and ``∇·v_g`` [s⁻¹] of the frame.
+        compaction_conductance : array_like, optional
+            Implicit compaction source of a Bingham flow, see :func:`pressure_operator`.
 
         Returns
         -------
@@ -223,7 +239,9 @@ class TruthPressure:
         interval = check_positive("interval", interval)
         a, b, index = pressure_operator(self.mask, porosity, self.spacing, self.p_in,
                                         p_out=self.p_out, velocity=velocity,
-                                        divergence=divergence, p0=self.p0)
+                                        divergence=divergence,
+                                        compaction_conductance=compaction_conductance,
+                                        p0=self.p0)
         free = index >= 0
         p = self.pressure[free]
         k = interval / self.substeps
