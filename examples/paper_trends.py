@@ -172,7 +172,10 @@ def measure(exp) -> dict:
     out["max_solid_fraction"] = float(np.nanmax(exp.solid_fraction))
     area = cell.cell_area
     out["bead_area_change_rel"] = float(exp.solid_fraction[-1].sum() / exp.solid_fraction[0].sum() - 1)
-    law = fit_growth_law(measured_growth_law(exp.channel_masks, exp.pressure, dx, p_in, dt),
+    law = fit_growth_law(measured_growth_law(exp.channel_masks, exp.pressure, dx, p_in, dt,
+                                             threshold=exp.threshold, mobility=exp.mobility,
+                                             solid_fraction=exp.solid_fraction,
+                                             open_fraction=exp.parameters["open_fraction"]),
                          exp.threshold)
     out["growth_law"] = law
     out["mobility_put_in"] = float(exp.parameters["mobility"])

@@ -272,3 +272,4 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
     # and face averages blur the cell-centred Bingham law by a few per cent
     assert fit.alpha == pytest.approx(ex.mobility[k], rel=0.15)
     assert fit.threshold_gradient == pytest.approx(5e5, rel=0.15)
+

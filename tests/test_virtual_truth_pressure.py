@@ -92,3 +92,17 @@ def test_channel_cells_are_held_at_the_injection_pressure():
     assert tp.pressure.max() <= P_IN * (1 + 1e-9) and tp.pressure.min() >= -1e-9 * P_IN
     with pytest.raises(ValueError, match="substeps"):
         TruthPressure(shape, H, P_IN, substeps=0)
+
+
+def test_implicit_compaction_conductance_adds_to_the_diffusivity():
+    # v = −α ∇p gives −(p + P0)/φ ∇·v = (1/φ) ∇·(α (p + P0) ∇p) + O(α|∇p|²): a
+    # uniform conductance C makes eq:analytic hold with D_eff = (φ D + C)/φ
+    shape, x = column(0.2)
+    phi, extra = 0.56, 0.1  # m²/s
+    tp = run(shape, 20, phi, compaction_conductance=np.full(shape, extra))
+    d_eff = (phi * diffusivity(phi) + extra) / phi
+    ref = analytic_pressure_1d(x, 20e-3, 0.2, d_eff, P_IN)
+    assert np.abs(tp.pressure - ref[:, None]).max() / P_IN < 5e-4
+    with pytest.raises(ValueError, match="non-negative"):
+        pressure_operator(np.zeros(shape, bool), phi, H, P_IN,
+                          compaction_conductance=-np.ones(shape))

@@ -121,7 +121,9 @@ def _rheology_error(rheology_path: Path, truth: xr.Dataset) -> dict[str, float]:
                 for suffix in ("", "_mobilised") if f"alpha{suffix}" in rheo}
     index = np.rint(times / float(truth["time"].values[1] - truth["time"].values[0])).astype(int)
     true_alpha = truth["mobility"].values[index]
-    out = {"threshold_true_mean_Pa_per_m": float(np.nanmean(truth["threshold_gradient"].values))}
+    # the bead flow's threshold where the truth has one (the interface's is higher)
+    name = "flow_threshold_gradient" if "flow_threshold_gradient" in truth else "threshold_gradient"
+    out = {"threshold_true_mean_Pa_per_m": float(np.nanmean(truth[name].values))}
     for suffix, (alpha, threshold) in fits.items():
         ok = np.isfinite(alpha) & np.isfinite(true_alpha) & (true_alpha > 0)
         out[f"alpha_frames{suffix}"] = int(ok.sum())
@@ -190,6 +192,7 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
                 if f"threshold_fit_median_Pa_per_m{suffix}" in out:
                     table.append(("rheology", f"median fitted ∇P_c, Pa/m ({which})",
                                   f"{out[f'threshold_fit_median_Pa_per_m{suffix}']:.4g}"))
-            table.append(("rheology", "mean true ∇P_c (Pa/m)", f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
+            table.append(("rheology", "mean true ∇P_c of the bead flow (Pa/m)",
+                          f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
     out["table"] = table
     return out

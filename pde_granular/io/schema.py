@@ -117,7 +117,10 @@ TRUTH_VARIABLES = {
     "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),
     "porosity": VariableSpec(("time",), "1", "porosity of the packing (eq:porosity)"),
     "diffusivity": VariableSpec(("time",), "m2 s-1", "pore-pressure diffusivity (eq:diffconst)"),
-    "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c"),
+    "threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham displacement threshold grad P_c "
+                                       "of the interface (channel growth, appendix A3)"),
+    "flow_threshold_gradient": VariableSpec(("x", "y"), "Pa m-1", "Bingham threshold grad P_c of "
+                                            "the bulk bead flow"),
     "tracer_col": VariableSpec(("tracer",), "px", "column of the tracer bead centre in frame 0"),
     "tracer_row": VariableSpec(("tracer",), "px", "row of the tracer bead centre in frame 0"),
     "tracer_displacement_x": VariableSpec(_TRACER, "px", "total Lagrangian x displacement of the tracer"),

@@ -481,7 +481,8 @@ def run_virtual_experiment(
         rheology="prescribed: constant mobility and frozen threshold field",
     )
     writer = FrameWriter(truth_path, coords, dict(TRUTH_VARIABLES), attrs)
-    writer.write_static(threshold_gradient=threshold, tracer_col=pattern.x, tracer_row=pattern.y)
+    writer.write_static(threshold_gradient=threshold, flow_threshold_gradient=flow_threshold,
+                        tracer_col=pattern.x, tracer_row=pattern.y)
 
     times = np.arange(n_frames) * frame_interval
     masks = np.zeros((n_frames,) + shape, dtype=bool)
