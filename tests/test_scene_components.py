@@ -121,8 +121,10 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
     import numpy as np
     import xarray as xr
 
+    # 50 kPa: at 200 kPa the forward model moves beads almost everywhere in this small
+    # cell, and the rheology stage needs resting DIC points for its noise floor
     scene = _scene("default", **{**SMALL_VIRTUAL, "time__n_frames": 9, "analyses__store_every": 2,
-                                 "analyses__figures": True})
+                                 "analyses__figures": True, "injection__p_in": 50e3})
     result = run_scene(scene, tmp_path, progress=False)
     with xr.open_dataset(result.results) as p, xr.open_dataset(result.files["rheology"]) as r, \
             xr.open_dataset(result.files["dic"]) as d:
