@@ -2,7 +2,9 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+import xarray as xr
 
 from pde_granular.app.pipeline import plan_components, run_scene
 from pde_granular.app.scenes import load_scene
@@ -123,20 +125,33 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
     import numpy as np
     import xarray as xr
 
+    # 50 kPa: at 200 kPa the forward model moves beads almost everywhere in this small
+    # cell, and the rheology stage needs resting DIC points for its noise floor
     scene = _scene("default", **{**SMALL_VIRTUAL, "time__n_frames": 9, "analyses__store_every": 2,
-                                 "analyses__figures": True})
+                                 "analyses__figures": True, "injection__p_in": 50e3})
     result = run_scene(scene, tmp_path, progress=False)
     with xr.open_dataset(result.results) as p, xr.open_dataset(result.files["rheology"]) as r, \
             xr.open_dataset(result.files["dic"]) as d:
         assert d.sizes["time"] == 8  # DIC at every frame
         # fits only where the pressure was stored (frames 2, 4, 6, 8)
         np.testing.assert_allclose(r["time"].values, p["time"].values[1:])
+    from pde_granular.app.compare import restrict_to
     from pde_granular.app.figures import FIGURES
 
     # every figure, too, pairs DIC (10 ms velocities over all frames) with stored pressures
     assert len(result.figures) == len(FIGURES) == 11
-    # the truth comparison matches the stored records by time, not by record number
-    assert result.measurements["truth"]["pressure_error"] < 1e-3
+    # the truth comparison matches the stored records by time, not by record number:
+    # the truth is independent (finer grid, porosity field, transport terms), so its
+    # error is the analysis's real one, but matching by record number is far worse
+    truth = result.measurements["truth"]
+    with xr.open_dataset(result.results) as p, \
+            xr.open_dataset(tmp_path / "virtual" / "truth.nc") as t:
+        got = p["pressure"].values
+        fine = restrict_to(t["pressure"].values, got.shape[-2:])
+        p_in = float(t.attrs["p_in"])
+    by_record = np.sqrt(np.mean((got - fine[: len(got)]) ** 2)) / p_in
+    assert truth["pressure_truth_refinement"] == 2
+    assert truth["pressure_error_rms"] < 0.75 * by_record  # measured: 0.034 against 0.065
     # the manifest counts film frames, committed at the stored ones
     from pde_granular.io.checkpoint import read_manifest
 

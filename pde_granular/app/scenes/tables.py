@@ -179,17 +179,17 @@ class FramesTable(_Table):
 
 @dataclass(frozen=True)
 class VirtualTable(_Table):
-    """``[virtual]``: the forward model's growth, camera and random seed.
+    """``[virtual]``: the forward model's rheology, grid, camera and random seed.
 
-    ``camera = "realistic"`` films with the artefacts of a lab camera (black tracers,
-    stuck beads, uneven and flickering light, shot and read noise, blur), each level
-    a key below; ``"ideal"`` is the renderer on which the 30 % rule is exact (only
-    ``noise``, ``blur`` and ``bit_depth`` apply).
+    Unset model entries take the forward model's defaults
+    (:func:`pde_granular.virtual.run_virtual_experiment`). ``camera = "realistic"``
+    films with the artefacts of a lab camera (black tracers, stuck beads, uneven and
+    flickering light, shot and read noise, blur), each level a key below; ``"ideal"``
+    is the renderer on which the 30 % rule is exact (only ``noise``, ``blur`` and
+    ``bit_depth`` apply).
     """
 
     table_name = "virtual"
-    eta: float = _field(2.0, "positive")
-    growth_rate: float = _field(4.0, "positive")
     camera: str = _field("realistic", "text", choices=("realistic", "ideal"))
     noise: float = _field(0.01, "nonnegative", what="a number >= 0 (read noise, fraction of full scale)")
     blur: float = _field(0.7, "nonnegative", what="a number >= 0 [px]")
@@ -203,8 +203,16 @@ class VirtualTable(_Table):
     full_well: float | None = _field(8000.0, "positive", optional=True)
     seed: int = _field(0, "whole")
     tracer_fraction: float = _field(0.1, "fraction")
-    threshold_mean: float | None = _field(None, "positive", optional=True)
-    threshold_width: float | None = _field(None, "positive", optional=True)
+    mobility: float | None = _field(None, "positive", optional=True)
+    threshold_min: float | None = _field(None, "positive", optional=True)
+    threshold_max: float | None = _field(None, "positive", optional=True)
+    packing_limit: float | None = _field(None, "fraction", optional=True)
+    fluidisation_time: float | None = _field(None, "positive", optional=True)
+    refinement: int | None = _field(None, "count", optional=True)
+    pressure_substeps: int | None = _field(None, "count", optional=True)
+
+    _MODEL = ("mobility", "threshold_min", "threshold_max", "packing_limit",
+              "fluidisation_time", "refinement", "pressure_substeps")
 
     def problems(self) -> list[str]:
         if self.bit_depth not in (8, 10, 12, 14, 16):
@@ -222,10 +230,9 @@ class VirtualTable(_Table):
                       drift=self.drift, read_noise=self.noise, full_well=self.full_well,
                       blur=self.blur, bit_depth=self.bit_depth)
 
-    def thresholds(self) -> dict[str, float]:
-        """The growth thresholds the scene sets (the forward model's defaults otherwise)."""
-        return {k: getattr(self, k) for k in ("threshold_mean", "threshold_width")
-                if getattr(self, k) is not None}
+    def model(self) -> dict[str, float]:
+        """The forward-model entries the scene sets (the model's defaults otherwise)."""
+        return {k: getattr(self, k) for k in self._MODEL if getattr(self, k) is not None}
 
 
 @dataclass(frozen=True)
