@@ -2,9 +2,7 @@
 
 from pathlib import Path
 
-import numpy as np
 import pytest
-import xarray as xr
 
 from pde_granular.app.pipeline import plan_components, run_scene
 from pde_granular.app.scenes import load_scene
@@ -135,6 +133,9 @@ def test_rheology_of_a_run_that_stores_every_other_frame(tmp_path):
         assert d.sizes["time"] == 8  # DIC at every frame
         # fits only where the pressure was stored (frames 2, 4, 6, 8)
         np.testing.assert_allclose(r["time"].values, p["time"].values[1:])
+    import numpy as np
+    import xarray as xr
+
     from pde_granular.app.compare import restrict_to
     from pde_granular.app.figures import FIGURES
 

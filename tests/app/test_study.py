@@ -4,7 +4,6 @@ the figures and summary are written, and a second call does no work."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
