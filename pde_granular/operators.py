@@ -21,9 +21,11 @@ Boundary and mask convention (the same as :mod:`pde_granular.geometry` and py-pd
   ``2 p_face − P`` (py-pde's ``{"value": v}``).
 * ``y = 0`` and ``y = width``: zero flux (ghost value ``P``).
 * Cells inside ``channel_mask`` are not unknowns: they are held at ``p_in``. Their rows
-  of ``A`` and ``b`` are zero (so ``dP/dt = 0`` there) and they enter the rows of
-  their neighbours as the known value ``p_in``, folded into ``b``. The columns of ``A``
-  belonging to masked cells are therefore empty too.
+  of ``A`` and ``b`` are zero (so ``dP/dt = 0`` there) and the columns of ``A``
+  belonging to them are empty too.
+* The channel's edge carries ``p_in`` where the edge is, not at the channel cells'
+  centres (see "Channel edge" below): by default on the face shared by a free cell
+  and a channel cell, the rule of the x faces.
 
 Face rule for a diffusivity field (``D`` given per cell, shape ``(nx, ny)``): the
 flux between neighbouring cells ``c`` and ``n`` uses the harmonic mean
@@ -38,11 +40,29 @@ over the half-cell distance ``Δx/2``, which is again the ghost rule above. A co
 field therefore gives exactly the operator of the scalar D. The resulting ``A`` is
 symmetric (on the unknown cells) and negative semi-definite.
 
-The D given to channel cells acts only on the faces to their neighbours: the
-neighbour's own D places ``p_in`` at the channel cell centre (the paper's scheme with
-uniform D); a very large D (the Carman–Kozeny value as φ → 1) doubles the coupling
-and so places ``p_in`` on the shared face, like the x faces; zero cuts the channel
-off from the medium.
+Channel edge (ghost-fluid rule, eq:channeledge). The channel edge crosses the segment
+from the centre of a free cell ``c`` to the centre of a channel neighbour ``n`` at the
+distance ``θ h`` from ``c`` (``h`` the spacing along the segment, ``0 < θ ≤ 1``).
+The linear extrapolation through ``P_c`` and the edge value ``p_in`` gives the ghost
+value at the centre of ``n``
+
+.. math::
+
+    P_g = P_c + (p_{in} − P_c)/θ, \qquad
+    D_c \frac{P_g − P_c}{h^2} = \frac{D_c}{θ h^2}(p_{in} − P_c),
+    \label{eq:channeledge}
+
+i.e. the flux of the free cell's own conductance over the distance to the edge.
+``θ = 1/2`` (the default: the edge on the shared face) is the ghost ``2 p_in − P_c``
+of the x faces; ``θ = 1`` is the older rule that puts ``p_in`` at the channel cell's
+centre, half a cell inside the channel, which is first order in ``h``. With the
+edge's true position (:func:`channel_edge_fractions` measures it on the camera image)
+the local truncation error is O(1) only in the cells touching the edge, and the
+solution converges at second order (Gibou, Fedkiw, Cheng & Kang 2002, J. Comput.
+Phys. 176, 205). Only the diagonal and ``b`` change, so ``A`` stays symmetric and an
+M-matrix (the discrete maximum principle holds) for every θ. θ is kept at least
+:data:`THETA_MIN`: a smaller distance would make the coupling, hence the stiffness of
+the system, unbounded for an edge that passes through a cell centre.
 
 Both :func:`laplacian_system` (sparse matrix) and :func:`apply_laplacian` (direct
 stencil on a padded array) implement these rules independently, so either can check
@@ -57,7 +77,25 @@ import scipy.sparse as sp
 from .validation import check_bool_array, check_finite_nonnegative_array
 from .geometry import HeleShawCell
 
-__all__ = ["laplacian_system", "apply_laplacian", "face_diffusivities"]
+__all__ = [
+    "THETA_MIN",
+    "apply_laplacian",
+    "channel_edge_fractions",
+    "check_edge_fractions",
+    "edge_couplings",
+    "face_diffusivities",
+    "laplacian_system",
+    "masked_neighbours",
+]
+
+#: Smallest distance from a free cell centre to the channel edge, in units of the
+#: spacing (eq:channeledge). The coupling to the edge is ``1/θ``: at 0.05 the
+#: Gershgorin bound of the operator grows by at most 3.25 times (the Chebyshev degree
+#: by 1.8 times) and the edge is displaced by at most 5 % of a cell.
+THETA_MIN = 0.05
+#: The four neighbour directions of the edge-fraction arrays, in their order:
+#: (di, dj) of the neighbour of cell (i, j).
+DIRECTIONS = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
 
 def _check_cell(cell) -> HeleShawCell:
@@ -102,6 +140,144 @@ def _harmonic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def masked_neighbours(mask: np.ndarray) -> np.ndarray:
+    """Which neighbour of each free cell lies in the channel.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray of bool, shape (nx, ny)
+        Channel mask.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (4, nx, ny)
+        ``out[k, i, j]``: cell (i, j) is free and its neighbour in direction
+        :data:`DIRECTIONS` ``[k]`` (x−, x+, y−, y+) is a channel cell. Neighbours
+        outside the grid never count.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    out = np.zeros((4,) + mask.shape, dtype=bool)
+    out[0, 1:] = mask[:-1]
+    out[1, :-1] = mask[1:]
+    out[2, :, 1:] = mask[:, :-1]
+    out[3, :, :-1] = mask[:, 1:]
+    out &= ~mask
+    return out
+
+
+def check_edge_fractions(edge_fractions, shape) -> np.ndarray:
+    """Validate θ of eq:channeledge and return it as a ``(4, nx, ny)`` float array.
+
+    Parameters
+    ----------
+    edge_fractions : None, float or array_like, shape (4, nx, ny)
+        Distance [spacings] from each cell centre to the channel edge towards its
+        neighbour in direction x−, x+, y−, y+ (read only where that neighbour is a
+        channel cell and the cell itself is free). None means 1/2: the edge on the
+        shared face. Values must lie in (0, 1]; those below :data:`THETA_MIN` are
+        raised to it.
+    shape : tuple of int
+        Grid shape ``(nx, ny)``.
+    """
+    shape = tuple(shape)
+    if edge_fractions is None:
+        return np.full((4,) + shape, 0.5)
+    theta = np.asarray(edge_fractions, dtype=float)
+    if theta.ndim != 0 and theta.shape != (4,) + shape:
+        raise ValueError(
+            f"`edge_fractions` must be a number or an array of shape {(4,) + shape} "
+            f"(directions x-, x+, y-, y+ of each [x, y] cell), got shape {theta.shape}"
+        )
+    if not np.all(np.isfinite(theta)) or np.any(theta <= 0) or np.any(theta > 1):
+        raise ValueError(
+            "`edge_fractions` must lie in (0, 1]: the channel edge lies between a free "
+            "cell centre and the centre of its channel neighbour (1/2: on their face)"
+        )
+    return np.ascontiguousarray(
+        np.broadcast_to(np.maximum(theta, THETA_MIN), (4,) + shape), dtype=float)
+
+
+def edge_couplings(mask, edge_fractions, spacings) -> np.ndarray:
+    """Coupling ``1/(θ h²)`` [1/m²] of each free cell to the channel edge (eq:channeledge).
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, nx, ny)
+        Zero where the neighbour in that direction is not a channel cell (or the cell
+        is itself in the channel).
+    """
+    dx, dy = spacings
+    theta = check_edge_fractions(edge_fractions, np.shape(mask))
+    h2 = np.array([dx**2, dx**2, dy**2, dy**2])[:, None, None]
+    return np.where(masked_neighbours(mask), 1.0 / (theta * h2), 0.0)
+
+
+def channel_edge_fractions(cell: HeleShawCell, mask, image_mask) -> np.ndarray:
+    """Distance from free cell centres to the channel edge seen in an image [spacings].
+
+    The camera resolves the channel several times finer than the grid. For every free
+    cell with a channel neighbour, the pixels on the segment from the cell centre to
+    the neighbour's centre are read along the pixel row (or column) through the
+    centre; the edge is the near side of the first channel pixel, the position where
+    the image's channel begins. That gives θ of eq:channeledge for the channel as the
+    image draws it, pixel by pixel.
+
+    Parameters
+    ----------
+    cell : HeleShawCell
+        Grid and geometry; the image spans the packing, its scale is taken from its
+        shape (as in :meth:`HeleShawCell.mask_from_image`).
+    mask : array_like of bool, shape (nx, ny)
+        Grid channel mask, e.g. ``cell.mask_from_image(image_mask)``.
+    image_mask : array_like of bool, shape (rows, cols)
+        Channel in the image, ``[row, col] = [y, x]``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, nx, ny)
+        θ in (0, 1] (at least :data:`THETA_MIN`); 1/2 where no channel neighbour.
+        Where the segment shows no channel pixel at all (the cell became channel by
+        its area, not along this line) θ = 1, the channel cell's centre.
+    """
+    mask = check_bool_array("mask", mask, cell.shape)
+    img = np.asarray(image_mask)
+    if img.ndim != 2 or img.dtype != np.bool_:
+        raise ValueError("`image_mask` must be a 2-D boolean image [row, col]")
+    nx, ny = cell.shape
+    dx, dy = cell.spacings
+    rows, cols = img.shape
+    px, py = cell.length / cols, cell.width / rows
+    theta = np.full((4, nx, ny), 0.5)
+    touching = masked_neighbours(mask)
+    for k, (di, dj) in enumerate(DIRECTIONS):
+        ii, jj = np.nonzero(touching[k])
+        if ii.size == 0:
+            continue
+        xc, yc = (ii + 0.5) * dx, (jj + 0.5) * dy
+        if di:
+            line = img[np.minimum((yc / py).astype(int), rows - 1)]  # (n, cols)
+            start, pitch, h, n_pix, step = xc, px, dx, cols, di
+        else:
+            line = img[:, np.minimum((xc / px).astype(int), cols - 1)].T  # (n, rows)
+            start, pitch, h, n_pix, step = yc, py, dy, rows, dj
+        first = np.floor(start / pitch).astype(int)
+        n_steps = int(np.ceil(h / pitch)) + 1
+        offsets = np.arange(n_steps) * step
+        pix = first[:, None] + offsets[None, :]
+        inside = (pix >= 0) & (pix < n_pix)
+        hit = np.zeros(pix.shape, dtype=bool)
+        rows_idx = np.broadcast_to(np.arange(ii.size)[:, None], pix.shape)
+        hit[inside] = line[rows_idx[inside], pix[inside]]
+        # the near side of a pixel seen from the centre, in the direction of travel
+        near = (pix if step > 0 else pix + 1) * pitch
+        distance = (near - start[:, None]) * step
+        hit &= distance <= h * (1 + 1e-9)
+        found = hit.any(axis=1)
+        d_edge = np.where(found, distance[np.arange(ii.size), hit.argmax(axis=1)], h)
+        theta[k, ii, jj] = np.clip(d_edge / h, THETA_MIN, 1.0)
+    return theta
+
+
 def face_diffusivities(cell: HeleShawCell, diffusivity=1.0):
     """Diffusivities on the cell faces [m²/s], by the harmonic-mean face rule.
 
@@ -139,6 +315,8 @@ def laplacian_system(
     diffusivity=1.0,
     p_in: float = 1.0,
     p_out: float = 0.0,
+    *,
+    edge_fractions=None,
 ) -> tuple[sp.csr_matrix, np.ndarray]:
     r"""Sparse finite-volume operator ``(A, b)`` with ``dP/dt = A P + b``.
 
@@ -151,8 +329,9 @@ def laplacian_system(
         (A P)_ij = [D_{i+½,j}(P_{i+1,j} − P_ij) − D_{i−½,j}(P_ij − P_{i−1,j})] / Δx²
                  + [D_{i,j+½}(P_{i,j+1} − P_ij) − D_{i,j−½}(P_ij − P_{i,j−1})] / Δy²
 
-    where a Dirichlet face contributes ``2 D_ij (p_face − P_ij) / Δx²`` and a masked
-    neighbour contributes with ``P = p_in``; those known parts go to ``b``.
+    where a Dirichlet face contributes ``2 D_ij (p_face − P_ij) / Δx²`` and the face
+    to a channel neighbour ``D_ij (p_in − P_ij) / (θ h²)`` (eq:channeledge, ``θ = 1/2``
+    by default: again ``2 D_ij (p_in − P_ij)/h²``); those known parts go to ``b``.
 
     Parameters
     ----------
@@ -166,6 +345,9 @@ def laplacian_system(
         Inlet and channel pressure [Pa].
     p_out : float
         Outlet pressure [Pa].
+    edge_fractions : float or array_like, shape (4, nx, ny), optional
+        θ of eq:channeledge per cell and direction (x−, x+, y−, y+), see
+        :func:`check_edge_fractions`; default 1/2 (the edge on the channel cells' faces).
 
     Returns
     -------
@@ -214,19 +396,21 @@ def laplacian_system(
     off_s = south  # zero on j = 0 already (sealed wall has D = 0)
     off_n = north
 
-    # masked neighbours are known values: their coupling moves into b
+    # channel neighbours are not unknowns: the face to each carries p_in at the
+    # channel edge (eq:channeledge), with the free cell's own D over θ h; the
+    # known part goes to b
     if mask.any():
-        nb_mask = np.zeros((4, nx, ny), dtype=bool)
-        nb_mask[0, 1:] = mask[:-1]  # west neighbour masked
-        nb_mask[1, :-1] = mask[1:]  # east
-        nb_mask[2, :, 1:] = mask[:, :-1]  # south
-        nb_mask[3, :, :-1] = mask[:, 1:]  # north
-        for k, coeff in enumerate((off_w, off_e, off_s, off_n)):
-            rhs += np.where(nb_mask[k], coeff, 0.0) * p_in
-        off_w = np.where(nb_mask[0], 0.0, off_w)
-        off_e = np.where(nb_mask[1], 0.0, off_e)
-        off_s = np.where(nb_mask[2], 0.0, off_s)
-        off_n = np.where(nb_mask[3], 0.0, off_n)
+        nb_mask = masked_neighbours(mask)
+        edge = edge_couplings(mask, edge_fractions, (dx, dy))
+        d_cell = np.broadcast_to(np.asarray(_diffusivity_field(diffusivity, (nx, ny)),
+                                            dtype=float), (nx, ny))
+        offs = [off_w, off_e, off_s, off_n]
+        for k in range(4):
+            coupling = d_cell * edge[k]
+            diag = diag + np.where(nb_mask[k], offs[k] - coupling, 0.0)
+            rhs += coupling * p_in
+            offs[k] = np.where(nb_mask[k], 0.0, offs[k])
+        off_w, off_e, off_s, off_n = offs
     rhs[mask] = 0.0
 
     idx = np.arange(n).reshape(nx, ny)
@@ -262,18 +446,22 @@ def apply_laplacian(
     diffusivity=1.0,
     p_in: float = 1.0,
     p_out: float = 0.0,
+    *,
+    edge_fractions=None,
 ) -> np.ndarray:
     """Evaluate ``∇·(D ∇P)`` with a direct stencil; equals ``A @ P + b``.
 
     Same discretisation and conventions as :func:`laplacian_system`, computed on a
     ghost-padded copy of the field: cells inside the mask are replaced by ``p_in``,
-    ghost values are ``2 p_face − P`` on the x faces and ``P`` on the y walls.
+    ghost values are ``2 p_face − P`` on the x faces and ``P`` on the y walls; the
+    face to a channel cell is then replaced by the flux to the channel edge,
+    ``D_c (p_in − P_c)/(θ h²)`` (eq:channeledge).
 
     Parameters
     ----------
     pressure : array_like, shape (nx, ny)
         Pressure field [Pa] in py-pde's ``[x, y]`` layout.
-    cell, channel_mask, diffusivity, p_in, p_out
+    cell, channel_mask, diffusivity, p_in, p_out, edge_fractions
         As for :func:`laplacian_system`.
 
     Returns
@@ -315,5 +503,18 @@ def apply_laplacian(
         _harmonic(dc, dpad[1:-1, 2:]) * (pad[1:-1, 2:] - centre)
         - _harmonic(dc, dpad[1:-1, :-2]) * (centre - pad[1:-1, :-2])
     ) / dy**2
+    if mask.any():
+        # the harmonic faces to channel cells are replaced by the edge flux
+        nb_mask = masked_neighbours(mask)
+        edge = edge_couplings(mask, edge_fractions, (dx, dy))
+        faces = (
+            (_harmonic(dc, dpad[:-2, 1:-1]), pad[:-2, 1:-1], dx),
+            (_harmonic(dc, dpad[2:, 1:-1]), pad[2:, 1:-1], dx),
+            (_harmonic(dc, dpad[1:-1, :-2]), pad[1:-1, :-2], dy),
+            (_harmonic(dc, dpad[1:-1, 2:]), pad[1:-1, 2:], dy),
+        )
+        for k, (d_face, value, h) in enumerate(faces):
+            replaced = d * edge[k] * (p_in - centre) - d_face * (value - centre) / h**2
+            rate = rate + np.where(nb_mask[k], replaced, 0.0)
     rate[mask] = 0.0
     return rate

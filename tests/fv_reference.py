@@ -16,7 +16,11 @@ conductance the harmonic mean of ``φ D`` of the two cells (the cell's own on a
 Dirichlet face); first-order upwind advection with the same ghosts; the compaction
 source with the absolute pressure, ``∇·v`` given by the caller (so it can be the exact
 divergence). Cells of the channel mask are unknowns with an empty row: they keep the
-``p_in`` they start with and enter their neighbours' rows as that value.
+``p_in`` they start with and are not coupled to anything. A face between a free cell
+and a channel cell is a Dirichlet boundary at the distance ``θ·h`` from the free
+centre (θ = 1/2 unless given: the face itself): the free cell's own conductance over
+that distance, ``k/(θ h)`` per unit area, and for advection the upstream difference
+over that distance.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ def _per_cell(value, shape):
 
 
 def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=None,
-             velocity=None, divergence=None, p0=1e5, absolute=True):
+             velocity=None, divergence=None, p0=1e5, absolute=True, theta=None):
     """Sparse ``(A, b)`` of the semi-discrete equation; ``b`` holds every constant.
 
     Parameters
@@ -54,6 +58,10 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
         Atmospheric pressure P0 [Pa].
     absolute : bool
         Source ``−((p + P0)/φ)∇·v`` (True) or the overpressure-only ``−(p/φ)∇·v``.
+    theta : callable, optional
+        ``theta(i, j, di, dj)``: distance [spacings] from the centre of free cell
+        (i, j) to the channel edge towards its channel neighbour (i + di, j + dj);
+        1/2 by default.
     """
     shape = (nx, ny)
     n = nx * ny
@@ -75,15 +83,25 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
     def harmonic(a, c):
         return 2.0 * a * c / (a + c)
 
+    def edge(i, j, di, dj):
+        return 0.5 if theta is None else float(theta(i, j, di, dj))
+
     # interior faces normal to x and y: one flux, two cells
     for (di, dj, h) in ((1, 0, dx), (0, 1, dy)):
         for i in range(nx - di):
             for j in range(ny - dj):
                 a, c = (i, j), (i + di, j + dj)
+                if mask[a] and mask[c]:
+                    continue
+                if mask[a] or mask[c]:
+                    # the channel edge on this segment: a Dirichlet value p_in
+                    me, sign = (c, -1) if mask[a] else (a, 1)
+                    kf = k[me] / (edge(*me, sign * di, sign * dj) * h**2) / phi[me]
+                    add(idx(*me), idx(*me), -kf)
+                    b[idx(*me)] += kf * p_in
+                    continue
                 kf = harmonic(k[a], k[c]) / h**2
                 for me, other in ((a, c), (c, a)):
-                    if mask[me]:
-                        continue
                     add(idx(*me), idx(*me), -kf / phi[me])
                     add(idx(*me), idx(*other), kf / phi[me])
     # Dirichlet faces: the face value is half a cell away
@@ -103,23 +121,26 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
                     continue
                 r = idx(i, j)
                 vx, vy = v[0, i, j], v[1, i, j]
-                # −vx ∂p/∂x from the upstream side
-                if vx != 0.0:
-                    s = 1 if vx > 0 else -1
-                    up = i - s
-                    add(r, r, -abs(vx) / dx)
-                    if 0 <= up < nx:
-                        add(r, idx(up, j), abs(vx) / dx)
-                    else:  # ghost 2 p_face − p of the upstream Dirichlet face
+                # −v ∂p/∂n from the upstream side, for n = x and y
+                for comp, (vel, h, n_dir, s_idx) in enumerate(((vx, dx, nx, i), (vy, dy, ny, j))):
+                    if vel == 0.0:
+                        continue
+                    s = 1 if vel > 0 else -1
+                    up = s_idx - s
+                    up_cell = (up, j) if comp == 0 else (i, up)
+                    if 0 <= up < n_dir and mask[up_cell]:
+                        # the channel edge upstream, θ h away
+                        rate = abs(vel) / (edge(i, j, *((-s, 0) if comp == 0 else (0, -s))) * h)
+                        add(r, r, -rate)
+                        b[r] += rate * p_in
+                    elif 0 <= up < n_dir:
+                        add(r, r, -abs(vel) / h)
+                        add(r, idx(*up_cell), abs(vel) / h)
+                    elif comp == 0:  # ghost 2 p_face − p of the upstream Dirichlet face
                         face = p_in if up < 0 else p_out
-                        b[r] += abs(vx) / dx * 2.0 * face
-                        add(r, r, -abs(vx) / dx)
-                if vy != 0.0:
-                    s = 1 if vy > 0 else -1
-                    up = j - s
-                    if 0 <= up < ny:  # a sealed wall upstream contributes nothing
-                        add(r, r, -abs(vy) / dy)
-                        add(r, idx(i, up), abs(vy) / dy)
+                        b[r] += abs(vel) / h * 2.0 * face
+                        add(r, r, -2.0 * abs(vel) / h)
+                    # a sealed wall upstream contributes nothing
 
     if divergence is not None:
         div = _per_cell(divergence, shape)

@@ -104,6 +104,11 @@ class ChannelMaskTracker(TrackerBase):
         Initial solid fraction ρ_s0 of eq:porosity.
     hold_last : bool
         After the last frame keep its mask (True) or raise an error (False).
+    edge_fractions : array_like, shape (n_frames, 4, nx, ny), optional
+        Where the channel edge lies between each free cell centre and its channel
+        neighbours, per frame (eq:channeledge, e.g. from
+        :func:`pde_granular.operators.channel_edge_fractions` on the image masks).
+        None: on the channel cells' faces.
     """
 
 
@@ -118,6 +123,7 @@ class ChannelMaskTracker(TrackerBase):
         update_porosity: bool = False,
         solid_fraction0: float = INITIAL_SOLID_FRACTION,
         hold_last: bool = False,
+        edge_fractions=None,
     ):
         self.frame_interval = check_positive("frame_interval", frame_interval)
         super().__init__(interrupts=self.frame_interval)
@@ -127,6 +133,7 @@ class ChannelMaskTracker(TrackerBase):
         self.update_porosity = bool(update_porosity)
         self.solid_fraction0 = solid_fraction0
         self.hold_last = bool(hold_last)
+        self.edge_fractions = None if edge_fractions is None else np.asarray(edge_fractions, float)
         self._raw = masks_or_frames
         self.masks: np.ndarray | None = None
         if pde is not None and masks_or_frames is not None:
@@ -181,7 +188,10 @@ class ChannelMaskTracker(TrackerBase):
             # the end of the last frame: the run stops here, nothing to inject
             return
         mask = self.mask_at(k)
-        self.pde.set_channel_mask(mask, state=field)
+        edges = None
+        if self.edge_fractions is not None:
+            edges = self.edge_fractions[min(k, len(self.edge_fractions) - 1)]
+        self.pde.set_channel_mask(mask, state=field, edge_fractions=edges)
         if self.update_porosity:
             cell = self.pde.cell
             area = float(mask.sum()) * cell.cell_area

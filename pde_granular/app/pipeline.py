@@ -21,7 +21,8 @@ Files written into the output directory:
 ``*.png``
     the paper's figures that the stored variables allow (:mod:`pde_granular.app.figures`).
 ``summary.md``
-    what was measured, and for a virtual experiment the error of each stage.
+    what was measured, the pressure error estimated on a grid twice as fine
+    (:mod:`.stages.accuracy`), and for a virtual experiment the error of each stage.
 """
 
 from __future__ import annotations
@@ -221,6 +222,13 @@ def _run(scene: Scene, output: Path, plan: dict[str, bool], progress: bool, poin
         result.figures = draw_figures(result.results, result.files, output,
                                       scene.time.frame_interval)
         timings["figures"] = time.perf_counter() - t0
+    if result.results is not None and plan["pressure"]:
+        from .stages.accuracy import pressure_error_estimate
+
+        t0 = time.perf_counter()
+        result.measurements["pressure_error"] = pressure_error_estimate(
+            result.results, cell, scene.time.frame_interval, plan, masks.image)
+        timings["pressure error estimate"] = time.perf_counter() - t0
     if film.experiment is not None:
         from .compare import compare_with_truth
 

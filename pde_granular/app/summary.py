@@ -28,6 +28,28 @@ def _pressure_lines(results: Path, measurements: dict[str, Any]) -> list[str]:
         ]
 
 
+def _error_lines(estimate: dict[str, Any] | None) -> list[str]:
+    """The run's pressure error estimated on a finer grid (independent of its solver)."""
+    if not estimate:
+        return []
+    lines = ["", "## Pressure error of the run's own discretisation", ""]
+    if "skipped" in estimate:
+        return lines + [f"- not estimated: {estimate['skipped']}"]
+    lines += [
+        f"- first {estimate['frames']} frames repeated on a grid of "
+        f"{estimate['fine_spacing'] * 1e3:.3g} mm (x{estimate['factor']} finer, channel from "
+        f"the {estimate['source']}), exact in time; Richardson estimate for order "
+        f"{estimate['order']:g}:",
+        f"- maximum over the packing: {estimate['max']:.3g} p_in "
+        f"(plain difference {estimate['max_difference']:.3g} p_in)",
+        f"- RMS over the packing: {estimate['rms']:.3g} p_in",
+    ]
+    if "analytic_max" in estimate:
+        lines.append(f"- before the channel forms ({estimate['analytic_frames']} frames): "
+                     f"{estimate['analytic_max']:.3g} p_in against the exact 1-D solution")
+    return lines
+
+
 def write_summary(output: Path, scene, result) -> Path:
     """Write ``output/summary.md`` for a finished run (a ``RunResult``)."""
     lines = [f"# Run summary: {scene.name}", "", f"{scene.scene.description}", ""]
@@ -36,6 +58,7 @@ def write_summary(output: Path, scene, result) -> Path:
         lines += _pressure_lines(result.results, result.measurements)
     for name, path in result.files.items():
         lines.append(f"- {name}: `{Path(path).name}`")
+    lines += _error_lines(result.measurements.get("pressure_error"))
     truth = result.measurements.get("truth")
     if truth:
         lines += ["", "## Error against the virtual experiment's ground truth", "",

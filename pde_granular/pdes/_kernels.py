@@ -21,7 +21,12 @@ would otherwise freeze arrays below about 1 MB into the machine code as constant
 
 Boundary handling, shared by all kernels: the outer x faces carry Dirichlet values
 (ghost = 2·face − P), the y faces are sealed (ghost = P), and a neighbour inside the
-channel mask contributes ``p_in`` whatever the state holds there.
+channel mask is replaced by the ghost ``P + (p_in − P)/θ`` that puts ``p_in`` on the
+channel edge, at the distance ``θ`` (in spacings, from the live ``edge_fractions``
+buffer of shape (4, nx, ny), directions x−, x+, y−, y+) from the cell centre
+(eq:channeledge in :mod:`pde_granular.operators`; θ = 1/2 is the shared face, the
+ghost ``2 p_in − P`` of the x faces). Whatever the state holds inside the mask is
+never read.
 """
 
 from __future__ import annotations
@@ -41,12 +46,23 @@ __all__ = [
 _PARALLEL_MIN_CELLS = 20_000
 
 
+def _keep(kernel, *buffers):
+    """Attach the live buffers to the compiled kernel that reads them by address.
+
+    The kernel holds only the buffers' addresses; without a reference a kernel that
+    outlives its PDE would read freed memory.
+    """
+    kernel.live_buffers = buffers
+    return kernel
+
+
 def _jit(n_cells: int):
     return nb.njit(parallel=n_cells >= _PARALLEL_MIN_CELLS, fastmath=False, cache=False)
 
 
 def make_uniform_diffusion_kernel(
-    shape, spacings, p_in: float, p_out: float, mask: np.ndarray, diffusivity: np.ndarray
+    shape, spacings, p_in: float, p_out: float, mask: np.ndarray, diffusivity: np.ndarray,
+    edge_fractions: np.ndarray,
 ):
     """``out = D ∇²P`` [Pa/s] with a uniform diffusivity D [m²/s] (1-element buffer).
 
@@ -59,11 +75,13 @@ def make_uniform_diffusion_kernel(
     idx2, idy2 = 1.0 / dx**2, 1.0 / dy**2
     get_mask = make_array_constructor(mask)
     get_d = make_array_constructor(diffusivity)
+    get_theta = make_array_constructor(edge_fractions)
 
     @_jit(nx * ny)
     def kernel(P: np.ndarray, out: np.ndarray) -> None:
         m = get_mask()
         d = get_d()[0]
+        th = get_theta()
         for i in nb.prange(nx):
             for j in range(ny):
                 if m[i, j]:
@@ -73,30 +91,30 @@ def make_uniform_diffusion_kernel(
                 if i == 0:
                     left = 2.0 * p_in - c
                 elif m[i - 1, j]:
-                    left = p_in
+                    left = c + (p_in - c) / th[0, i, j]
                 else:
                     left = P[i - 1, j]
                 if i == nx - 1:
                     right = 2.0 * p_out - c
                 elif m[i + 1, j]:
-                    right = p_in
+                    right = c + (p_in - c) / th[1, i, j]
                 else:
                     right = P[i + 1, j]
                 if j == 0:
                     down = c
                 elif m[i, j - 1]:
-                    down = p_in
+                    down = c + (p_in - c) / th[2, i, j]
                 else:
                     down = P[i, j - 1]
                 if j == ny - 1:
                     up = c
                 elif m[i, j + 1]:
-                    up = p_in
+                    up = c + (p_in - c) / th[3, i, j]
                 else:
                     up = P[i, j + 1]
                 out[i, j] = d * ((left - 2.0 * c + right) * idx2 + (down - 2.0 * c + up) * idy2)
 
-    return kernel
+    return _keep(kernel, mask, diffusivity, edge_fractions)
 
 
 def make_flux_diffusion_kernel(
@@ -107,6 +125,7 @@ def make_flux_diffusion_kernel(
     mask: np.ndarray,
     diffusivity_field: np.ndarray,
     porosity_field: np.ndarray,
+    edge_fractions: np.ndarray,
     *,
     nonlinear: bool,
     p0: float,
@@ -135,7 +154,9 @@ def make_flux_diffusion_kernel(
     ``(κ/μ) ρ_f ∇P``, so the face value is the harmonic mean (series conductance of the
     two half cells) of ``K = κ P0/μ = φ D``, not of D, and ``1/φ`` of the cell is
     applied after the divergence. A Dirichlet face uses the cell's own K over half a
-    cell.
+    cell, the channel edge the cell's own K over ``θ`` cells (eq:channeledge), with
+    ``P_abs`` of the mean of the edge value and the cell's (exact for a conductance
+    linear in P over that distance); the K stored in channel cells is never read.
     """
     nx, ny = shape
     dx, dy = spacings
@@ -143,6 +164,7 @@ def make_flux_diffusion_kernel(
     get_mask = make_array_constructor(mask)
     get_d = make_array_constructor(diffusivity_field)
     get_phi = make_array_constructor(porosity_field)
+    get_theta = make_array_constructor(edge_fractions)
     inv_p0 = 1.0 / p0
 
     @nb.njit(inline="always")
@@ -157,6 +179,7 @@ def make_flux_diffusion_kernel(
         m = get_mask()
         dfield = get_d()
         phi = get_phi()
+        th = get_theta()
         for i in nb.prange(nx):
             for j in range(ny):
                 if m[i, j]:
@@ -167,25 +190,35 @@ def make_flux_diffusion_kernel(
                 # x- face: the inlet face carries p_in with the cell's own K
                 if i == 0:
                     fl = face(kc, kc, p_in, p_in) * 2.0 * (p_in - c)
+                elif m[i - 1, j]:
+                    fl = face(kc, kc, p_in, c) * (p_in - c) / th[0, i, j]
                 else:
-                    pl = p_in if m[i - 1, j] else P[i - 1, j]
+                    pl = P[i - 1, j]
                     fl = face(phi[i - 1, j] * dfield[i - 1, j], kc, pl, c) * (pl - c)
                 if i == nx - 1:
                     fr = face(kc, kc, p_out, p_out) * 2.0 * (p_out - c)
+                elif m[i + 1, j]:
+                    fr = face(kc, kc, p_in, c) * (p_in - c) / th[1, i, j]
                 else:
-                    pr = p_in if m[i + 1, j] else P[i + 1, j]
+                    pr = P[i + 1, j]
                     fr = face(phi[i + 1, j] * dfield[i + 1, j], kc, pr, c) * (pr - c)
                 fd = 0.0
                 if j > 0:
-                    pd = p_in if m[i, j - 1] else P[i, j - 1]
-                    fd = face(phi[i, j - 1] * dfield[i, j - 1], kc, pd, c) * (pd - c)
+                    if m[i, j - 1]:
+                        fd = face(kc, kc, p_in, c) * (p_in - c) / th[2, i, j]
+                    else:
+                        pd = P[i, j - 1]
+                        fd = face(phi[i, j - 1] * dfield[i, j - 1], kc, pd, c) * (pd - c)
                 fu = 0.0
                 if j < ny - 1:
-                    pu = p_in if m[i, j + 1] else P[i, j + 1]
-                    fu = face(phi[i, j + 1] * dfield[i, j + 1], kc, pu, c) * (pu - c)
+                    if m[i, j + 1]:
+                        fu = face(kc, kc, p_in, c) * (p_in - c) / th[3, i, j]
+                    else:
+                        pu = P[i, j + 1]
+                        fu = face(phi[i, j + 1] * dfield[i, j + 1], kc, pu, c) * (pu - c)
                 out[i, j] = ((fl + fr) * idx2 + (fd + fu) * idy2) / phi[i, j]
 
-    return kernel
+    return _keep(kernel, mask, diffusivity_field, porosity_field, edge_fractions)
 
 
 def make_advection_compaction_kernel(
@@ -197,6 +230,7 @@ def make_advection_compaction_kernel(
     velocity: np.ndarray,
     divergence: np.ndarray,
     porosity_field: np.ndarray,
+    edge_fractions: np.ndarray,
     *,
     advection: bool,
     compaction: bool,
@@ -219,7 +253,9 @@ def make_advection_compaction_kernel(
     Notes
     -----
     Advection uses first-order upwinding, which keeps the scheme monotone at any cell
-    Péclet number and is first-order accurate in Δx. The compaction term is affine in
+    Péclet number and is first-order accurate in Δx. An upstream channel cell gives
+    the edge ghost ``P + (p_in − P)/θ``: the difference quotient over the distance to
+    the edge. The compaction term is affine in
     P: ``−(P/φ)∇·v`` couples to the state, ``−(P0/φ)∇·v`` is a constant forcing that
     raises the pressure of compacting beads (∇·v < 0) even where ``P = 0``.
     """
@@ -229,6 +265,7 @@ def make_advection_compaction_kernel(
     get_v = make_array_constructor(velocity)
     get_div = make_array_constructor(divergence)
     get_phi = make_array_constructor(porosity_field)
+    get_theta = make_array_constructor(edge_fractions)
 
     @_jit(nx * ny)
     def kernel(P: np.ndarray, out: np.ndarray) -> None:
@@ -236,6 +273,7 @@ def make_advection_compaction_kernel(
         v = get_v()
         div = get_div()
         phi = get_phi()
+        th = get_theta()
         for i in nb.prange(nx):
             for j in range(ny):
                 if m[i, j]:
@@ -249,26 +287,26 @@ def make_advection_compaction_kernel(
                         if i == 0:
                             up = 2.0 * p_in - c
                         else:
-                            up = p_in if m[i - 1, j] else P[i - 1, j]
+                            up = c + (p_in - c) / th[0, i, j] if m[i - 1, j] else P[i - 1, j]
                         acc -= vx * (c - up) / dx
                     elif vx < 0:
                         if i == nx - 1:
                             up = 2.0 * p_out - c
                         else:
-                            up = p_in if m[i + 1, j] else P[i + 1, j]
+                            up = c + (p_in - c) / th[1, i, j] if m[i + 1, j] else P[i + 1, j]
                         acc -= vx * (up - c) / dx
                     if vy > 0 and j > 0:
-                        up = p_in if m[i, j - 1] else P[i, j - 1]
+                        up = c + (p_in - c) / th[2, i, j] if m[i, j - 1] else P[i, j - 1]
                         acc -= vy * (c - up) / dy
                     elif vy < 0 and j < ny - 1:
-                        up = p_in if m[i, j + 1] else P[i, j + 1]
+                        up = c + (p_in - c) / th[3, i, j] if m[i, j + 1] else P[i, j + 1]
                         acc -= vy * (up - c) / dy
                 if compaction:
                     # absolute pressure: the gas mass in the pore volume is ∝ P + P0
                     acc -= (c + p0) / phi[i, j] * div[i, j]
                 out[i, j] += acc
 
-    return kernel
+    return _keep(kernel, mask, velocity, divergence, porosity_field, edge_fractions)
 
 
 def make_mask_enforcer(mask: np.ndarray, p_in: float):
@@ -284,4 +322,4 @@ def make_mask_enforcer(mask: np.ndarray, p_in: float):
                 if m[i, j]:
                     P[i, j] = p_in
 
-    return enforce
+    return _keep(enforce, mask)

@@ -3,8 +3,11 @@
     ∂p/∂t = (1/φ) ∇·(φ D ∇p) − v_g·∇p − ((p + P0)/φ) ∇·v_g
 
 with ``p = P_abs − P0`` the overpressure [Pa] above the atmospheric pressure ``P0``,
-held at ``p_in`` on the inlet face and inside the air channel, ``0`` on the outlet
-face, and sealed on the long sides. Which terms are compiled follows from what the
+held at ``p_in`` on the inlet face and on the edge of the air channel, ``0`` on the
+outlet face, and sealed on the long sides. The channel edge lies on the faces of the
+channel cells, or, given its distance from the neighbouring cell centres (measured on
+the camera image), where the image puts it (eq:channeledge in
+:mod:`pde_granular.operators`). Which terms are compiled follows from what the
 scene provides: without a velocity field the rate is a pure diffusion stencil and
 contains no advection or compaction work.
 
@@ -40,6 +43,7 @@ from ..validation import (
 )
 from ..geometry import HeleShawCell
 from ..material import ATMOSPHERIC_PRESSURE, diffusivity as carman_kozeny_diffusivity
+from ..operators import check_edge_fractions, masked_neighbours
 from . import _kernels
 
 __all__ = ["PorePressurePDE"]
@@ -80,6 +84,9 @@ class PorePressurePDE(PDEBase):
         it is (``diffusivity=None`` uses the material's P0 in eq:diffconst).
     channel_mask : array_like of bool, optional
         Initial channel mask in the grid layout ``[x, y]``.
+    edge_fractions : float or array_like, shape (4, nx, ny), optional
+        Distance of the channel edge from the free cell centres (eq:channeledge), see
+        :meth:`set_channel_mask`.
     p_out : float
         Outlet overpressure [Pa] (0: the outlet is open to the atmosphere).
 
@@ -115,6 +122,7 @@ class PorePressurePDE(PDEBase):
         p0: float = ATMOSPHERIC_PRESSURE,
         channel_mask: np.ndarray | None = None,
         p_out: float = 0.0,
+        edge_fractions: np.ndarray | float | None = None,
     ):
         super().__init__()
         if not isinstance(cell, HeleShawCell):
@@ -130,6 +138,13 @@ class PorePressurePDE(PDEBase):
 
         # live buffers: never reassigned, only written in place
         self._mask = np.zeros(shape, dtype=np.bool_)
+        # θ of eq:channeledge per cell and direction, and what the fused diffusion
+        # sweep of the exponential solver adds to a cell next to the channel:
+        # Σ (1/θ − 1)/h² over its channel faces [1/m²] (its neighbour's p_in already
+        # enters with 1/h² through the state)
+        self._theta = np.full((4,) + shape, 0.5)
+        self._edge_extra = np.zeros(shape)
+        self._edge_excess = 0.0
         if porosity is None:
             porosity = 0.56
         self._porosity_is_field = np.ndim(porosity) != 0
@@ -174,8 +189,9 @@ class PorePressurePDE(PDEBase):
         self._advection = has_velocity and bool(advection)
         self._compaction = has_velocity and bool(compaction)
 
-        if channel_mask is not None:
-            self.set_channel_mask(channel_mask)
+        if channel_mask is not None or edge_fractions is not None:
+            self.set_channel_mask(np.zeros(shape, bool) if channel_mask is None
+                                  else channel_mask, edge_fractions=edge_fractions)
         self.mask_updates = 0
         self.compilations = 0
 
@@ -216,6 +232,25 @@ class PorePressurePDE(PDEBase):
         return view
 
     @property
+    def edge_fractions(self) -> np.ndarray:
+        """θ of eq:channeledge, shape (4, nx, ny) (read-only view of the live buffer)."""
+        view = self._theta.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def edge_extra(self) -> np.ndarray:
+        """``Σ (1/θ − 1)/h²`` [1/m²] over each free cell's channel faces (read-only).
+
+        With the state holding ``p_in`` in the channel, the plain 5-point Laplacian
+        plus ``edge_extra · (p_in − P)`` is the stencil of eq:channeledge; the fused
+        sweeps of the exponential solver use that form.
+        """
+        view = self._edge_extra.view()
+        view.flags.writeable = False
+        return view
+
+    @property
     def diffusivity_value(self) -> float:
         """Current uniform diffusivity [m²/s] (the maximum of a field)."""
         return float(self._diffusivity[0])
@@ -246,7 +281,8 @@ class PorePressurePDE(PDEBase):
         return self.cell.boundary_conditions(self.p_in, self.p_out)
 
     # live updates ---------------------------------------------------------------------
-    def set_channel_mask(self, mask, state: ScalarField | None = None) -> None:
+    def set_channel_mask(self, mask, state: ScalarField | None = None, *,
+                         edge_fractions=None) -> None:
         """Replace the channel mask in place; optionally hold ``state`` at ``p_in`` there.
 
         Parameters
@@ -255,9 +291,26 @@ class PorePressurePDE(PDEBase):
             True where the channel (bead-free, at injection pressure) is.
         state : ScalarField, optional
             The live simulation state; its values inside the new mask are set to p_in.
+        edge_fractions : float or array_like, shape ``(4, nx, ny)``, optional
+            Distance [spacings] from each free cell centre to the channel edge towards
+            its neighbour in direction x−, x+, y−, y+, read where that neighbour is in
+            the mask (eq:channeledge; e.g. from
+            :func:`pde_granular.operators.channel_edge_fractions` on the camera image).
+            None: 1/2, the edge on the channel cells' faces. 1 reproduces the older
+            rule with ``p_in`` at the channel cells' centres.
         """
         mask = check_bool_array("mask", mask, self.cell.shape)
+        theta = check_edge_fractions(edge_fractions, self.cell.shape)
         np.copyto(self._mask, mask)
+        np.copyto(self._theta, theta)
+        dx, dy = self.cell.spacings
+        h2 = np.array([dx**2, dx**2, dy**2, dy**2])[:, None, None]
+        touching = masked_neighbours(mask)
+        np.copyto(self._edge_extra, np.where(touching, (1.0 / theta - 1.0) / h2, 0.0).sum(0))
+        # Gershgorin: a channel face adds 1/(θh²) to the row instead of the 2/h² of a
+        # free neighbour (diagonal and off-diagonal)
+        excess = np.where(touching, (1.0 / theta - 2.0) / h2, 0.0).sum(0)
+        self._edge_excess = max(0.0, float(excess.max())) if excess.size else 0.0
         self.mask_updates = getattr(self, "mask_updates", 0) + 1
         if state is not None:
             state.data[mask] = self.p_in
@@ -351,7 +404,8 @@ class PorePressurePDE(PDEBase):
             d = float((self._phi * self._flux_field).max() / self._phi.min())
         if self.nonlinear:
             d *= 1.0 + max(self.p_in, self.p_out) / self.p0
-        rho = 4.0 * d * (1.0 / dx**2 + 1.0 / dy**2)
+        # a channel edge closer than half a cell (θ < 1/2) raises the row sums
+        rho = d * (4.0 * (1.0 / dx**2 + 1.0 / dy**2) + self._edge_excess)
         if self._advection:
             rho += 2.0 * (np.abs(self._velocity[0]).max() / dx + np.abs(self._velocity[1]).max() / dy)
         if self._compaction:
@@ -404,19 +458,20 @@ class PorePressurePDE(PDEBase):
         shape, spacings = self.cell.shape, self.cell.spacings
         if self._flux_field is None:
             diffusion = _kernels.make_uniform_diffusion_kernel(
-                shape, spacings, self.p_in, self.p_out, self._mask, self._diffusivity
+                shape, spacings, self.p_in, self.p_out, self._mask, self._diffusivity,
+                self._theta,
             )
         else:
             diffusion = _kernels.make_flux_diffusion_kernel(
                 shape, spacings, self.p_in, self.p_out, self._mask, self._flux_field,
-                self._phi, nonlinear=self.nonlinear, p0=self.p0,
+                self._phi, self._theta, nonlinear=self.nonlinear, p0=self.p0,
             )
         if not (self._advection or self._compaction):
             return diffusion
 
         transport = _kernels.make_advection_compaction_kernel(
             shape, spacings, self.p_in, self.p_out, self._mask, self._velocity,
-            self._divergence, self._phi,
+            self._divergence, self._phi, self._theta,
             advection=self._advection, compaction=self._compaction, p0=self.p0,
         )
 
@@ -507,9 +562,16 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
     # get as a masked neighbour
     c = P
     phi = eq._phi
+    # neighbour values x−, x+, y−, y+; a channel neighbour becomes the ghost that puts
+    # p_in on the channel edge (eq:channeledge)
+    touching = masked_neighbours(m)
+    nbr = [g[:-2, 1:-1].copy(), g[2:, 1:-1].copy(), g[1:-1, :-2].copy(), g[1:-1, 2:].copy()]
+    for k in range(4):
+        nbr[k] = np.where(touching[k], c + (eq.p_in - c) / eq._theta[k], nbr[k])
+    gl, gr, gd, gu = nbr
     if eq._flux_field is None:
         d = eq.diffusivity_value
-        lap = (g[:-2, 1:-1] - 2 * c + g[2:, 1:-1]) / dx**2 + (g[1:-1, :-2] - 2 * c + g[1:-1, 2:]) / dy**2
+        lap = (gl - 2 * c + gr) / dx**2 + (gd - 2 * c + gu) / dy**2
         rate = d * lap
     else:
         # conductance K = φD = κP0/μ: eq:densityeq has 1/φ outside the divergence
@@ -522,23 +584,25 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
                 kk = kk * (1 + 0.5 * (p1 + p2) / eq.p0)
             return kk
 
-        gl, gr = g[:-2, 1:-1].copy(), g[2:, 1:-1].copy()
-        gd, gu = g[1:-1, :-2], g[1:-1, 2:]
+        neighbours_k = (Kg[:-2, 1:-1], Kg[2:, 1:-1], Kg[1:-1, :-2], Kg[1:-1, 2:])
+        flux = []
+        for kdir in range(4):
+            f = k(neighbours_k[kdir], K, nbr[kdir], c) * (nbr[kdir] - c)
+            # the channel edge: the cell's own K, P_abs of the edge and cell values
+            edge = k(K, K, eq.p_in, c) * (nbr[kdir] - c)
+            flux.append(np.where(touching[kdir], edge, f))
+        fl, fr, fd, fu = flux
         # Dirichlet faces: half-cell distance, face value on both sides of the mean
-        fl = k(Kg[:-2, 1:-1], K, gl, c) * (gl - c)
         fl[0] = k(K[0], K[0], eq.p_in, eq.p_in) * 2 * (eq.p_in - c[0])
-        fr = k(Kg[2:, 1:-1], K, gr, c) * (gr - c)
         fr[-1] = k(K[-1], K[-1], eq.p_out, eq.p_out) * 2 * (eq.p_out - c[-1])
-        fd = k(Kg[1:-1, :-2], K, gd, c) * (gd - c)
-        fu = k(Kg[1:-1, 2:], K, gu, c) * (gu - c)
         rate = ((fl + fr) / dx**2 + (fd + fu) / dy**2) / phi
     if eq._advection or eq._compaction:
         v = eq._velocity
         if eq._advection:
-            back_x = (c - g[:-2, 1:-1]) / dx
-            fwd_x = (g[2:, 1:-1] - c) / dx
-            back_y = (c - g[1:-1, :-2]) / dy
-            fwd_y = (g[1:-1, 2:] - c) / dy
+            back_x = (c - gl) / dx
+            fwd_x = (gr - c) / dx
+            back_y = (c - gd) / dy
+            fwd_y = (gu - c) / dy
             rate = rate - np.where(v[0] > 0, v[0] * back_x, v[0] * fwd_x)
             rate = rate - np.where(v[1] > 0, v[1] * back_y, v[1] * fwd_y)
         if eq._compaction:

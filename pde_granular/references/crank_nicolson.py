@@ -10,7 +10,8 @@ diffuses for one frame interval (1 ms in the paper) with Crank–Nicolson steps
     \Bigl(I - \tfrac{Δt}{2} A\Bigr) P^{n+1} = \Bigl(I + \tfrac{Δt}{2} A\Bigr) P^n + Δt\, b,
 
 where ``(A, b)`` is the finite-volume operator of :func:`pde_granular.operators.laplacian_system`
-(same grid, faces and mask convention as ``PorePressurePDE``). On square cells with
+(same grid, faces and mask convention as ``PorePressurePDE``: ``p_in`` on the
+channel edge, by default the faces of the channel cells, eq:channeledge). On square cells with
 scalar D this is exactly the paper's eq:C-N with ``α = D Δt / Δx²``. The pressure at
 the end of a frame is the initial field of the next one (the paper's quasi-static
 sequence).
@@ -159,6 +160,7 @@ def iter_crank_nicolson(
     initial=None,
     *,
     rannacher_steps: int = 0,
+    edge_fractions=None,
 ) -> Iterator[np.ndarray]:
     """Yield the pressure [Pa] at the end of each frame, one ``(nx, ny)`` array at a time.
 
@@ -191,12 +193,21 @@ def iter_crank_nicolson(
             raise ValueError("`initial` contains NaN or infinite values")
         pressure = init.ravel().copy()
 
+    if edge_fractions is not None and np.ndim(edge_fractions) == 4:
+        if np.shape(edge_fractions)[0] != n_frames:
+            raise ValueError(
+                f"`edge_fractions` has {np.shape(edge_fractions)[0]} frames but `masks` "
+                f"{n_frames}; give one (4, nx, ny) array per frame, or one for all")
+        edges = list(edge_fractions)
+    else:
+        edges = [edge_fractions] * n_frames
     return _iterate(
-        cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps
+        cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps, edges
     )
 
 
-def _iterate(cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps):
+def _iterate(cell, p_in, d_frames, masks, frame_interval, alpha, pressure, rannacher_steps,
+             edges):
     n = pressure.size
     identity = sp.identity(n, format="csr")
     spacing = min(cell.spacings)
@@ -206,9 +217,12 @@ def _iterate(cell, p_in, d_frames, masks, frame_interval, alpha, pressure, ranna
         mask = masks[k]
         d = float(d_frames[k])
         mask_changed = prev_mask is None or not np.array_equal(mask, prev_mask)
+        if edges[k] is not None and k > 0 and edges[k] is not edges[k - 1]:
+            mask_changed = mask_changed or not np.array_equal(edges[k], edges[k - 1])
         if mask_changed or d != prev_d:
             n_steps, dt = crank_nicolson_steps(frame_interval, d, spacing, alpha)
-            a_mat, b_vec = laplacian_system(cell, mask, d, p_in, 0.0)
+            a_mat, b_vec = laplacian_system(cell, mask, d, p_in, 0.0,
+                                            edge_fractions=edges[k])
             implicit = (identity - (0.5 * dt) * a_mat).tocsc()
             explicit = (identity + (0.5 * dt) * a_mat).tocsr()
             # the implicit matrix is symmetric positive definite (an M-matrix), so
@@ -246,6 +260,7 @@ def crank_nicolson_reference(
     *,
     progress: bool = False,
     rannacher_steps: int = 0,
+    edge_fractions=None,
 ) -> np.ndarray:
     """Pressure of a rigid medium by the paper's Crank–Nicolson scheme (eq:C-N).
 
@@ -255,8 +270,9 @@ def crank_nicolson_reference(
     ``Δt = α Δx² / D`` (Δx the smaller spacing), shortened so that a whole number of
     steps fills the frame (see :func:`crank_nicolson_steps`). ``I − Δt/2 A`` is
     factorised once (sparse LU) and reused for every step until the mask or D
-    changes. Boundary convention: ``p_in`` on the face x = 0 and in the channel, 0 on
-    the face x = length, no flux across y = 0 and y = width.
+    changes. Boundary convention: ``p_in`` on the face x = 0 and on the channel edge
+    (the faces of the channel cells, or where ``edge_fractions`` puts it:
+    eq:channeledge), 0 on the face x = length, no flux across y = 0 and y = width.
 
     Parameters
     ----------
@@ -282,6 +298,9 @@ def crank_nicolson_reference(
         Number of Crank–Nicolson steps replaced by two backward-Euler half steps each
         at t = 0 and after every mask change; removes the ringing described in the
         module docstring. ``0`` (default) is the paper's plain scheme.
+    edge_fractions : array_like, shape (4, nx, ny) or (n_frames, 4, nx, ny), optional
+        θ of eq:channeledge for all frames or per frame (see
+        :meth:`PorePressurePDE.set_channel_mask`); default 1/2, the channel cells' faces.
 
     Returns
     -------
@@ -298,7 +317,7 @@ def crank_nicolson_reference(
     """
     frames = iter_crank_nicolson(
         cell, p_in, diffusivity, masks, frame_interval, alpha, initial,
-        rannacher_steps=rannacher_steps,
+        rannacher_steps=rannacher_steps, edge_fractions=edge_fractions,
     )
     n_frames = _check_masks(masks, cell.shape).shape[0]
     out = np.empty((n_frames,) + tuple(cell.shape))

@@ -3,8 +3,8 @@ r"""Steady pore pressure: the Laplace field of the paper (eq:LP) and its Jacobi 
 :func:`steady_pressure` solves the discrete Laplace equation ``A P = −b`` exactly
 (to round-off) with a sparse direct factorisation or algebraic multigrid, using the
 operator of :func:`pde_granular.operators.laplacian_system`: ``p_in`` on the face
-``x = 0`` and inside the channel, ``p_out`` (0) on the face ``x = length``, no flux
-across ``y = 0`` and ``y = width``.
+``x = 0`` and on the channel edge (eq:channeledge), ``p_out`` (0) on the face
+``x = length``, no flux across ``y = 0`` and ``y = width``.
 
 :func:`jacobi_relaxation` is the paper's own procedure, kept as a reference: Jacobi
 sweeps (eq:relax) from a zero field until the mean absolute update falls below
@@ -55,6 +55,7 @@ def steady_pressure(
     diffusivity=None,
     p_out: float = 0.0,
     tolerance: float = 1e-14,
+    edge_fractions=None,
 ) -> pde.ScalarField:
     r"""Steady pressure field, the solution of Laplace's equation (paper eq:LP).
 
@@ -84,6 +85,9 @@ def steady_pressure(
         Outlet pressure [Pa].
     tolerance : float
         Relative residual ``‖A P + b‖ / ‖b‖`` required of ``"amg"``.
+    edge_fractions : float or array_like, shape (4, nx, ny), optional
+        Where the channel edge lies between free and channel cell centres
+        (eq:channeledge); default 1/2, the channel cells' faces, as ``PorePressurePDE``.
 
     Returns
     -------
@@ -112,7 +116,7 @@ def steady_pressure(
         raise ValueError(f"`method` must be one of {_METHODS}, got {method!r}")
     tolerance = check_positive("tolerance", tolerance)
     d = 1.0 if diffusivity is None else diffusivity
-    a_mat, b_vec = laplacian_system(cell, mask, d, p_in, p_out)
+    a_mat, b_vec = laplacian_system(cell, mask, d, p_in, p_out, edge_fractions=edge_fractions)
     flat_mask = mask.ravel()
     # −A is symmetric positive semi-definite on the free cells; identity rows for the
     # channel cells (their columns are already empty) keep the system SPD
@@ -243,7 +247,10 @@ def jacobi_relaxation(
     on the grid and boundary convention of :func:`steady_pressure`: neighbours beyond
     the x faces are ghost values ``2 p_face − P^{n-1}`` (``p_in`` at x = 0, 0 at
     x = length), beyond the sealed walls mirror values ``P^{n-1}``, and channel cells
-    stay at ``p_in``. Sweeps stop at the first ``n`` with (eq:convergence)
+    stay at ``p_in``. That is the paper's channel rule, the value at the channel cells'
+    centres: its limit is ``steady_pressure(..., edge_fractions=1.0)`` (θ = 1 of
+    eq:channeledge), not the default of :func:`steady_pressure`, which puts ``p_in``
+    on the channel cells' faces. Sweeps stop at the first ``n`` with (eq:convergence)
 
     .. math::
 

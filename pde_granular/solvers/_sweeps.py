@@ -13,7 +13,12 @@ bookkeeping as long as the polynomial's coefficients sum to one.
 The uniform-diffusion sweeps assume the state holds ``p_in`` inside the channel mask
 (the solver enforces it); a neighbour in the mask then contributes ``p_in`` through
 the state itself and the stencil needs no mask branches, only a select that freezes
-masked cells. Everything a sweep reads is passed as an argument, never
+masked cells. The channel edge of eq:channeledge (``p_in`` at the distance θ h,
+coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
+``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
+(:attr:`PorePressurePDE.edge_extra`, zero away from the channel); in the
+augmented recurrences the face value is scaled like the x faces' values, and so is
+the channel's content of the iterate. Everything a sweep reads is passed as an argument, never
 captured, so each function compiles once per process (and is cached on disk).
 """
 
@@ -36,7 +41,7 @@ _JIT = dict(cache=True, fastmath=False, nogil=True, boundscheck=False)
 
 
 @nb.njit(**_JIT)
-def _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+def _sweep_row(i, w, w_old, acc, mask, extra, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
     """One x row of :func:`sweep_serial`."""
     nx, ny = w.shape
     im = i - 1 if i > 0 else 0
@@ -51,17 +56,18 @@ def _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, i
     wc = w[i]
     wo = w_old[i]
     fr = mask[i]
+    ex = extra[i]
     ac = acc[i]
     if ny == 1:
         c = wc[0]
         lap = (al * wl[0] + bl + ar * wr[0] + br - 2.0 * c) * idx2
-        new = alpha * (c + (0.0 if fr[0] else sd) * lap) - beta * wo[0]
+        new = alpha * (c + (0.0 if fr[0] else sd) * (lap + ex[0] * (p_in - c))) - beta * wo[0]
         wo[0] = new
         ac[0] += ck * new
         return
     c = wc[0]
     lap = (al * wl[0] + bl + ar * wr[0] + br - 2.0 * c) * idx2 + (wc[1] - c) * idy2
-    new = alpha * (c + (0.0 if fr[0] else sd) * lap) - beta * wo[0]
+    new = alpha * (c + (0.0 if fr[0] else sd) * (lap + ex[0] * (p_in - c))) - beta * wo[0]
     wo[0] = new
     ac[0] += ck * new
     for j in range(1, ny - 1):
@@ -69,19 +75,19 @@ def _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, i
         lap = (al * wl[j] + bl + ar * wr[j] + br - 2.0 * c) * idx2 + (
             wc[j - 1] + wc[j + 1] - 2.0 * c
         ) * idy2
-        new = alpha * (c + (0.0 if fr[j] else sd) * lap) - beta * wo[j]
+        new = alpha * (c + (0.0 if fr[j] else sd) * (lap + ex[j] * (p_in - c))) - beta * wo[j]
         wo[j] = new
         ac[j] += ck * new
     j = ny - 1
     c = wc[j]
     lap = (al * wl[j] + bl + ar * wr[j] + br - 2.0 * c) * idx2 + (wc[j - 1] - c) * idy2
-    new = alpha * (c + (0.0 if fr[j] else sd) * lap) - beta * wo[j]
+    new = alpha * (c + (0.0 if fr[j] else sd) * (lap + ex[j] * (p_in - c))) - beta * wo[j]
     wo[j] = new
     ac[j] += ck * new
 
 
 @nb.njit(**_JIT)
-def sweep_serial(w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+def sweep_serial(w, w_old, acc, mask, extra, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
     """``w_old ← α (w + sd·∇²w) − β w_old`` off the mask, and ``acc += ck · w_old``.
 
     ``sd = s·D`` with the scale s = 2/ρ. The x faces carry the Dirichlet values
@@ -89,18 +95,18 @@ def sweep_serial(w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, id
     row is a branch-free loop so that it vectorises.
     """
     for i in range(w.shape[0]):
-        _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
+        _sweep_row(i, w, w_old, acc, mask, extra, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(parallel=True, **_JIT)
-def sweep_parallel(w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
+def sweep_parallel(w, w_old, acc, mask, extra, sd, alpha, beta, ck, p_in, p_out, idx2, idy2):
     """:func:`sweep_serial` with the x rows spread over threads."""
     for i in nb.prange(w.shape[0]):
-        _sweep_row(i, w, w_old, acc, mask, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
+        _sweep_row(i, w, w_old, acc, mask, extra, sd, alpha, beta, ck, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(**_JIT)
-def _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+def _clenshaw_row(i, v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2):
     """One x row of ``out ← a·v + α(u + sd·∇²u) − out`` (∇² off the mask only)."""
     nx, ny = u.shape
     im = i - 1 if i > 0 else 0
@@ -115,42 +121,43 @@ def _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
     vc = v[i]
     oc = out[i]
     mc = mask[i]
+    ex = extra[i]
     if ny == 1:
         c = uc[0]
         lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2
-        oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * lap) - oc[0]
+        oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * (lap + ex[0] * (p_in - c))) - oc[0]
         return
     c = uc[0]
     lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2 + (uc[1] - c) * idy2
-    oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * lap) - oc[0]
+    oc[0] = a * vc[0] + alpha * (c + (0.0 if mc[0] else sd) * (lap + ex[0] * (p_in - c))) - oc[0]
     for j in range(1, ny - 1):
         c = uc[j]
         lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (
             uc[j - 1] + uc[j + 1] - 2.0 * c
         ) * idy2
-        oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * lap) - oc[j]
+        oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * (lap + ex[j] * (p_in - c))) - oc[j]
     j = ny - 1
     c = uc[j]
     lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (uc[j - 1] - c) * idy2
-    oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * lap) - oc[j]
+    oc[j] = a * vc[j] + alpha * (c + (0.0 if mc[j] else sd) * (lap + ex[j] * (p_in - c))) - oc[j]
 
 
 @nb.njit(**_JIT)
-def clenshaw_serial(v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+def clenshaw_serial(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2):
     """One Clenshaw step ``out ← a·v + α X u − out`` over the grid."""
     for i in range(u.shape[0]):
-        _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2)
+        _clenshaw_row(i, v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(parallel=True, **_JIT)
-def clenshaw_parallel(v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2):
+def clenshaw_parallel(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2):
     """:func:`clenshaw_serial` with the x rows spread over threads."""
     for i in nb.prange(u.shape[0]):
-        _clenshaw_row(i, v, u, out, mask, a, alpha, sd, p_in, p_out, idx2, idy2)
+        _clenshaw_row(i, v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2)
 
 
 @nb.njit(**_JIT)
-def chebyshev_diffusion(P, wa, wb, acc, mask, sd, coeffs, m, p_in, p_out, idx2, idy2,
+def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out, idx2, idy2,
                         lo, hi, parallel):
     """Replace P by ``Σ_{k≤m} c_k T_k(X) P + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
 
@@ -181,10 +188,10 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, sd, coeffs, m, p_in, p_out, idx2, 
     beta2 = 0.0
     for k in range(m, 0, -1):
         if parallel:
-            clenshaw_parallel(P, b1, b2, mask, coeffs[k], 2.0, sd,
+            clenshaw_parallel(P, b1, b2, mask, extra, coeffs[k], 2.0, sd,
                               beta1 * p_in, beta1 * p_out, idx2, idy2)
         else:
-            clenshaw_serial(P, b1, b2, mask, coeffs[k], 2.0, sd,
+            clenshaw_serial(P, b1, b2, mask, extra, coeffs[k], 2.0, sd,
                             beta1 * p_in, beta1 * p_out, idx2, idy2)
         beta0 = coeffs[k] + 2.0 * beta1 - beta2
         b1, b2 = b2, b1
@@ -192,17 +199,17 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, sd, coeffs, m, p_in, p_out, idx2, 
         beta1 = beta0
     # S = c_0 P + X b_1 − b_2
     if parallel:
-        clenshaw_parallel(P, b1, b2, mask, coeffs[0], 1.0, sd,
+        clenshaw_parallel(P, b1, b2, mask, extra, coeffs[0], 1.0, sd,
                           beta1 * p_in, beta1 * p_out, idx2, idy2)
     else:
-        clenshaw_serial(P, b1, b2, mask, coeffs[0], 1.0, sd,
+        clenshaw_serial(P, b1, b2, mask, extra, coeffs[0], 1.0, sd,
                         beta1 * p_in, beta1 * p_out, idx2, idy2)
     spread, clip = _finish(P, P, b2, 1.0 - total, lo, hi)
     return 0.0, clip
 
 
 @nb.njit(**_JIT)
-def poisson_diffusion(P, wa, wb, acc, mask, sd, weights, k0, m, p_in, p_out, idx2, idy2,
+def poisson_diffusion(P, wa, wb, acc, mask, extra, sd, weights, k0, m, p_in, p_out, idx2, idy2,
                       lo, hi, parallel):
     """Replace P by ``Σ_{k0≤k≤m} p_k X^k P + (1 − Σ p_k) P`` (uniformisation)."""
     acc[:, :] = 0.0
@@ -216,9 +223,9 @@ def poisson_diffusion(P, wa, wb, acc, mask, sd, weights, k0, m, p_in, p_out, idx
     for k in range(1, m + 1):
         ck = weights[k] if k >= k0 else 0.0
         if parallel:
-            sweep_parallel(cur, nxt, acc, mask, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
+            sweep_parallel(cur, nxt, acc, mask, extra, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
         else:
-            sweep_serial(cur, nxt, acc, mask, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
+            sweep_serial(cur, nxt, acc, mask, extra, sd, 1.0, 0.0, ck, p_in, p_out, idx2, idy2)
         total += ck
         cur, nxt = nxt, cur
     return _finish(P, cur, acc, 1.0 - total, lo, hi)

@@ -332,38 +332,56 @@ class _DiffusionPropagator:
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
         self.parallel = bool(parallel)
         self.mask = np.zeros(self.shape, dtype=np.bool_)
+        self.extra = np.zeros(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
+        # diagonal of the plain stencil per cell [1/m²]: 1/h² per face, 2/dx² on the
+        # Dirichlet x faces, none on the sealed walls
+        nx, ny = self.shape
+        base = np.zeros(self.shape)
+        base += 2.0 * self.idx2
+        if nx > 1:
+            base[0] += self.idx2
+            base[-1] += self.idx2
+        else:
+            base += 2.0 * self.idx2
+        if ny > 1:
+            base += 2.0 * self.idy2
+            base[:, 0] -= self.idy2
+            base[:, -1] -= self.idy2
+        self.base_diagonal = base
         self.refresh()
         _verify_stencil(eq, self)
 
     def refresh(self) -> None:
         np.copyto(self.mask, self.eq.channel_mask)
+        np.copyto(self.extra, getattr(self.eq, "edge_extra", 0.0))
         self.d = self.eq.diffusivity_value
 
     def rate(self, P: np.ndarray) -> np.ndarray:
         """dP/dt of P through the fused sweep (P must hold p_in in the mask)."""
         out = np.zeros(self.shape)
         acc = np.zeros(self.shape)
-        _sweeps.sweep_serial(P, out, acc, self.mask, self.d, 1.0, 0.0, 0.0, self.eq.p_in,
-                       self.eq.p_out, self.idx2, self.idy2)
+        _sweeps.sweep_serial(P, out, acc, self.mask, self.extra, self.d, 1.0, 0.0, 0.0,
+                             self.eq.p_in, self.eq.p_out, self.idx2, self.idy2)
         return out - P
 
     def max_diagonal(self) -> float:
-        nx, ny = self.shape
-        dx_part = (3.0 if nx > 1 else 4.0) * self.idx2
-        dy_part = 2.0 * self.idy2 if ny > 2 else (self.idy2 if ny == 2 else 0.0)
-        return self.d * (dx_part + dy_part)
+        """``max |a_ii|`` [1/s] over the free cells, the channel edges included."""
+        free = ~self.mask
+        if not free.any():
+            return 0.0
+        return self.d * float((self.base_diagonal + self.extra)[free].max())
 
     def chebyshev(self, P, rho, coeffs, m, lo, hi):
         a, b, acc = self.work
         return _sweeps.chebyshev_diffusion(
-            P, a, b, acc, self.mask, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
+            P, a, b, acc, self.mask, self.extra, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
             self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
         return _sweeps.poisson_diffusion(
-            P, a, b, acc, self.mask, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
+            P, a, b, acc, self.mask, self.extra, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
             self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
 
 

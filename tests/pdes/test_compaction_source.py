@@ -175,7 +175,7 @@ def test_flux_form_has_one_over_phi_outside_the_divergence():
     diff_only = PorePressurePDE(cell, p_in, d, porosity=phi, channel_mask=mask)
     flux_form, _ = _rates(diff_only, pressure)
     inside = apply_laplacian(pressure, cell, mask, d, p_in, 0.0)
-    assert np.abs(flux_form - inside).max() > 0.2 * np.abs(inside).max()
+    assert np.abs(flux_form - inside).max() > 0.05 * np.abs(inside).max()
     # with a uniform φ the two forms coincide
     uniform = PorePressurePDE(cell, p_in, d, porosity=0.45, channel_mask=mask)
     np.testing.assert_allclose(_rates(uniform, pressure)[0], inside, rtol=1e-11,

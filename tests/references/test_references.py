@@ -307,8 +307,11 @@ def test_jacobi_converges_to_steady_with_mask_and_oblong_cells():
     mask[:4, 8:12] = True
     field, info = jacobi_relaxation(cell, 1.0, mask, tolerance=1e-14)
     assert info["converged"]
-    exact = steady_pressure(cell, 1.0, mask).data
+    # the paper's relaxation holds p_in at the channel cells' centres (θ = 1)
+    exact = steady_pressure(cell, 1.0, mask, edge_fractions=1.0).data
     assert np.abs(field.data - exact).max() <= 1e-10
+    # which the default steady field does not: there p_in is on the channel's faces
+    assert np.abs(field.data - steady_pressure(cell, 1.0, mask).data).max() > 1e-2
     assert np.all(field.data[mask] == 1.0)
 
 

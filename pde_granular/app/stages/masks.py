@@ -28,6 +28,9 @@ class ChannelMasks:
     grid: np.ndarray | None
     image: np.ndarray | None = None
     seconds: float = 0.0
+    #: where the image puts the channel edge between grid cell centres, per frame
+    #: ([frame, 4, x, y], eq:channeledge); None: on the channel cells' faces
+    edges: np.ndarray | None = None
 
     def material_region(self, k: int) -> np.ndarray:
         """Where frame ``k`` shows beads, not channel: the DIC's region of interest."""
@@ -75,4 +78,9 @@ def channel_masks(scene: Scene, cell: HeleShawCell, film: Film, *, grid: bool = 
     else:
         image = _segment_film(film, n_frames, scene.frames.threshold)
         on_grid = np.stack([cell.mask_from_image(m) for m in image]) if grid else None
+        if grid:
+            from ...operators import channel_edge_fractions
+
+            edges = np.stack([channel_edge_fractions(cell, g, m) for g, m in zip(on_grid, image)])
+            return ChannelMasks(on_grid, image, time.perf_counter() - t0, edges)
     return ChannelMasks(on_grid, image, time.perf_counter() - t0)

@@ -63,7 +63,7 @@ def mask_tracker(eq, masks: ChannelMasks, scene: Scene, plan: dict[str, bool]):
     from trackers.channel_mask import ChannelMaskTracker
 
     return ChannelMaskTracker(masks.grid, scene.time.frame_interval, pde=eq,
-                              update_porosity=plan["porosity_update"])
+                              update_porosity=plan["porosity_update"], edge_fractions=masks.edges)
 
 
 def velocity_tracker(eq, scene: Scene, cell: HeleShawCell, dic: Any, experiment: Any):

@@ -1,0 +1,181 @@
+r"""An estimate of a run's pressure error that does not come from the run's own scheme.
+
+A run's solver reports its time-integration error against its own spatial
+discretisation; the spatial error of the grid is far larger and no part of that
+report. :func:`grid_error_estimate` repeats the first frames of a run on a grid
+``factor`` times as fine, with the run's masks (or, better, with the channel of the
+camera images) and diffusivities, integrated exactly in time by
+``scipy.sparse.linalg.expm_multiply`` on the finite-volume operator of
+:func:`~pde_granular.operators.laplacian_system` (not the run's solver), and compares:
+
+.. math::
+
+    e_h \approx \frac{2^p}{2^p - 1}\,\bigl(P_h - I P_{h/2}\bigr)
+    \label{eq:richardson}
+
+with ``P_h`` the run's stored pressure, ``I P_{h/2}`` the fine field interpolated to
+the coarse cell centres (the mean of the four fine cells around a centre, i.e. the
+bilinear value there) and ``p`` the order of the scheme (2 for the channel edge at
+its place, eq:channeledge). The estimate contains the run's time error too, since
+``P_h`` is what the run stored. Where the error converges more slowly (the
+re-entrant corners of the channel) the factor ``4/3`` underestimates it; the raw
+difference is reported as well.
+
+While the channel has not yet formed (empty masks) the exact solution is the 1-D
+series :func:`~pde_granular.references.analytic.analytic_pressure_1d`, and the run's
+error against it is reported directly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..geometry import HeleShawCell
+from ..operators import channel_edge_fractions, laplacian_system
+from ..validation import check_positive
+from .analytic import analytic_pressure_1d
+
+__all__ = ["grid_error_estimate", "refined_cell", "refined_masks"]
+
+
+def refined_cell(cell: HeleShawCell, factor: int = 2) -> HeleShawCell:
+    """The same cell on a grid ``factor`` times as fine in x and y."""
+    dx, dy = cell.spacings
+    return HeleShawCell(length=cell.length, width=cell.width,
+                        spacing=(dx / factor, dy / factor), gap=cell.gap,
+                        pixel_size=cell.pixel_size)
+
+
+def refined_masks(cell: HeleShawCell, masks, image_masks=None, factor: int = 2):
+    """Channel masks and edge fractions of a run on the grid ``factor`` times as fine.
+
+    Parameters
+    ----------
+    cell : HeleShawCell
+        The run's cell.
+    masks : array_like of bool, shape (n, nx, ny)
+        The run's grid masks.
+    image_masks : array_like of bool, shape (n, rows, cols), optional
+        The camera's channel; when given the fine masks and edges come from it,
+        otherwise each coarse cell becomes ``factor × factor`` fine cells and the
+        edge lies on their faces (the run's own staircase, exactly).
+
+    Returns
+    -------
+    fine : HeleShawCell
+    fine_masks : numpy.ndarray of bool, shape (n, factor·nx, factor·ny)
+    edges : numpy.ndarray, shape (n, 4, factor·nx, factor·ny), or None
+    """
+    fine = refined_cell(cell, factor)
+    masks = np.asarray(masks, dtype=bool)
+    if image_masks is None:
+        return fine, masks.repeat(factor, axis=1).repeat(factor, axis=2), None
+    fine_masks = np.stack([fine.mask_from_image(np.asarray(m, bool)) for m in image_masks])
+    edges = np.stack([channel_edge_fractions(fine, g, m)
+                      for g, m in zip(fine_masks, image_masks)])
+    return fine, fine_masks, edges
+
+
+def _evolve(a_mat, b_vec, p, tau: float) -> np.ndarray:
+    """Exact ``exp(τ A) p`` of the affine system, by the augmented matrix."""
+    n = a_mat.shape[0]
+    aug = sp.bmat([[a_mat, sp.csr_matrix(b_vec.reshape(-1, 1))],
+                   [sp.csr_matrix((1, n)), None]], format="csr")
+    return spla.expm_multiply(aug * tau, np.append(p, 1.0))[:-1]
+
+
+def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffusivity,
+                        frame_interval: float, *, image_masks=None, factor: int = 2,
+                        order: float = 2.0) -> dict:
+    """Max and RMS pressure error of a run's first frames (eq:richardson).
+
+    Parameters
+    ----------
+    cell : HeleShawCell
+        The run's cell.
+    p_in : float
+        Injection overpressure [Pa].
+    pressure : array_like, shape (n, nx, ny)
+        The run's stored pressure [Pa] at ``t_k = k · frame_interval``, k = 0 … n−1,
+        frame k's mask held at p_in.
+    masks : array_like of bool, shape (n, nx, ny)
+        The grid mask in force from ``t_k``.
+    diffusivity : array_like, shape (n,)
+        The uniform D [m²/s] in force from ``t_k``.
+    frame_interval : float
+        Δt between stored frames [s].
+    image_masks : array_like of bool, shape (n, rows, cols), optional
+        The camera's channel of each frame (the fine grid then sees the channel the
+        image shows, not the run's staircase of it).
+    factor : int
+        Refinement of the comparison grid.
+    order : float
+        Convergence order p of eq:richardson.
+
+    Returns
+    -------
+    dict
+        ``max``, ``rms``: the estimate of eq:richardson relative to ``p_in``, over
+        the packing (cells outside the run's channel) of frames 1 … n−1;
+        ``max_difference``: the plain ``max |P_h − I P_{h/2}|/p_in``; ``frames``,
+        ``fine_spacing`` [m], ``factor``, ``order``, ``source`` (``"image"`` or
+        ``"grid masks"``); ``analytic_max`` and ``analytic_frames`` when some frames
+        have no channel yet (the error against eq:analytic over them, else absent).
+    """
+    p_in = check_positive("p_in", p_in)
+    frame_interval = check_positive("frame_interval", frame_interval)
+    pressure = np.asarray(pressure, dtype=float)
+    masks = np.asarray(masks, dtype=bool)
+    d = np.broadcast_to(np.asarray(diffusivity, dtype=float), (len(masks),))
+    n = len(masks)
+    if pressure.shape != masks.shape or pressure.shape[1:] != tuple(cell.shape) or n < 2:
+        raise ValueError(
+            f"`pressure` and `masks` must both have shape (n >= 2, {cell.shape[0]}, "
+            f"{cell.shape[1]}); got {pressure.shape} and {masks.shape}")
+    fine, fine_masks, edges = refined_masks(cell, masks, image_masks, factor)
+    nx, ny = cell.shape
+    p = np.where(fine_masks[0], p_in, 0.0).ravel()
+    diff, packing = [], []
+    key = None
+    for k in range(1, n):
+        # frame k − 1 runs with its mask, edges and D from t_{k−1} to t_k
+        mask, edge = fine_masks[k - 1], None if edges is None else edges[k - 1]
+        new_key = (np.packbits(mask).tobytes(), None if edge is None else edge.tobytes(), d[k - 1])
+        if new_key != key:
+            a_mat, b_vec = laplacian_system(fine, mask, float(d[k - 1]), p_in, 0.0,
+                                            edge_fractions=edge)
+            key = new_key
+        p = _evolve(a_mat, b_vec, np.where(mask.ravel(), p_in, p), frame_interval)
+        p = np.where(fine_masks[k].ravel(), p_in, p)
+        blocks = p.reshape(nx, factor, ny, factor)
+        h = factor // 2
+        # the coarse centre lies on a fine vertex for an even factor: bilinear value
+        centre = (blocks[:, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(1, 3)) if factor % 2 == 0
+                  else blocks[:, h, :, h])
+        free = ~masks[k]
+        diff.append((pressure[k] - centre)[free])
+        packing.append(free.sum())
+    diff_all = np.concatenate(diff) / p_in
+    scale = 2.0**order / (2.0**order - 1.0)
+    out = {
+        "max": float(scale * np.abs(diff_all).max()),
+        "rms": float(scale * np.sqrt(np.mean(diff_all**2))),
+        "max_difference": float(np.abs(diff_all).max()),
+        "frames": n,
+        "fine_spacing": float(min(fine.spacings)),
+        "factor": int(factor),
+        "order": float(order),
+        "source": "grid masks" if image_masks is None else "image",
+    }
+    empty = [k for k in range(1, n) if not masks[k].any() and not masks[:k].any()]
+    if empty:
+        x = cell.x[:, None]
+        errs = [np.abs(pressure[k] - analytic_pressure_1d(x, k * frame_interval, cell.length,
+                                                          float(d[0]), p_in)).max() / p_in
+                for k in empty if np.all(d[:k + 1] == d[0])]
+        if errs:
+            out["analytic_max"] = float(max(errs))
+            out["analytic_frames"] = len(errs)
+    return out
