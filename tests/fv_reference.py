@@ -174,3 +174,26 @@ def steady(a_mat, b, mask, p_in):
     p = np.full(mask.size, float(p_in))
     p[free] = spla.spsolve(a_csr[free][:, free].tocsc(), rhs)
     return p.reshape(mask.shape)
+
+
+def crank_nicolson(a_mat, b, p_start, t, steps, smooth=5e-5):
+    """``dp/dt = A p + b`` to time t [s]: exact over ``smooth``, then Crank–Nicolson.
+
+    A discontinuous start excites stiff modes that Crank–Nicolson does not damp
+    (its factor tends to −1); integrating the first ``smooth`` seconds exactly
+    (:func:`evolve`) leaves them at ``exp(−λ·smooth)``, after which the ``steps``
+    equal Crank–Nicolson steps are second order. One sparse LU serves all steps.
+    """
+    n = a_mat.shape[0]
+    p = evolve(a_mat, b, p_start, min(smooth, t)).ravel() if smooth > 0 else np.ravel(p_start)
+    rest = t - min(smooth, t)
+    if rest <= 0:
+        return p.reshape(np.shape(p_start))
+    dt = rest / steps
+    eye = sp.identity(n, format="csc")
+    a_csc = sp.csc_matrix(a_mat)
+    lu = spla.splu((eye - 0.5 * dt * a_csc).tocsc())
+    explicit = (eye + 0.5 * dt * a_csc).tocsr()
+    for _ in range(steps):
+        p = lu.solve(explicit @ p + dt * b)
+    return p.reshape(np.shape(p_start))
