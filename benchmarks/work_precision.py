@@ -1,4 +1,13 @@
-"""Work–precision of the pore-pressure time integrators (error against run time).
+"""Work–precision of the pore-pressure computation: total error against run time.
+
+Default (``python benchmarks/work_precision.py``): the *total* error of a run (space
+and time together) against a converged reference, over grid spacing × solver
+tolerance, with its Pareto front; see :func:`total_error_study`. The defaults of the
+scene files (grid, tolerance) are chosen from that front.
+
+``--integrators``: the comparison of time integrators on one grid that this script
+made before (below); it measures each integrator against the *same* spatial
+discretisation, which is only the time part of the error.
 
 Two scenes on the paper's 350 × 160 grid (2 mm cells, D = 0.32 m²/s, p_in = 100 kPa,
 frames of 1 ms):
@@ -19,8 +28,8 @@ run fewer frames (given in the table); their error is over the frames they ran.
 Finally one simulated second (1000 frames) of the finger scene with the exponential
 solver, single-threaded.
 
-    python benchmarks/work_precision.py            # full run, about 10–15 min
-    python benchmarks/work_precision.py --quick    # fewer frames and repeats
+    python benchmarks/work_precision.py --integrators          # about 10–15 min
+    python benchmarks/work_precision.py --integrators --quick  # fewer frames and repeats
 
 Writes ``benchmarks/results/work_precision.json`` and ``.png`` and prints a markdown
 table.
@@ -416,11 +425,189 @@ def plot(rows, path):
     fig.savefig(path, dpi=120)
 
 
+# total error over spacing × tolerance ----------------------------------------------
+TOTAL_LENGTH, TOTAL_WIDTH = 0.2, 0.16  # m: the inlet part of the paper's cell
+TOTAL_PIXEL = 0.5e-3  # m/px of the channel image (the paper's camera: 0.7 mm/px)
+TOTAL_FRAMES = 10
+TOTAL_SPACINGS = (5e-3, 4e-3, 2.5e-3, 2e-3, 1.25e-3, 1e-3)
+TOTAL_TOLERANCES = (1e-2, 1e-3, 1e-4, 1e-6)
+
+
+def finger_images(n_frames: int = TOTAL_FRAMES, seed: int = 3) -> np.ndarray:
+    """Channel images ``[frame, row, col]`` of three curved fingers growing from the inlet.
+
+    Drawn at the camera's resolution with edges that follow no grid: each finger is a
+    band of slowly varying width around a wavy centre line, and grows by 6–10 mm per
+    frame.
+    """
+    rng = np.random.default_rng(seed)
+    rows, cols = int(round(TOTAL_WIDTH / TOTAL_PIXEL)), int(round(TOTAL_LENGTH / TOTAL_PIXEL))
+    x = (np.arange(cols) + 0.5) * TOTAL_PIXEL
+    y = (np.arange(rows) + 0.5) * TOTAL_PIXEL
+    images = np.zeros((n_frames, rows, cols), dtype=bool)
+    fingers = []
+    for y0 in (0.045, 0.083, 0.118):
+        fingers.append(dict(y0=y0 + rng.uniform(-3e-3, 3e-3), amp=rng.uniform(2e-3, 6e-3),
+                            k=rng.uniform(30, 60), half=rng.uniform(3e-3, 5.5e-3),
+                            speed=rng.uniform(6e-3, 10e-3)))
+    for f in range(n_frames):
+        img = np.zeros((rows, cols), dtype=bool)
+        for g in fingers:
+            tip = 0.01 + g["speed"] * (f + 1)
+            centre = g["y0"] + g["amp"] * np.sin(g["k"] * x)
+            half = g["half"] * (1 + 0.25 * np.cos(1.7 * g["k"] * x))
+            img |= (np.abs(y[:, None] - centre[None, :]) < half[None, :]) & (x[None, :] < tip)
+        images[f] = img
+    return images
+
+
+def _total_run(spacing: float, tolerance: float, images: np.ndarray, edges: bool = True):
+    """One run over the frames; returns the pressure at each frame's end, CPU and wall time."""
+    cell = HeleShawCell(length=TOTAL_LENGTH, width=TOTAL_WIDTH, spacing=spacing,
+                        pixel_size=TOTAL_PIXEL)
+    masks = np.stack([cell.mask_from_image(m) for m in images])
+    theta = None
+    if edges:
+        from pde_granular.operators import channel_edge_fractions
+
+        theta = np.stack([channel_edge_fractions(cell, g, m) for g, m in zip(masks, images)])
+    eq = PorePressurePDE(cell, P_IN, D)
+    rec = _Recorder()
+    masker = ChannelMaskTracker(masks, FRAME, pde=eq, edge_fractions=theta)
+    c0, t0 = time.process_time(), time.perf_counter()
+    eq.solve(eq.initial_state(), t_range=len(masks) * FRAME, solver="exponential",
+             tolerance=tolerance, tracker=[rec, masker], backend="numba")
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    return cell, masks, np.array(rec.frames), cpu, wall
+
+
+def _at_centres(fine: np.ndarray, fine_spacing: float, cell) -> np.ndarray:
+    """Bilinear values of fine fields ``[frame, x, y]`` at the cell centres of ``cell``."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    xf = (np.arange(fine.shape[1]) + 0.5) * fine_spacing
+    yf = (np.arange(fine.shape[2]) + 0.5) * fine_spacing
+    points = np.stack(np.meshgrid(cell.x, cell.y, indexing="ij"), axis=-1)
+    return np.stack([RegularGridInterpolator((xf, yf), f, bounds_error=False,
+                                             fill_value=None)(points) for f in fine])
+
+
+def pareto(rows):
+    """Rows not dominated in (CPU time, error): no other row is cheaper and better."""
+    front = []
+    for r in sorted(rows, key=lambda r: (r["cpu_per_frame"], r["max"])):
+        if not front or r["max"] < front[-1]["max"]:
+            front.append(r)
+    return front
+
+
+def total_error_study(output: Path, spacings=TOTAL_SPACINGS, tolerances=TOTAL_TOLERANCES):
+    """Total pressure error of a run against its run time, over spacing × tolerance.
+
+    Scene: :func:`finger_images` (10 frames, three fingers growing from the inlet,
+    drawn at 0.5 mm/px) on the first 0.2 m × 0.16 m of the paper's cell, D = 0.32 m²/s.
+    Each run is the production path: grid masks from the images, the channel edges
+    measured on them (eq:channeledge), the channel-mask tracker and the exponential
+    solver at the tolerance. Reference: the same on a 0.25 mm grid (each pixel 2 × 2
+    cells, the channel's edges on its faces) at tolerance 1e-9; its own error is
+    estimated against the 0.5 mm grid. Errors are over the packing (the run's free
+    cells) of all frames, relative to p_in: maximum and RMS.
+    """
+    images = finger_images()
+    t0 = time.perf_counter()
+    ref_spacing = TOTAL_PIXEL / 2
+    _, _, reference, ref_cpu, _ = _total_run(ref_spacing, 1e-9, images, edges=False)
+    check_cell, check_masks, check, _, _ = _total_run(TOTAL_PIXEL, 1e-9, images, edges=False)
+    ref_at_check = _at_centres(reference, ref_spacing, check_cell)
+    diff = np.abs(check - ref_at_check)[~check_masks]
+    checks = {"reference_spacing": ref_spacing, "reference_cpu_seconds": ref_cpu,
+              "pixel_grid_vs_reference_max": float(diff.max()),
+              "pixel_grid_vs_reference_rms": float(np.sqrt(np.mean(diff**2)))}
+    print(f"reference {reference.shape[1:]} in {time.perf_counter() - t0:.0f} s; the pixel grid "
+          f"differs from it by max {checks['pixel_grid_vs_reference_max']:.2e}, rms "
+          f"{checks['pixel_grid_vs_reference_rms']:.2e} p_in", flush=True)
+    rows = []
+    for spacing in spacings:
+        truth = None
+        for tol in tolerances:
+            _total_run(spacing, tol, images[:1])  # compile and warm the caches
+            cell, masks, frames, cpu, wall = _total_run(spacing, tol, images)
+            if truth is None:
+                truth = _at_centres(reference, ref_spacing, cell)
+            err = np.abs(frames - truth)[~masks] / P_IN
+            row = dict(spacing=spacing, tolerance=tol, max=float(err.max()),
+                       rms=float(np.sqrt(np.mean(err**2))), cpu_per_frame=cpu / len(images),
+                       wall_per_frame=wall / len(images), cells=int(np.prod(cell.shape)))
+            rows.append(row)
+            print(f"  dx = {spacing * 1e3:5.3g} mm tol = {tol:7.0e}: max {row['max']:.3e} "
+                  f"rms {row['rms']:.3e}  CPU/frame {1e3 * row['cpu_per_frame']:8.2f} ms", flush=True)
+    front = pareto(rows)
+    result = dict(description="total error (space + time) against run time, "
+                  "benchmarks/work_precision.py", checks=checks, rows=rows,
+                  pareto=[(r["spacing"], r["tolerance"]) for r in front],
+                  machine=dict(platform=platform.platform(), cpus=os.cpu_count(),
+                               load_average=os.getloadavg()),
+                  total_seconds=time.perf_counter() - t0)
+    output.mkdir(parents=True, exist_ok=True)
+    (output / "work_precision_total.json").write_text(json.dumps(result, indent=1))
+    _plot_total(rows, front, output / "work_precision_total.png")
+    print()
+    print(markdown_total(rows, front))
+    return result
+
+
+def markdown_total(rows, front) -> str:
+    on_front = {(r["spacing"], r["tolerance"]) for r in front}
+    lines = ["| grid [mm] | tolerance | max error / p_in | RMS / p_in | CPU per frame [ms] "
+             "| Pareto |", "|---:|---:|---:|---:|---:|:---:|"]
+    for r in rows:
+        lines.append(f"| {r['spacing'] * 1e3:g} | {r['tolerance']:.0e} | {r['max']:.2e} | "
+                     f"{r['rms']:.2e} | {1e3 * r['cpu_per_frame']:.3g} | "
+                     f"{'yes' if (r['spacing'], r['tolerance']) in on_front else ''} |")
+    return "\n".join(lines)
+
+
+def _plot_total(rows, front, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for spacing in sorted({r["spacing"] for r in rows}, reverse=True):
+        rs = [r for r in rows if r["spacing"] == spacing]
+        ax.loglog([1e3 * r["cpu_per_frame"] for r in rs], [r["max"] for r in rs], "o-",
+                  label=f"{spacing * 1e3:g} mm")
+        for r in rs:
+            ax.annotate(f"{r['tolerance']:.0e}", (1e3 * r["cpu_per_frame"], r["max"]),
+                        fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax.loglog([1e3 * r["cpu_per_frame"] for r in front], [r["max"] for r in front], "k--",
+              lw=1.5, label="Pareto front")
+    ax.set_xlabel("CPU time per 1 ms frame [ms]")
+    ax.set_ylabel("max total error over the packing / p_in")
+    ax.set_title("total error (space + time) against a 0.25 mm reference\n"
+                 "growing fingers, 10 frames, D = 0.32 m²/s; labels: solver tolerance",
+                 fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, title="grid spacing")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--integrators", action="store_true",
+                        help="compare time integrators on one grid (time error only)")
     parser.add_argument("--quick", action="store_true", help="fewer frames and repeats")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    if not args.integrators:
+        total_error_study(args.output)
+        return
+    main_integrators(args)
+
+
+def main_integrators(args):
     quick = args.quick
     args.frames = 10 if quick else 50
     args.tolerances = [1e-2, 1e-3, 1e-4, 1e-6, 1e-8, 1e-10]

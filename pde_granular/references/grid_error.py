@@ -4,16 +4,19 @@ A run's solver reports its time-integration error against its own spatial
 discretisation; the spatial error of the grid is far larger and no part of that
 report. :func:`grid_error_estimate` repeats the first frames of a run on a grid
 ``factor`` times as fine, with the run's masks (or, better, with the channel of the
-camera images) and diffusivities, integrated exactly in time by
-``scipy.sparse.linalg.expm_multiply`` on the finite-volume operator of
-:func:`~pde_granular.operators.laplacian_system` (not the run's solver), and compares:
+camera images) and diffusivities, integrated by the paper's Crank–Nicolson scheme
+(:func:`~pde_granular.references.crank_nicolson.crank_nicolson_reference`: the sparse
+operator of :func:`~pde_granular.operators.laplacian_system`, α = 1/2, one
+backward-Euler start after each mask change; its time error is of order 1e-6 p_in,
+not the run's solver), and compares:
 
 .. math::
 
-    e_h \approx \frac{2^p}{2^p - 1}\,\bigl(P_h - I P_{h/2}\bigr)
+    e_h \approx \frac{r^p}{r^p - 1}\,\bigl(P_h - I P_{h/r}\bigr)
     \label{eq:richardson}
 
-with ``P_h`` the run's stored pressure, ``I P_{h/2}`` the fine field interpolated to
+with ``r`` the refinement factor (2), ``P_h`` the run's stored pressure, ``I P_{h/r}``
+the fine field interpolated to
 the coarse cell centres (the mean of the four fine cells around a centre, i.e. the
 bilinear value there) and ``p`` the order of the scheme (2 for the channel edge at
 its place, eq:channeledge). The estimate contains the run's time error too, since
@@ -29,13 +32,12 @@ error against it is reported directly.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from ..geometry import HeleShawCell
-from ..operators import channel_edge_fractions, laplacian_system
+from ..operators import channel_edge_fractions
 from ..validation import check_positive
 from .analytic import analytic_pressure_1d
+from .crank_nicolson import crank_nicolson_reference
 
 __all__ = ["grid_error_estimate", "refined_cell", "refined_masks"]
 
@@ -76,14 +78,6 @@ def refined_masks(cell: HeleShawCell, masks, image_masks=None, factor: int = 2):
     edges = np.stack([channel_edge_fractions(fine, g, m)
                       for g, m in zip(fine_masks, image_masks)])
     return fine, fine_masks, edges
-
-
-def _evolve(a_mat, b_vec, p, tau: float) -> np.ndarray:
-    """Exact ``exp(τ A) p`` of the affine system, by the augmented matrix."""
-    n = a_mat.shape[0]
-    aug = sp.bmat([[a_mat, sp.csr_matrix(b_vec.reshape(-1, 1))],
-                   [sp.csr_matrix((1, n)), None]], format="csr")
-    return spla.expm_multiply(aug * tau, np.append(p, 1.0))[:-1]
 
 
 def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffusivity,
@@ -136,29 +130,22 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
             f"{cell.shape[1]}); got {pressure.shape} and {masks.shape}")
     fine, fine_masks, edges = refined_masks(cell, masks, image_masks, factor)
     nx, ny = cell.shape
-    p = np.where(fine_masks[0], p_in, 0.0).ravel()
-    diff, packing = [], []
-    key = None
+    # frame k − 1 runs with its mask, edges and D from t_{k−1} to t_k
+    frames = crank_nicolson_reference(fine, p_in, d[: n - 1], fine_masks[: n - 1],
+                                      frame_interval, 0.5, rannacher_steps=1,
+                                      edge_fractions=None if edges is None else edges[: n - 1])
+    diff = []
+    h = factor // 2
     for k in range(1, n):
-        # frame k − 1 runs with its mask, edges and D from t_{k−1} to t_k
-        mask, edge = fine_masks[k - 1], None if edges is None else edges[k - 1]
-        new_key = (np.packbits(mask).tobytes(), None if edge is None else edge.tobytes(), d[k - 1])
-        if new_key != key:
-            a_mat, b_vec = laplacian_system(fine, mask, float(d[k - 1]), p_in, 0.0,
-                                            edge_fractions=edge)
-            key = new_key
-        p = _evolve(a_mat, b_vec, np.where(mask.ravel(), p_in, p), frame_interval)
-        p = np.where(fine_masks[k].ravel(), p_in, p)
+        p = np.where(fine_masks[k], p_in, frames[k - 1])
         blocks = p.reshape(nx, factor, ny, factor)
-        h = factor // 2
         # the coarse centre lies on a fine vertex for an even factor: bilinear value
         centre = (blocks[:, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(1, 3)) if factor % 2 == 0
                   else blocks[:, h, :, h])
         free = ~masks[k]
         diff.append((pressure[k] - centre)[free])
-        packing.append(free.sum())
     diff_all = np.concatenate(diff) / p_in
-    scale = 2.0**order / (2.0**order - 1.0)
+    scale = float(factor) ** order / (float(factor) ** order - 1.0)
     out = {
         "max": float(scale * np.abs(diff_all).max()),
         "rms": float(scale * np.sqrt(np.mean(diff_all**2))),

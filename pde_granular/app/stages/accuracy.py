@@ -3,7 +3,7 @@
 The comparison with a virtual experiment's truth measures the whole chain; this
 stage measures the pressure discretisation alone, and independently of the run's
 solver (:func:`pde_granular.references.grid_error.grid_error_estimate`: a grid twice
-as fine, exact time integration by scipy). It runs on what the run stored, plus the
+as fine, integrated by the paper's Crank–Nicolson scheme). It runs on what the run stored, plus the
 image masks when the channel came from camera frames.
 """
 
