@@ -492,13 +492,33 @@ def _at_centres(fine: np.ndarray, fine_spacing: float, cell) -> np.ndarray:
                                              fill_value=None)(points) for f in fine])
 
 
-def pareto(rows):
-    """Rows not dominated in (CPU time, error): no other row is cheaper and better."""
+def pareto(rows, noise: float = 0.02):
+    """Rows not dominated in (CPU time, max error).
+
+    A row is dominated when another is no slower and its error is lower by more than
+    ``noise`` (relative): errors that differ by less are the same total error (the
+    time part is far below the spatial one), and a faster run at that error wins.
+    """
     front = []
-    for r in sorted(rows, key=lambda r: (r["cpu_per_frame"], r["max"])):
-        if not front or r["max"] < front[-1]["max"]:
+    for r in rows:
+        dominated = any(o is not r and o["cpu_per_frame"] <= r["cpu_per_frame"]
+                        and o["max"] <= r["max"] * (1 + noise)
+                        and (o["cpu_per_frame"] < r["cpu_per_frame"] or o["max"] < r["max"])
+                        for o in rows)
+        if not dominated:
             front.append(r)
-    return front
+    return sorted(front, key=lambda r: r["cpu_per_frame"])
+
+
+def replot_total(output: Path) -> None:
+    """Front, table and plot again from ``work_precision_total.json``."""
+    path = output / "work_precision_total.json"
+    result = json.loads(path.read_text())
+    front = pareto(result["rows"])
+    result["pareto"] = [(r["spacing"], r["tolerance"]) for r in front]
+    path.write_text(json.dumps(result, indent=1))
+    _plot_total(result["rows"], front, output / "work_precision_total.png")
+    print(markdown_total(result["rows"], front))
 
 
 def total_error_study(output: Path, spacings=TOTAL_SPACINGS, tolerances=TOTAL_TOLERANCES):
@@ -519,7 +539,7 @@ def total_error_study(output: Path, spacings=TOTAL_SPACINGS, tolerances=TOTAL_TO
     _, _, reference, ref_cpu, _ = _total_run(ref_spacing, 1e-9, images, edges=False)
     check_cell, check_masks, check, _, _ = _total_run(TOTAL_PIXEL, 1e-9, images, edges=False)
     ref_at_check = _at_centres(reference, ref_spacing, check_cell)
-    diff = np.abs(check - ref_at_check)[~check_masks]
+    diff = np.abs(check - ref_at_check)[~check_masks] / P_IN
     checks = {"reference_spacing": ref_spacing, "reference_cpu_seconds": ref_cpu,
               "pixel_grid_vs_reference_max": float(diff.max()),
               "pixel_grid_vs_reference_rms": float(np.sqrt(np.mean(diff**2)))}
@@ -599,8 +619,13 @@ def main(argv=None):
     parser.add_argument("--integrators", action="store_true",
                         help="compare time integrators on one grid (time error only)")
     parser.add_argument("--quick", action="store_true", help="fewer frames and repeats")
+    parser.add_argument("--replot", action="store_true",
+                        help="front, table and plot from the stored total-error JSON")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
+    if args.replot:
+        replot_total(args.output)
+        return
     if not args.integrators:
         total_error_study(args.output)
         return
