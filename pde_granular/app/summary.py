@@ -36,12 +36,12 @@ def _error_lines(estimate: dict[str, Any] | None) -> list[str]:
     if "skipped" in estimate:
         return lines + [f"- not estimated: {estimate['skipped']}"]
     lines += [
-        f"- first {estimate['frames']} frames repeated on a grid of "
-        f"{estimate['fine_spacing'] * 1e3:.3g} mm (x{estimate['factor']} finer, channel from "
-        f"the {estimate['source']}, the paper's Crank–Nicolson in time); Richardson estimate for order "
-        f"{estimate['order']:g}:",
-        f"- maximum over the packing: {estimate['max']:.3g} p_in "
-        f"(plain difference {estimate['max_difference']:.3g} p_in)",
+        (f"- first {estimate['frames']} frames repeated on a grid of "
+         f"{estimate['fine_spacing'] * 1e3:.3g} mm (x{estimate['factor']} finer, channel "
+         f"from the {estimate['source']}, the paper's Crank–Nicolson in time); "
+         f"Richardson estimate for order {estimate['order']:g}:"),
+        (f"- maximum over the packing: {estimate['max']:.3g} p_in "
+         f"(plain difference {estimate['max_difference']:.3g} p_in)"),
         f"- RMS over the packing: {estimate['rms']:.3g} p_in",
     ]
     if "analytic_max" in estimate:

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import fv_reference as ref
 import numpy as np
 import pytest
 from pde import ScalarField
@@ -27,15 +28,13 @@ from pde_granular.operators import (
 )
 from pde_granular.solvers.exponential import _DiffusionPropagator
 
-import fv_reference as ref
-
 P_IN, D = 2e5, 0.32
 
 
 def _slab_with_edge(theta: float, n_channel: int = 3):
     """Channel cells i < n_channel; the edge θ spacings before the first free centre."""
     cell = HeleShawCell(length=0.05, width=0.015, spacing=5e-3)
-    nx, ny = cell.shape
+    ny = cell.shape[1]
     mask = np.zeros(cell.shape, bool)
     mask[:n_channel] = True
     dx = cell.spacings[0]
