@@ -143,6 +143,28 @@ def _where(path: Path, output: Path) -> Path:
         return path
 
 
+def _error_lines(estimate: dict[str, Any] | None) -> list[str]:
+    """The run's pressure error estimated on a finer grid (independent of its solver)."""
+    if not estimate:
+        return []
+    lines = ["", "## Pressure error of the run's own discretisation", ""]
+    if "skipped" in estimate:
+        return lines + [f"- not estimated: {estimate['skipped']}"]
+    lines += [
+        (f"- first {estimate['frames']} frames repeated on a grid of "
+         f"{estimate['fine_spacing'] * 1e3:.3g} mm (x{estimate['factor']} finer, channel "
+         f"from the {estimate['source']}, the paper's Crank–Nicolson in time); "
+         f"Richardson estimate for order {estimate['order']:g}:"),
+        (f"- maximum over the packing: {estimate['max']:.3g} p_in "
+         f"(plain difference {estimate['max_difference']:.3g} p_in)"),
+        f"- RMS over the packing: {estimate['rms']:.3g} p_in",
+    ]
+    if "analytic_max" in estimate:
+        lines.append(f"- before the channel forms ({estimate['analytic_frames']} frames): "
+                     f"{estimate['analytic_max']:.3g} p_in against the exact 1-D solution")
+    return lines
+
+
 def write_summary(output: Path, scene, result) -> Path:
     """Write ``output/summary.md`` for a finished run (a ``RunResult``)."""
     lines = [f"# Run summary: {scene.name}", "", f"{scene.scene.description}", ""]
@@ -151,6 +173,7 @@ def write_summary(output: Path, scene, result) -> Path:
         lines += _pressure_lines(result.results, result.measurements)
     for name, path in result.files.items():
         lines.append(f"- {name}: `{_where(Path(path), output)}`")
+    lines += _error_lines(result.measurements.get("pressure_error"))
     lines += _paper_analyses(result)
     truth = result.measurements.get("truth")
     if truth:
