@@ -195,10 +195,11 @@ class CompactionTracker(TrackerBase):
         check_total_displacement(result)
         x = np.asarray(result["x"], dtype=float)
         y = np.asarray(result["y"], dtype=float)
+        if self.footprint is None:
+            # also after a resume, whose file may not hold it yet (written at the end)
+            self.footprint = self._dic_footprint(result)
         if self.x is None:
             self.x, self.y = x, y
-            if self.footprint is None:
-                self.footprint = self._dic_footprint(result)
             if self.path is not None:
                 self._open(x, y)
         elif x.shape != self.x.shape or not np.allclose(x, self.x) or not np.allclose(y, self.y):

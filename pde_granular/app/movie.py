@@ -111,23 +111,36 @@ def write_movie(run: str | Path, path: str | Path | None = None, *, fps: float =
 
 
 def _write(frames, path: Path, fps: float) -> Path:
+    """H.264 through the ffmpeg that ``imageio-ffmpeg`` ships, fed raw RGB frames."""
+    import subprocess
+
     first = next(frames)
     try:
         import imageio_ffmpeg
 
-        writer = imageio_ffmpeg.write_frames(str(path.with_suffix(".mp4")), first.shape[1::-1],
-                                             fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                             macro_block_size=2, quality=7)
-        writer.send(None)
-    except (ImportError, OSError, RuntimeError):
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
         return _write_gif([first, *frames], path.with_suffix(".gif"), fps)
-    try:
-        writer.send(first)
-        for frame in frames:
-            writer.send(frame)
-    finally:
-        writer.close()
-    return path.with_suffix(".mp4")
+    height, width = first.shape[:2]
+    path = path.with_suffix(".mp4")
+    cmd = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
+           "-s", f"{width}x{height}", "-r", f"{fps:g}", "-i", "-", "-an", "-c:v", "libx264",
+           "-pix_fmt", "yuv420p", "-crf", "20", str(path)]
+    # stderr to a file, not a pipe: a full pipe would stall ffmpeg while frames go in
+    with open(path.with_suffix(".log"), "wb") as log:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=log)
+        try:
+            proc.stdin.write(first.tobytes())
+            for frame in frames:
+                proc.stdin.write(frame.tobytes())
+        finally:
+            proc.stdin.close()
+            code = proc.wait()
+    message = path.with_suffix(".log").read_text(errors="replace").strip()
+    path.with_suffix(".log").unlink(missing_ok=True)
+    if code != 0:
+        raise OSError(f"ffmpeg could not write {path}: {message or f'exit code {code}'}")
+    return path
 
 
 def _write_gif(frames: list, path: Path, fps: float) -> Path:

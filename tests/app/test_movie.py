@@ -20,14 +20,18 @@ def test_movie_of_a_short_run(tmp_path, capsys):
     run_scene(load_scene(None, **SMALL_VIRTUAL), out, progress=False)
     assert main(["movie", str(out)]) == 0
     assert "movie.mp4" in capsys.readouterr().out
-    reader = imageio_ffmpeg.read_frames(str(out / "movie.mp4"))
-    meta = next(reader)
-    frames = list(reader)
-    assert len(frames) == 6
-    width, height = meta["size"]
-    assert len(frames[0]) == width * height * 3
-    # the frames differ: the channel grows and the beads move
-    assert frames[0] != frames[-1]
+    n_frames, _ = imageio_ffmpeg.count_frames_and_secs(str(out / "movie.mp4"))
+    assert n_frames == 6
+    # decoded independently of the writer: the frames differ (the channel grows)
+    import subprocess
+
+    import numpy as np
+
+    raw = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-i",
+                          str(out / "movie.mp4"), "-f", "rawvideo", "-pix_fmt", "gray", "-"],
+                         capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, np.uint8).reshape(6, -1)
+    assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.1
 
 
 def test_movie_needs_a_pressure_run(tmp_path, capsys):

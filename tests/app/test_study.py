@@ -69,8 +69,9 @@ def test_combined_values_equal_the_runs_files(study):
                     np.testing.assert_array_equal(sub["alpha"].sel(time=rheo["time"]).values,
                                                   rheo["alpha"].values)
                 with xr.open_dataset(run / "patterns.nc") as pat:
-                    final = pat["fractal_dimension"].dropna("time").values[-1]
-                    assert float(sub["final_fractal_dimension"]) == final
+                    finite = pat["fractal_dimension"].dropna("time").values
+                    final = finite[-1] if finite.size else np.nan  # too small to count
+                    np.testing.assert_equal(float(sub["final_fractal_dimension"]), final)
                 truth = json.loads((run / "truth_comparison.json").read_text())
                 assert float(sub["truth_pressure_error"]) == truth["pressure_error"]
 

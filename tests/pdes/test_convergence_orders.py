@@ -18,7 +18,6 @@ Measured orders and errors are listed in README.md (*Convergence*); reproduce wi
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_bvp, solve_ivp
 
 import fv_reference as ref

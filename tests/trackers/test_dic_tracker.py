@@ -74,8 +74,11 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
         assert abs(rate - inc / DT_FRAME) < 0.5
         # the stored increments are those strains themselves, not the total's
         assert abs(np.nanmedian(st.exx_increment.values[-1]) - (inc + 0.5 * inc**2)) < 5e-4
-        np.testing.assert_allclose(st.volumetric_increment.values, st.volumetric_rate.values
-                                   * DT_FRAME, rtol=1e-12)
+        # equal up to what the file keeps of each (io.schema)
+        np.testing.assert_allclose(
+            st.volumetric_increment.values, st.volumetric_rate.values * DT_FRAME, rtol=0,
+            atol=1.0001 * (storage_tolerance("volumetric_increment")
+                           + storage_tolerance("volumetric_rate") * DT_FRAME))
         for name in st.data_vars:
             assert st[name].attrs["units"] in ("1", "s-1"), name
             assert ("increment" in name) != ("total" in name) or name.endswith("_rate"), name

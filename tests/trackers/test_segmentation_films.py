@@ -31,7 +31,7 @@ def scores(masks, truth):
 def film(tmp_path, level, seed):
     ex = run_virtual_experiment(
         tmp_path / f"{level}_{seed}", p_in=200e3, n_frames=25, length=0.2, width=0.1,
-        spacing=5e-3, pixel_size=1e-3, threshold_mean=5e5, threshold_width=5e5,
+        spacing=5e-3, pixel_size=1e-3,
         camera=Camera().scaled(level), seed=seed, keep_frames=True, write_frames=False,
         progress=False)
     return ex.frames, ex.channel_masks_image
