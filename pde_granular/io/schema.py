@@ -132,15 +132,17 @@ _TRACER = ("time", "tracer")
 TRUTH_VARIABLES = {
     "channel_mask": VariableSpec(_GRID, "1", "channel (bead-free) cells on the grid", "i1",
                                  _CHANNEL_FLAG),
-    "pressure": VariableSpec(_GRID, "Pa", "pore overpressure above P0, channel at p_in, on "
-                             "the forward grid (finer than the analysis grid)"),
-    "velocity_x": VariableSpec(_GRID, "m s-1", "bead velocity along x during the frame"),
-    "velocity_y": VariableSpec(_GRID, "m s-1", "bead velocity along y during the frame"),
-    "velocity_divergence": VariableSpec(_GRID, "s-1", "divergence of the bead velocity "
-                                        "(finite volume) during the frame"),
-    "total_displacement_x": VariableSpec(_GRID, "m", _LAGRANGIAN.format("x", "cell centre")),
-    "total_displacement_y": VariableSpec(_GRID, "m", _LAGRANGIAN.format("y", "cell centre")),
-    "solid_fraction": VariableSpec(_GRID, "1", "solid (bead) area fraction"),
+    # the grid fields of the truth: float32 rounded far below the errors they measure
+    # (the analysis's pressure error is ~1e-2 p_in, its DIC error ~1e-2 px)
+    "pressure": _f4(_GRID, "Pa", "pore overpressure above P0, channel at p_in, on "
+                    "the forward grid (finer than the analysis grid)", 1),
+    "velocity_x": _f4(_GRID, "m s-1", "bead velocity along x during the frame", 5),
+    "velocity_y": _f4(_GRID, "m s-1", "bead velocity along y during the frame", 5),
+    "velocity_divergence": _f4(_GRID, "s-1", "divergence of the bead velocity "
+                               "(finite volume) during the frame", 4),
+    "total_displacement_x": _f4(_GRID, "m", _LAGRANGIAN.format("x", "cell centre"), 8),
+    "total_displacement_y": _f4(_GRID, "m", _LAGRANGIAN.format("y", "cell centre"), 8),
+    "solid_fraction": _f4(_GRID, "1", "solid (bead) area fraction", 6),
     "mobility": VariableSpec(("time",), "m2 Pa-1 s-1", "prescribed Bingham mobility h^2/mu_B of the frame"),
     "bingham_viscosity": VariableSpec(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
     "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),

@@ -1,6 +1,7 @@
 """Frames and ground truth of the whole virtual experiment."""
 
 import numpy as np
+from conftest import storage_tolerance
 import pytest
 import tifffile
 import xarray as xr
@@ -115,7 +116,10 @@ def test_experiment_writes_frames_and_truth_with_units(experiment):
         assert ds.sizes["time"] == 25
         assert ds["pressure"].dims == ("time", "x", "y")
         assert ds["channel_mask_image"].dims == ("time", "row", "col")
-        np.testing.assert_allclose(ds["pressure"].values, ex.pressure)
+        # float32 rounded to 0.05 Pa (io.schema): equal to that and to float32's precision
+        np.testing.assert_allclose(ds["pressure"].values, ex.pressure, rtol=1.2e-7,
+                                   atol=1.0001 * storage_tolerance("pressure"))
+        assert np.abs(ds["pressure"].values - ex.pressure).max() > 0  # it is rounded
         np.testing.assert_array_equal(ds["channel_mask"].values.astype(bool), ex.channel_masks)
         assert ds.attrs["p_in"] == 150e3
 
