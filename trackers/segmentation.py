@@ -108,14 +108,7 @@ class _Reference:
         self.known = ~bad & (ref >= _TRACER_LEVEL * self.light) if tracers else ~bad
 
     def check(self, frame) -> np.ndarray:
-        f1 = np.asarray(frame)
-        if f1.shape != self.shape:
-            raise ValueError(f"`frame` and `initial_frame` must have the same shape, got "
-                             f"{f1.shape} and {self.shape}")
-        if f1.dtype != self.dtype:
-            raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
-                            f"{f1.dtype} and {self.dtype}")
-        return _as_image(f1, "frame")
+        return _frame_like(frame, self.shape, self.dtype)
 
     def evidence(self, cur: np.ndarray, normalise: bool) -> np.ndarray:
         """The ratio rule where it is informative, the neighbour vote elsewhere."""
@@ -293,18 +286,23 @@ def segment_channel(
     thr = _check_threshold(threshold)
     bead, holes, specks = _defaults(bead_size, hole_size, min_size)
     first = np.asarray(initial_frame)
-    cur_arr = np.asarray(frame)
-    if first.shape != cur_arr.shape:
-        raise ValueError(f"`frame` and `initial_frame` must have the same shape, got "
-                         f"{cur_arr.shape} and {first.shape}")
-    if first.dtype != cur_arr.dtype:
-        raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
-                        f"{cur_arr.dtype} and {first.dtype}")
-    cur = _as_image(cur_arr, "frame")
+    cur = _frame_like(frame, first.shape, first.dtype)
     reference = _Reference(first, thr, bead, tracers, allow_dark=tracers,
                            edge_threshold=_check_edge(edge_threshold))
     mask = reference.evidence(cur, normalise)
     return _clean(mask, holes, specks, inlet_connected, bead)
+
+
+def _frame_like(frame, shape, dtype) -> np.ndarray:
+    """``frame`` as a float image, refused unless it has the initial frame's shape and dtype."""
+    f1 = np.asarray(frame)
+    if f1.shape != shape:
+        raise ValueError(f"`frame` and `initial_frame` must have the same shape, got "
+                         f"{f1.shape} and {shape}")
+    if f1.dtype != dtype:
+        raise TypeError(f"`frame` and `initial_frame` must have the same dtype, got "
+                        f"{f1.dtype} and {dtype}")
+    return _as_image(f1, "frame")
 
 
 def _frame_getter(frames) -> tuple[int, Any]:
