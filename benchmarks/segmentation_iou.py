@@ -25,9 +25,9 @@ import numpy as np
 
 from pde_granular.virtual.camera import Camera
 from pde_granular.virtual.experiment import run_virtual_experiment
-from trackers.segmentation import segment_channel, segment_channels
+from trackers.segmentation import PAPER_RULE, segment_channel, segment_channels
 
-PLAIN = dict(normalise=False, tracers=False, hole_size=0, min_size=0, edge_threshold=None)
+PLAIN = PAPER_RULE
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -3,18 +3,31 @@
 The paper's rule: a pixel belongs to the channel when its grey value has fallen below
 ``threshold`` times its value in the first frame (30 %). The per-pixel ratio cancels
 the uneven illumination and the bead colour of the initial packing. On a film of the
-real experiment the bare ratio fails in four places, which the defaults of
+real experiment the bare ratio fails in five places, which the defaults of
 :func:`segment_channel` handle:
 
 * the light level flickers and drifts: every frame is divided by its light level
-  relative to frame 0, the median ratio over the packing (``normalise``);
-* the tracers are dyed black, as dark as the emptied channel, so where the channel
-  crosses a tracer of frame 0 the ratio stays near 1 and says nothing: a hole in the
-  channel made of such pixels (dark in frame 0 and now) is filled (``tracers``);
+  relative to frame 0, the median ratio over the white packing (``normalise``);
+* the emptied channel is not black (light passes the empty gap): the ratio is
+  measured from the channel's own grey level ``D``, measured on the film, so that the
+  rule reads ``frame − D < threshold (frame_0 − D)`` (``normalise``); with ``D = 0``
+  it is the paper's;
+* the tracers are dyed black, as dark as the emptied channel: a pixel of frame 0
+  within a few noise levels of ``D`` says nothing by its ratio, and where it is dark
+  now it takes the side of the nearest pixel that does (``tracers``); darker tracer
+  pixels that still tell get a cut at least three noise levels above ``D``;
+* blur brightens the channel's edge pixels above the 30 % line: from the pixels below
+  it (the paper's rule) the channel grows through the connected pixels below
+  ``edge_threshold`` (hysteresis, 55 %: the middle between channel and packing, a
+  little towards the packing since the edge pixels beside a one-cell-wide finger
+  get light from both sides);
 * beads stuck to the glass inside the channel leave bright specks in it: enclosed
-  holes up to the bead scale are filled (``hole_size``);
-* tracers that moved a pixel or two darken pixels that were white in frame 0:
-  small isolated specks are removed (``min_size``).
+  holes up to the bead scale are filled (``hole_size``); tracers that moved a pixel
+  or two darken pixels that were white in frame 0: small isolated specks are removed
+  (``min_size``).
+
+``PAPER_RULE`` holds the options that switch all of this off:
+``segment_channel(frame, initial, **PAPER_RULE)`` is the paper's bare rule.
 
 :func:`segment_channels` segments a whole film and also uses what a film tells: the
 channel only grows (a pixel seen open stays open unless it is seen filled again for
@@ -33,17 +46,26 @@ from scipy import ndimage
 
 from pde_granular.validation import check_positive
 
-__all__ = ["segment_channel", "segment_channels", "channel_area"]
+__all__ = ["PAPER_RULE", "segment_channel", "segment_channels", "channel_area"]
 
-# A pixel whose first-frame value is below this fraction of the local packing
-# brightness is a tracer of frame 0: the emptied channel can darken it by less than
-# the 30 % rule needs, so its own ratio is not evidence.
+#: the options of :func:`segment_channel` that make it the paper's bare per-pixel rule
+#: ``frame < threshold · initial_frame``
+PAPER_RULE: dict[str, Any] = dict(normalise=False, tracers=False, hole_size=0, min_size=0,
+                                  edge_threshold=None)
+
+# Without the channel's grey level (normalise=False), a pixel whose first-frame value
+# is below this fraction of the local packing brightness is a tracer of frame 0: the
+# emptied channel can darken it by less than the 30 % rule needs.
 _TRACER_LEVEL = 0.2
 # smoothing [px] of frame 0 that gives the local packing brightness (vignetting scale)
 _LIGHT_SCALE = 10.0
-# a hole in the channel is a tracer of frame 0 when this share of it is such tracer
-# pixels that are dark now
-_TRACER_HOLE = 0.8
+# a pixel of frame 0 at this fraction of the local packing brightness or above is
+# white packing: it measures the light level, the noise and the channel's grey level
+_WHITE_LEVEL = 0.8
+# noise levels between the channel's grey level and the cut (one-sided 0.13 %)
+_NOISE_MARGIN = 3.0
+# pixels of sure channel needed to measure the channel's grey level
+_LEVEL_PIXELS = 10
 
 
 def _border_labels(labels: np.ndarray) -> np.ndarray:
@@ -80,11 +102,12 @@ def _check_size(name: str, value: Any) -> int:
 
 
 class _Reference:
-    """What frame 0 tells once for all frames: its grey values, where they are
-    informative (not a tracer) and the weights of the neighbour vote."""
+    """What frame 0 tells once for all frames: its grey values, the white level of the
+    packing around each pixel, where a pixel's own ratio is informative, and the
+    channel's grey level as the film shows it."""
 
     def __init__(self, initial_frame, threshold: float, bead_size: float, tracers: bool,
-                 allow_dark: bool, edge_threshold: float | None = 0.5):
+                 allow_dark: bool, edge_threshold: float | None = 0.55):
         ref = _as_image(initial_frame, "initial_frame")
         self.ref = ref
         self.shape = ref.shape
@@ -101,48 +124,108 @@ class _Reference:
                 "as tracers of frame 0)"
             )
         self.safe = np.where(bad, 1.0, ref)
-        # local packing brightness: frame 0 smoothed at the scale of the lamp's
-        # unevenness; the tracers pull it down by their area fraction only
-        self.light = ndimage.gaussian_filter(self.safe, _LIGHT_SCALE, mode="nearest")
+        self.bad = bad
+        self.light = _white_level(self.safe, bad)
         self.tracers = tracers
-        self.known = ~bad & (ref >= _TRACER_LEVEL * self.light) if tracers else ~bad
+        # pixels clearly darker than the white packing around them in frame 0: tracers
+        self.dark0 = bad | (ref < _TRACER_LEVEL * self.light)
+        self.white0 = ~bad & (ref >= _WHITE_LEVEL * self.light)
+        # the channel's grey level over the white level, as last measured in the film
+        self.channel_level: float | None = None
+        self.channel_noise = 0.0
 
     def check(self, frame) -> np.ndarray:
         return _frame_like(frame, self.shape, self.dtype)
 
+    def _gain(self, ratio: np.ndarray) -> float:
+        """The packing's light level relative to frame 0: the median ratio over the
+        white packing, channel pixels (far below half) left out."""
+        packing = ratio[self.white0 & (ratio > 0.5)]
+        return float(np.median(packing)) if packing.size else 1.0
+
+    def _level(self, cur: np.ndarray, ratio: np.ndarray, gain: float) -> tuple[float, float]:
+        """The emptied channel's grey level over the packing's white level, and the
+        noise there [grey value], measured on the pixels that were white in frame 0 and
+        are clearly channel now (away from the channel's edge, which the blur
+        brightens); robust to stuck beads (medians). The film's last measurement when
+        this frame has too few such pixels; before any, 0 and 0 (the paper's black
+        channel)."""
+        # the image border is no edge: the inlet face is channel from its first column
+        sure = ndimage.binary_erosion(self.white0 & (ratio < self.threshold), border_value=1)
+        if np.count_nonzero(sure) >= _LEVEL_PIXELS:
+            expected = gain * self.light[sure]
+            level = float(np.median(cur[sure] / expected))
+            deviation = cur[sure] - level * expected
+            self.channel_level = level
+            self.channel_noise = float(1.4826 * np.median(np.abs(deviation)))
+        if self.channel_level is None:
+            return 0.0, 0.0
+        return self.channel_level, self.channel_noise
+
     def evidence(self, cur: np.ndarray, normalise: bool) -> np.ndarray:
-        """The ratio rule where it is informative, the neighbour vote elsewhere."""
+        """The rule where a pixel's ratio is informative, its neighbours elsewhere.
+
+        With ``normalise`` the rule is the paper's ratio measured from the channel's
+        own grey level ``D`` instead of from black: channel where
+        ``frame - D < threshold (gain frame_0 - D)``. A tracer of frame 0 whose grey
+        value lies within a few noise levels of ``D`` tells nothing by its ratio.
+        """
         ratio = cur / self.safe
-        gain = 1.0
+        gain, dark, noise = 1.0, np.zeros(self.shape), 0.0
         if normalise:
-            # the packing's light level relative to frame 0; channel pixels (far below
-            # half) and tracers of frame 0 are left out of the median
-            packing = ratio[self.known & (ratio > 0.5)]
-            if packing.size:
-                gain = float(np.median(packing))
-                ratio = ratio / gain
-        mask = self.known & (ratio < self.threshold)
+            gain = self._gain(ratio)
+            ratio = ratio / gain
+            level, noise = self._level(cur, ratio, gain)
+            dark = level * gain * self.light
+        span = gain * self.safe - dark
+        if self.tracers and normalise:
+            # informative: the channel and this pixel's frame-0 value lie more than
+            # 2 x 3 noise levels apart; the cut is at least 3 noise levels above D
+            known = ~self.bad & (span > 2 * _NOISE_MARGIN * noise) & (span > 0)
+            cut = np.maximum(self.threshold, _NOISE_MARGIN * noise / np.where(known, span, 1.0))
+        elif self.tracers:
+            known = ~self.dark0
+            cut = np.full(self.shape, self.threshold)
+        else:
+            known = ~self.bad
+            cut = np.full(self.shape, self.threshold)
+        excess = cur - dark
+        mask = known & (excess < cut * span)
         if self.edge is not None and mask.any():
-            # blur moves the 30 % line into the channel by about 0.6 σ: the pixels
-            # beside the channel that are darker than half their frame-0 value are
-            # channel cut by the blur (hysteresis, one pixel deep)
-            beside = ndimage.binary_dilation(mask) & ~mask
-            mask |= beside & self.known & (ratio < self.edge)
-        if self.tracers and mask.any():
-            # a tracer of frame 0 under the channel is a hole in the channel made of
-            # pixels that were dark in frame 0 and are dark now; one at the channel's
-            # edge stays packing (it may be one the packing still holds). A tracer of
-            # frame 0 that is bright now has moved away: packing.
-            candidates = ~self.known & (cur < self.threshold * self.light * gain)
-            holes, n = ndimage.label(~mask)
-            if n:
-                size = np.bincount(holes.ravel(), minlength=n + 1)
-                dark = np.bincount(holes.ravel(), weights=candidates.ravel(), minlength=n + 1)
-                fill = dark >= _TRACER_HOLE * size
-                fill[_border_labels(holes)] = False
-                fill[0] = False
-                mask = mask | fill[holes]
+            # blur moves the 30 % line into the channel by about 0.6 σ: the channel
+            # grows from the sure pixels through the connected ones below the edge
+            # cut (hysteresis); a moved tracer beside the channel can join it, but
+            # only through pixels darker than the middle
+            weak = known & (excess < np.maximum(cut, self.edge) * span)
+            mask = ndimage.binary_propagation(mask, mask=weak | mask)
+        if self.tracers and mask.any() and not known.all():
+            # a tracer of frame 0 that is dark now is under the channel or still in
+            # the packing: it takes the side of the nearest informative pixel, so one
+            # at the channel's edge is shared along the edge. A tracer of frame 0 that
+            # is bright now has moved away: packing.
+            white = gain * self.light - dark
+            ambiguous = ~known & (excess < self.threshold * white)
+            if ambiguous.any():
+                _, (ri, ci) = ndimage.distance_transform_edt(ambiguous, return_indices=True)
+                mask = np.where(ambiguous, mask[ri, ci], mask)
         return mask
+
+
+def _white_level(ref: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """The white packing's grey level around every pixel of frame 0: frame 0 smoothed
+    at the lamp's scale over its white pixels only (normalised convolution), so that
+    the tracers do not pull it down."""
+    weight = (~bad).astype(float)
+    light = ref
+    for _ in range(2):
+        num = ndimage.gaussian_filter(ref * weight, _LIGHT_SCALE, mode="nearest")
+        den = ndimage.gaussian_filter(weight, _LIGHT_SCALE, mode="nearest")
+        light = num / np.maximum(den, 1e-12)
+        # the next pass leaves out what is darker than the packing around it
+        weight = (~bad & (ref >= _WHITE_LEVEL * light)).astype(float)
+        if not weight.any():
+            break
+    return np.maximum(light, 1e-12)
 
 
 def _connected_to_inlet(mask: np.ndarray, bridge: float,
@@ -228,13 +311,13 @@ def segment_channel(
     min_size: int | None = None,
     inlet_connected: bool = False,
     bead_size: float = 2.0,
-    edge_threshold: float | None = 0.5,
+    edge_threshold: float | None = 0.55,
 ) -> np.ndarray:
     """Binary channel image by the paper's rule ``frame < threshold · initial_frame``,
     made robust to the artefacts of a real film.
 
-    With ``normalise=False, tracers=False, hole_size=0, min_size=0,
-    edge_threshold=None`` this is the bare per-pixel rule of the paper.
+    With ``**PAPER_RULE`` (``normalise=False, tracers=False, hole_size=0,
+    min_size=0, edge_threshold=None``) this is the bare per-pixel rule of the paper.
 
     Parameters
     ----------
@@ -242,15 +325,22 @@ def segment_channel(
         Current and first grey-value images ``[row, col] = [y, x]``, same shape and
         dtype; the inlet is image column 0.
     threshold : float
-        Fraction of the initial brightness below which a pixel counts as channel.
+        Fraction of the initial brightness (above the channel's grey level) below
+        which a pixel counts as channel.
     normalise : bool
         Divide the ratio by the frame's light level relative to frame 0 (the median
-        ratio over the packing), which removes flicker and drift.
+        ratio over the white packing), which removes flicker and drift, and measure
+        it from the emptied channel's grey level ``D`` (the median over the pixels
+        clearly channel, relative to the local white level; 0 while the frame shows
+        none): channel where ``frame − D < threshold (gain · frame_0 − D)``.
     tracers : bool
-        Pixels dark in frame 0 (below half the local packing brightness: tracers, as
-        dark as the channel) say nothing by their ratio; a hole in the channel made
-        mostly of such pixels that are dark now is filled whatever its size. Pixels
-        <= 0 in frame 0 count as tracers; without this option they are an error.
+        Pixels of frame 0 within ``2 × 3`` noise levels of ``D`` (black tracers, as
+        dark as the channel; the noise measured in the channel) say nothing by their
+        ratio: where they are dark now they take the side of the nearest pixel that
+        does, where they are bright now (the tracer has moved away) they are packing.
+        Tracer pixels further from ``D`` are cut at least 3 noise levels above it.
+        Pixels <= 0 in frame 0 count as tracers; without this option they are an
+        error. Without ``normalise``: pixels below 20 % of the local white level.
     hole_size : int, optional
         Fill enclosed holes of at most this many pixels (beads stuck to the glass in
         the channel). Default: a disk of radius ``bead_size + 1/2`` px; 0: none.
@@ -263,10 +353,10 @@ def segment_channel(
     bead_size : float
         Radius of a tracer or stuck-bead spot in the image [px].
     edge_threshold : float or None
-        Blur moves the ``threshold`` line into the channel by about 0.6 σ of the
-        blur; a pixel beside the channel below this fraction of its frame-0 value is
-        channel too (one pixel deep; 0.5: the middle between channel and packing).
-        None: off.
+        Hysteresis: blur brightens the channel's edge pixels above the ``threshold``
+        line; the channel grows from the pixels below ``threshold`` through the
+        connected pixels below this fraction (measured as ``threshold``; 0.5 is the
+        middle between channel and packing). None: off.
 
     Returns
     -------
@@ -331,7 +421,7 @@ def segment_channels(
     min_size: int | None = None,
     bead_size: float = 2.0,
     bridge: float | None = None,
-    edge_threshold: float | None = 0.5,
+    edge_threshold: float | None = 0.55,
     progress: bool = False,
 ) -> np.ndarray:
     """The channel of every frame of a film, ``[frame, row, col]`` booleans.
@@ -404,36 +494,25 @@ def segment_channels(
         cur = reference.check(get(k))
         seen[k] = _clean(reference.evidence(cur, normalise), holes, specks, False, bridge)
 
-    # 1. majority over a centred window (shorter at the ends of the film)
+    # 1. majority over a centred window (shorter at the ends of the film); frame by
+    # frame, since a running sum over the film would hold it n times in int32
     half = window // 2
+    votes = seen
     if half:
-        counts = np.cumsum(np.concatenate([np.zeros((1,) + seen.shape[1:], np.int32),
-                                           seen.astype(np.int32)]), axis=0)
-        lo = np.clip(np.arange(n) - half, 1, n)
-        hi = np.clip(np.arange(n) + half + 1, 1, n)
-        votes = np.empty_like(seen)
-        for k in range(n):
-            if k == 0:
-                votes[0] = False
-                continue
-            size = hi[k] - lo[k]
-            s = counts[hi[k]] - counts[lo[k]]
+        votes = np.zeros_like(seen)
+        for k in range(1, n):
+            lo, hi = max(k - half, 1), min(k + half + 1, n)
+            s = np.count_nonzero(seen[lo:hi], axis=0)
+            size = hi - lo
             # ties (at the film's end) go to the frame itself
             votes[k] = (2 * s > size) | ((2 * s == size) & seen[k])
-    else:
-        votes = seen
-    # 2. the channel only grows, unless it is seen filled for `refill` frames in a row
+    # 2. the channel only grows, unless it is seen filled for `refill` frames in a row:
+    # a pixel closes at frame k when the vote in frames k .. k + refill - 1 is open
+    # nowhere
     out = np.zeros_like(votes)
-    # run of frames from k on in which the vote says "filled": the run is long enough
-    # to close when a vote in frames k .. k + refill - 1 is open nowhere
-    any_open_ahead = np.zeros_like(votes)
-    counts = np.cumsum(np.concatenate([np.zeros((1,) + votes.shape[1:], np.int32),
-                                       votes.astype(np.int32)]), axis=0)
-    for k in range(n):
-        end = min(k + refill, n)
-        any_open_ahead[k] = (counts[end] - counts[k]) > 0
     for k in range(1, n):
-        out[k] = votes[k] | (out[k - 1] & any_open_ahead[k])
+        open_ahead = np.logical_or.reduce(votes[k:min(k + refill, n)], axis=0)
+        out[k] = votes[k] | (out[k - 1] & open_ahead)
         if inlet_connected:
             # connected to the inlet now, or part of the channel already accepted: a
             # stuck-bead cluster across a neck must not cut off what grew beyond it

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from trackers.segmentation import channel_area, segment_channel
+from trackers.segmentation import PAPER_RULE, channel_area, segment_channel
 
 # the paper's bare per-pixel rule, every artefact handling switched off
-PLAIN = dict(normalise=False, tracers=False, hole_size=0, min_size=0, edge_threshold=None)
+PLAIN = PAPER_RULE
 
 
 @pytest.fixture
