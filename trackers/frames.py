@@ -120,6 +120,9 @@ class FrameSource:
     bit_depth : int, optional
         Declared bit depth of integer data (e.g. 12 for a 12-bit camera stored in
         16 bits); frames with larger values are rejected.
+    region : (slice, slice) or object with ``slices()``, optional
+        Read only this window of every frame (rows, cols), e.g. the packing found in
+        frame 0 (:func:`trackers.packing_region`); ``shape`` is then the window's.
 
     Examples
     --------
@@ -129,7 +132,7 @@ class FrameSource:
     (3, dtype('float64'), (4, 5))
     """
 
-    def __init__(self, source, *, bit_depth: int | None = None):
+    def __init__(self, source, *, bit_depth: int | None = None, region=None):
         self.bit_depth = None if bit_depth is None else int(bit_depth)
         if self.bit_depth is not None and not 1 <= self.bit_depth <= 16:
             raise ValueError(f"`bit_depth` must be between 1 and 16, got {bit_depth!r}")
@@ -191,6 +194,23 @@ class FrameSource:
             )
         if self._n == 0:
             raise ValueError("the frame source holds no frames")
+        #: shape of the frames as stored; ``shape`` is that of ``region`` when given
+        self.stored_shape = tuple(self.shape)
+        self.region: tuple[slice, slice] | None = None
+        if region is not None:
+            self._set_region(region)
+
+    def _set_region(self, region) -> None:
+        window = region.slices() if hasattr(region, "slices") else tuple(region)
+        if len(window) != 2 or not all(isinstance(w, slice) and w.step in (None, 1)
+                                       for w in window):
+            raise TypeError(f"`region` must be two slices (rows, cols), got {region!r}")
+        bounds = [w.indices(n) for w, n in zip(window, self.stored_shape)]
+        if any(stop <= start for start, stop, _ in bounds):
+            raise ValueError(f"`region` {region!r} leaves no pixel of the "
+                             f"{self.stored_shape} px frames")
+        self.region = tuple(slice(start, stop) for start, stop, _ in bounds)
+        self.shape = tuple(stop - start for start, stop, _ in bounds)
 
     def _init_folder(self, folder: Path) -> None:
         files = sorted(p for p in folder.iterdir() if p.suffix.lower() in _SUFFIXES)
@@ -361,7 +381,7 @@ class FrameSource:
         return self._n
 
     def raw(self, k: int) -> np.ndarray:
-        """Frame ``k`` in its stored dtype."""
+        """Frame ``k`` in its stored dtype (its ``region`` window when one is set)."""
         k = int(k)
         if not 0 <= k < self._n:
             raise IndexError(f"frame index {k} out of range for {self._n} frames")
@@ -378,12 +398,12 @@ class FrameSource:
             data = tifffile.imread(self._tiff_path, key=k)
         else:
             data = np.asarray(self._array[k])  # type: ignore[index]
-        if data.shape != self.shape or data.dtype != self.dtype:
+        if data.shape != self.stored_shape or data.dtype != self.dtype:
             raise ValueError(
                 f"frame {k} has shape {data.shape} and dtype {data.dtype}, expected "
-                f"{self.shape} and {self.dtype}"
+                f"{self.stored_shape} and {self.dtype}"
             )
-        return data
+        return data if self.region is None else data[self.region]
 
     def __getitem__(self, k: int) -> np.ndarray:
         """Frame ``k`` as float64 grey values (no rescaling), validated."""

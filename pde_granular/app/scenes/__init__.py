@@ -139,38 +139,29 @@ def _resolve_frames_path(frames: FramesTable, base: Path, n_frames: int):
 
 def _film_calibration(tables: dict[str, Any], raw: dict[str, Any], film) -> list[str]:
     """Frame interval and pixel size from the film where the scene leaves them out,
-    and a check of those it gives against the image, before any work starts."""
-    from trackers.calibration import packing_region
+    and a check of those it gives against the image, before any work starts. The
+    packing may lie anywhere in the frames: the run reads its window
+    (:func:`trackers.packing_region`)."""
+    from trackers.calibration import CalibrationError, calibrate_film
 
-    problems = []
     given_time = raw.get("time", {}) if isinstance(raw.get("time"), dict) else {}
     if "frame_interval" not in given_time and film.frame_interval is not None:
         # the recording's own rate; a scene that gives frame_interval overrides it
         tables["time"] = replace(tables["time"], frame_interval=float(film.frame_interval))
     cell = tables["cell"]
+    given_cell = raw.get("cell", {}) if isinstance(raw.get("cell"), dict) else {}
+    given = cell.pixel_size if "pixel_size" in given_cell else None
     try:
-        region = packing_region(film.raw(0))
+        calibration = calibrate_film(film.raw(0), cell.length, cell.width, given,
+                                     PIXEL_SIZE_TOLERANCE)
+    except CalibrationError as err:
+        return [f"[cell] {err}; correct pixel_size or the cell's length and width, or leave "
+                "pixel_size out to take it from the image"]
     except ValueError as err:
         return [f"[frames] path: frame 0 of {film.path}: {err}"]
-    cols = region.cols
-    measured = cell.length / cols
-    given_cell = raw.get("cell", {}) if isinstance(raw.get("cell"), dict) else {}
-    if "pixel_size" not in given_cell:
-        tables["cell"] = replace(cell, pixel_size=measured)
-    elif abs(cell.pixel_size / measured - 1) > PIXEL_SIZE_TOLERANCE:
-        problems.append(
-            f"[cell] pixel_size = {cell.pixel_size} m/px disagrees with the film: its packing "
-            f"spans {cols} px along x (columns {region.col_start}-{region.col_stop - 1} of "
-            f"frame 0), so the cell's length {cell.length} m gives {measured:.4g} m/px "
-            f"({100 * (cell.pixel_size / measured - 1):+.1f} %, more than "
-            f"{100 * PIXEL_SIZE_TOLERANCE:.0f} %); correct pixel_size or [cell] length, or "
-            "leave pixel_size out to take it from the image")
-    if not region.is_whole(film.shape):
-        problems.append(
-            f"[frames] the packing fills rows {region.row_start}-{region.row_stop - 1} and "
-            f"columns {region.col_start}-{region.col_stop - 1} of the {film.shape} px frames; "
-            "the analysis needs frames cropped to the packing (inlet at column 0)")
-    return problems
+    if given is None:
+        tables["cell"] = replace(cell, pixel_size=calibration.pixel_size)
+    return []
 
 
 def _check_cell(tables: dict[str, Any]) -> list[str]:
@@ -186,11 +177,14 @@ def _check_cell(tables: dict[str, Any]) -> list[str]:
     frames = tables["frames"]
     if frames.source not in ("masks", "images") or not Path(frames.path).exists():
         return []
+    from trackers.calibration import packing_region
     from trackers.frames import FrameSource
 
     try:
-        cell.check_image_shape(FrameSource(frames.path).shape,
-                               f"the {frames.source} in {frames.path}")
+        source = FrameSource(frames.path)
+        # a film is read through the packing's window; masks span the packing
+        shape = packing_region(source.raw(0)).shape if frames.source == "images" else source.shape
+        cell.check_image_shape(shape, f"the {frames.source} in {frames.path}")
     except (OSError, ValueError, TypeError) as err:
         return [f"[frames] {err}"]
     return []

@@ -49,8 +49,9 @@ def _correlation_tracker(scene: Scene, cell: HeleShawCell, film: Film, masks: Ch
     from ..distributed import correlate_sequence
 
     t0 = time.perf_counter()
+    # a film read through the packing's window travels as its frames, not its path
     dic_path = correlate_sequence(
-        film.path, output / "dic_job", frame_interval, cell, block_size=a.block_size,
+        film.path if film.region is None else film.frames, output / "dic_job", frame_interval, cell, block_size=a.block_size,
         scheduler=a.scheduler, subset_radius=a.subset_radius, step=a.subset_step,
         roi=~masks.image, progress=progress, resume=reuse)
     stage.seconds = time.perf_counter() - t0

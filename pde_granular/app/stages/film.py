@@ -22,6 +22,9 @@ class Film:
     experiment: Any | None = None      # pde_granular.virtual.VirtualExperiment
     seconds: float = 0.0               # spent rendering the virtual experiment
     note: str | None = None            # a mismatch worth reporting in the summary
+    #: the packing's window in the recorded frames (trackers.PackingRegion); None
+    #: when the frames are the packing (a virtual film, or frames cropped to it)
+    region: Any | None = None
 
 
 def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool,
@@ -41,6 +44,23 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, gap=cell.gap,
         tracer_fraction=v.tracer_fraction, camera=v.make_camera(), seed=v.seed,
         progress=progress, **v.model())
+
+
+def _read_packing_window(film: Film) -> None:
+    """Frames larger than the packing are read through its window, found in frame 0:
+    the grid's x = 0 then lies on the inlet line and the DIC sees only the packing."""
+    from trackers.calibration import packing_region
+    from trackers.frames import FrameSource
+
+    region = packing_region(film.frames.raw(0))
+    if region.is_whole(film.frames.shape):
+        return
+    film.region = region
+    film.frames = FrameSource(film.path, region=region)
+    film.note = (f"the packing fills rows {region.row_start}-{region.row_stop - 1} and columns "
+                 f"{region.col_start}-{region.col_stop - 1} of the {film.frames.stored_shape} px "
+                 f"frames (inlet line at column {region.inlet_col}); the analysis reads that "
+                 "window")
 
 
 def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = False,
@@ -63,6 +83,8 @@ def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = F
     from trackers.frames import FrameSource
 
     film.frames = FrameSource(film.path)
+    if film.experiment is None:
+        _read_packing_window(film)
     n_frames = scene.time.n_frames
     if len(film.frames) < n_frames:
         raise ValueError(f"the film at {film.path} has {len(film.frames)} frames but the scene "
@@ -71,8 +93,9 @@ def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = F
     if film.frames.shape != expected and film.experiment is None:
         # the scene check held the pixel size along x to the image; what is left is
         # the aspect ratio (e.g. a cell width that differs a little from the drawing)
-        film.note = (f"frames are {film.frames.shape} px; the cell at pixel_size "
-                     f"{cell.pixel_size:.4g} m/px spans {expected} px")
+        film.note = ((film.note + "; ") if film.note else "") + (
+            f"the packing is {film.frames.shape} px; the cell at pixel_size "
+            f"{cell.pixel_size:.4g} m/px spans {expected} px")
     if film.frames.frame_interval is not None:
         film.note = ((film.note + "; ") if film.note else "") + (
             f"the recording's frame interval is {film.frames.frame_interval:.6g} s, the run "
