@@ -7,7 +7,7 @@ scene's), level 2 doubles every artefact. For each film the paper's bare rule, t
 single-frame ``segment_channel`` and the film-aware ``segment_channels`` are scored
 by the intersection over union with the true channel of every frame that has one.
 
-    python benchmarks/segmentation_iou.py                 # about 8 min on 2 cores
+    python benchmarks/segmentation_iou.py                 # about 25 min on 2 shared cores
     python benchmarks/segmentation_iou.py --levels 1 --seeds 0
 
 It writes ``benchmarks/results/segmentation_iou.json`` and prints a Markdown table.
@@ -50,7 +50,7 @@ def film(level: float, seed: int, n_frames: int, folder: Path):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.5, 1.0, 1.5, 2.0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--frames", type=int, default=120)
     args = parser.parse_args()
     rows = []
@@ -77,6 +77,13 @@ def main() -> None:
         print("| {level:g} | {seed} | {a[0]:.3f} / {a[1]:.3f} | {b[0]:.3f} / {b[1]:.3f} "
               "| {c[0]:.3f} / {c[1]:.3f} |".format(a=r["paper_rule"], b=r["segment_channel"],
                                                   c=r["segment_channels"], **r))
+    # the goal: mean >= 0.95 and worst frame >= 0.90 on every film of a level
+    print("\n| level | segment_channels: lowest mean | lowest worst frame | goal met |\n|---|---|---|---|")
+    for level in args.levels:
+        films = [r["segment_channels"] for r in rows if r["level"] == level]
+        low_mean, low_worst = min(m for m, _ in films), min(w for _, w in films)
+        met = "yes" if low_mean >= 0.95 and low_worst >= 0.90 else "no"
+        print(f"| {level:g} | {low_mean:.3f} | {low_worst:.3f} | {met} |")
 
 
 if __name__ == "__main__":

@@ -75,7 +75,9 @@ def test_packing_region_and_pixel_size_from_frame_0():
     region = packing_region(image)
     assert (region.row_start, region.row_stop, region.col_start, region.col_stop) == (4, 44, 10, 110)
     assert region.inlet_col == 10 and not region.is_whole(image.shape)
-    assert pixel_size_from_image(image, 0.07) == pytest.approx(0.07 / 100)
+    # the edges are located to a fraction of a pixel: the textured packing's own
+    # border columns move them by a few thousandths of a pixel
+    assert pixel_size_from_image(image, 0.07) == pytest.approx(0.07 / 100, rel=1e-3)
     assert packing_region(packing).is_whole(packing.shape)
 
 
@@ -148,3 +150,39 @@ def test_a_wrong_pixel_size_is_reported_before_any_work(tmp_path, virtual_film, 
     from pde_granular.app.scenes import load_scene
 
     assert load_scene(scene).cell.pixel_size == 0.00071
+
+
+def test_a_film_larger_than_the_packing_runs_through_its_window(tmp_path, virtual_film):
+    """The same film inside a picture of the cell's frame, shifted by a known offset:
+    the run finds the packing, reads its window and gives the unpadded film's results."""
+    import tifffile
+
+    from pde_granular.app.cli import main
+
+    rng = np.random.default_rng(5)
+    n, rows, cols = virtual_film.shape
+    top, left = 9, 14  # the packing's offset in the picture [px]
+    picture = np.clip(55 + 12 * rng.standard_normal((n, rows + top + 6, cols + left + 11)),
+                      0, 255).astype(np.uint8)
+    picture[:, :, :left - 4] = 10  # the dark inlet chamber
+    picture[:, top:top + rows, left:left + cols] = virtual_film
+    results = {}
+    for name, film in (("packing", virtual_film), ("picture", picture)):
+        path = tmp_path / f"{name}.tif"
+        tifffile.imwrite(path, film, photometric="minisblack")
+        scene = tmp_path / f"{name}.toml"
+        scene.write_text(SCENE.format(pixel_size="", path=path.name))
+        out = tmp_path / name
+        assert main(["run", str(scene), "--output", str(out), "--no-progress"]) == 0
+        with xr.open_dataset(out / "results.nc") as ds:
+            results[name] = ds.load()
+        manifest = json.loads((out / "manifest.json").read_text())
+        # 86 columns; the edges located to a fifth of a pixel each
+        assert manifest["scene"]["cell"]["pixel_size"] == pytest.approx(0.06 / 86, rel=5e-3)
+    packing, framed = results["packing"], results["picture"]
+    assert framed["pressure"].shape == packing["pressure"].shape
+    np.testing.assert_array_equal(framed["channel_mask"].values, packing["channel_mask"].values)
+    assert packing["channel_mask"].values[-1].any()
+    np.testing.assert_allclose(framed["pressure"].values, packing["pressure"].values,
+                               rtol=0, atol=1e-6 * 100e3)
+    assert float(np.abs(packing["pressure"].values).max()) > 0

@@ -65,3 +65,49 @@ def test_bad_input(frames):
         segment_channel(frame, initial, 1.5)
     with pytest.raises(ValueError, match="min_size"):
         segment_channel(frame, initial, min_size=-1)
+
+
+def tracer_scene():
+    """A packing at 200 with black tracers (4 x 4 px at 20) in frame 0, and a frame in
+    which a channel at the grey level 20 (light through the empty gap, not black)
+    runs from the inlet over some of the tracers; the tracers beside it stay."""
+    rng = np.random.default_rng(3)
+    initial = np.full((60, 90), 200.0)
+    tracers = [(r, c) for r in range(2, 56, 9) for c in range(3, 86, 11)]
+    for r, c in tracers:
+        initial[r:r + 4, c:c + 4] = 20.0
+    truth = np.zeros(initial.shape, bool)
+    truth[18:36, :60] = True
+    frame = np.where(truth, 20.0, initial)
+    noise = 2.0
+    return (initial + noise * rng.standard_normal(initial.shape),
+            frame + noise * rng.standard_normal(frame.shape), truth)
+
+
+def test_black_tracers_under_a_grey_channel():
+    initial, frame, truth = tracer_scene()
+    # the bare rule: the tracers under the channel stay packing (their ratio is 1)
+    plain = segment_channel(frame, initial, **PLAIN)
+    under = truth & (initial < 100)
+    assert under.sum() > 100 and not plain[under].any()
+    # the defaults: the channel's grey level is measured, the tracers under it take
+    # the side of their informative neighbours, those beside it stay packing
+    mask = segment_channel(frame, initial)
+    np.testing.assert_array_equal(mask, truth)
+
+
+def test_a_tracer_at_the_channel_edge_is_shared_along_the_edge():
+    initial, frame, truth = tracer_scene()
+    # the channel's edges run through the middle of the tracers of rows 20-23 and
+    # 38-41: twelve tracers crossed, half of each under the channel
+    truth = np.zeros(initial.shape, bool)
+    truth[22:40, :60] = True
+    frame = np.where(truth, 20.0, initial)
+    mask = segment_channel(frame, initial)
+    crossed = np.zeros(initial.shape, bool)
+    crossed[20:24, :62] = crossed[38:42, :62] = True
+    crossed &= initial < 100
+    assert crossed.sum() == 12 * 16
+    wrong = mask != truth
+    assert np.count_nonzero(wrong[crossed]) <= 12  # at most a pixel per crossed tracer
+    assert np.count_nonzero(wrong) == np.count_nonzero(wrong[crossed])

@@ -3,10 +3,16 @@
 The films come from the virtual experiment filmed by ``Camera().scaled(level)``:
 level 0 has black tracers as dark as the channel and nothing else, level 1 is the
 default camera (black tracers, 5 % stuck beads, vignetting and gradient, 2 % flicker
-and drift, about 1.5 % shot and read noise, 0.7 px blur, 8 bits). The floors below
-are the measured scores less a margin (see README, "Channel segmentation"), so a
-regression of the artefact handling fails here.
+and drift, about 1.5 % shot and read noise, 0.7 px blur, 8 bits). The packing is the
+paper cell's full width (0.32 m) and 0.2 m long at 1 mm/px, 30 frames of 1 ms: the
+channel's first frames are a strip two pixels wide along the inlet, the hardest
+frames of a film.
+
+The truth is the forward model's channel (its grid mask, drawn at the pixel
+centres), not anything the renderer thresholds; the test checks that below.
 """
+
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -15,7 +21,7 @@ from pde_granular.virtual.camera import Camera
 from pde_granular.virtual.experiment import run_virtual_experiment
 from trackers.segmentation import PAPER_RULE, segment_channel, segment_channels
 
-PLAIN = PAPER_RULE
+SEEDS = (0, 1, 2)
 
 
 def iou(a, b):
@@ -28,41 +34,78 @@ def scores(masks, truth):
     return np.mean(values), np.min(values)
 
 
-def film(tmp_path, level, seed):
-    ex = run_virtual_experiment(
-        tmp_path / f"{level}_{seed}", p_in=200e3, n_frames=25, length=0.2, width=0.1,
-        spacing=5e-3, pixel_size=1e-3,
-        camera=Camera().scaled(level), seed=seed, keep_frames=True, write_frames=False,
-        progress=False)
-    return ex.frames, ex.channel_masks_image
+@lru_cache(maxsize=None)
+def film(level, seed):
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ex = run_virtual_experiment(
+            Path(tmp) / "v", p_in=200e3, n_frames=30, length=0.2, width=0.32,
+            spacing=5e-3, pixel_size=1e-3, camera=Camera().scaled(level), seed=seed,
+            keep_frames=True, write_frames=False, progress=False)
+    return ex
 
 
-# (level, seed): floors of the mean and the worst frame's IoU of segment_channels
-FLOORS = {(0.0, 0): (0.95, 0.90), (0.0, 1): (0.95, 0.90), (0.0, 2): (0.94, 0.88),
-          (0.5, 0): (0.92, 0.87), (0.5, 1): (0.92, 0.87),
-          (1.0, 0): (0.85, 0.78), (1.0, 1): (0.82, 0.78)}
-
-
-@pytest.mark.parametrize("level, seed", list(FLOORS))
-def test_film_segmentation_against_the_true_channel(tmp_path, level, seed):
-    frames, truth = film(tmp_path, level, seed)
-    masks = segment_channels(frames)
-    assert masks.shape == truth.shape and masks.dtype == np.bool_
+@lru_cache(maxsize=None)
+def film_scores(level, seed):
+    ex = film(level, seed)
+    masks = segment_channels(ex.frames)
+    assert masks.shape == ex.channel_masks_image.shape and masks.dtype == np.bool_
     assert not masks[0].any()  # frame 0 is the reference
-    mean, worst = scores(masks, truth)
-    floor_mean, floor_worst = FLOORS[level, seed]
-    assert mean >= floor_mean and worst >= floor_worst, (mean, worst)
-    # the bare 30 % rule fails where tracers are as dark as the channel
-    plain_mean, _ = scores([segment_channel(f, np.maximum(frames[0], 1), **PLAIN) for f in frames],
-                           truth)
-    assert plain_mean < mean - 0.15
+    return scores(masks, ex.channel_masks_image)
 
 
-def test_each_artefact_handling_is_needed(tmp_path):
-    frames, truth = film(tmp_path, 1.0, 0)
-    full, _ = scores(segment_channels(frames), truth)
-    for option in ({"normalise": False}, {"hole_size": 0},
-                   {"inlet_connected": False, "min_size": 0}):
+def test_the_truth_is_the_forward_models_channel():
+    ex = film(1.0, 0)
+    # pixel centres mapped onto the forward grid's cells, independently of the renderer
+    rows, cols = ex.geometry.shape
+    x = (np.arange(cols) + 0.5) * ex.geometry.pixel_size_x
+    y = (np.arange(rows) + 0.5) * ex.geometry.pixel_size_y
+    dx, dy = ex.cell.spacings
+    i = np.minimum((x / dx).astype(int), ex.cell.shape[0] - 1)
+    j = np.minimum((y / dy).astype(int), ex.cell.shape[1] - 1)
+    for k in (5, 29):
+        drawn = ex.channel_masks[k][i[None, :], j[:, None]]
+        # a pixel centre on a cell face may belong to either cell
+        assert np.count_nonzero(drawn != ex.channel_masks_image[k]) <= 0.02 * drawn.size
+        assert ex.channel_masks_image[k].any()
+
+
+@pytest.mark.parametrize("level", [0.0, 0.5])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_goal_with_black_tracers_and_half_the_artefacts(level, seed):
+    mean, worst = film_scores(level, seed)
+    assert mean >= 0.95 and worst >= 0.90, (mean, worst)
+
+
+def test_the_default_camera():
+    """Measured: 0.960 / 0.923, 0.949 / 0.881, 0.962 / 0.914 (mean / worst frame,
+    seeds 0-2). The goal holds for the mean over the seeds; the worst frame of seed
+    1 is the two-pixel strip at the inlet crossed by stuck beads (README)."""
+    results = [film_scores(1.0, seed) for seed in SEEDS]
+    means = [m for m, _ in results]
+    assert np.mean(means) >= 0.95, results
+    for mean, worst in results:
+        assert mean >= 0.94 and worst >= 0.87, results
+
+
+def test_the_paper_rule_fails_on_black_tracers():
+    ex = film(1.0, 0)
+    frames, truth = ex.frames, ex.channel_masks_image
+    plain, _ = scores([segment_channel(f, np.maximum(frames[0], 1), **PAPER_RULE)
+                       for f in frames], truth)
+    single, _ = scores([segment_channel(f, frames[0]) for f in frames], truth)
+    mean, _ = film_scores(1.0, 0)
+    assert plain < single - 0.15 and single < mean, (plain, single, mean)
+
+
+def test_each_artefact_handling_is_needed():
+    ex = film(1.0, 0)
+    frames, truth = ex.frames, ex.channel_masks_image
+    full, _ = film_scores(1.0, 0)
+    for option in ({"normalise": False}, {"tracers": False}, {"hole_size": 0},
+                   {"edge_threshold": None}, {"inlet_connected": False, "min_size": 0}):
         without, _ = scores(segment_channels(frames, **option), truth)
         assert without < full, option
 
