@@ -107,7 +107,7 @@ class _Reference:
     channel's grey level as the film shows it."""
 
     def __init__(self, initial_frame, threshold: float, bead_size: float, tracers: bool,
-                 allow_dark: bool, edge_threshold: float | None = 0.55):
+                 allow_dark: bool, edge_threshold: float | None = 0.55, min_size: int = 0):
         ref = _as_image(initial_frame, "initial_frame")
         self.ref = ref
         self.shape = ref.shape
@@ -115,6 +115,7 @@ class _Reference:
         self.threshold = threshold
         self.edge = None if edge_threshold is None else max(edge_threshold, threshold)
         self.bead_size = bead_size
+        self.min_size = min_size
         bad = ref <= 0
         if bad.any() and not allow_dark:
             raise ValueError(
@@ -197,7 +198,11 @@ class _Reference:
             # cut (hysteresis); a moved tracer beside the channel can join it, but
             # only through pixels darker than the middle
             weak = known & (excess < np.maximum(cut, self.edge) * span)
-            mask = ndimage.binary_propagation(mask, mask=weak | mask)
+            # the channel grows from pieces larger than a speck: a tracer moved
+            # within the packing must stay a speck, which the cleaning removes
+            seeds = _without_specks(mask, self.min_size)
+            grown = ndimage.binary_propagation(seeds, mask=weak | seeds)
+            mask = mask | grown
         if self.tracers and mask.any() and not known.all():
             # a tracer of frame 0 that is dark now is under the channel or still in
             # the packing: it takes the side of the nearest informative pixel, so one
@@ -246,19 +251,24 @@ def _connected_to_inlet(mask: np.ndarray, bridge: float,
     return mask & keep[labels]
 
 
+def _without_specks(mask: np.ndarray, min_size: int) -> np.ndarray:
+    """``mask`` without its 8-connected pieces of fewer than ``min_size`` pixels that
+    do not touch the inlet column."""
+    if min_size <= 1 or not mask.any():
+        return mask
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+    counts = np.bincount(labels.ravel(), minlength=n + 1)
+    keep = counts >= min_size
+    # a piece at the inlet face is a channel being born, however small
+    keep[np.unique(labels[:, 0])] = True
+    keep[0] = False
+    return keep[labels]
+
+
 def _clean(mask: np.ndarray, hole_size: int, min_size: int, inlet_connected: bool,
            bridge: float) -> np.ndarray:
     """Specks removed, small holes filled, optionally only what reaches the inlet."""
-    eight = np.ones((3, 3), dtype=bool)
-    if min_size > 1 and mask.any():
-        labels, n = ndimage.label(mask, structure=eight)
-        if n:
-            counts = np.bincount(labels.ravel(), minlength=n + 1)
-            keep = counts >= min_size
-            # a piece at the inlet face is a channel being born, however small
-            keep[np.unique(labels[:, 0])] = True
-            keep[0] = False
-            mask = keep[labels]
+    mask = _without_specks(mask, min_size)
     if inlet_connected:
         mask = _connected_to_inlet(mask, bridge)
     if hole_size > 0 and mask.any():
@@ -378,7 +388,7 @@ def segment_channel(
     first = np.asarray(initial_frame)
     cur = _frame_like(frame, first.shape, first.dtype)
     reference = _Reference(first, thr, bead, tracers, allow_dark=tracers,
-                           edge_threshold=_check_edge(edge_threshold))
+                           edge_threshold=_check_edge(edge_threshold), min_size=specks)
     mask = reference.evidence(cur, normalise)
     return _clean(mask, holes, specks, inlet_connected, bead)
 
@@ -469,6 +479,8 @@ def segment_channels(
     """
     thr = _check_threshold(threshold)
     bead, holes, specks = _defaults(bead_size, hole_size, min_size)
+    # the hysteresis grows from pieces of at least a spot's area
+    seed_size = specks
     if min_size is None:
         # a film has the inlet connection to reject what is isolated; what is left
         # are tracers moved by up to two spot areas beside the channel
@@ -488,7 +500,7 @@ def segment_channels(
 
     first = np.asarray(get(0))
     reference = _Reference(first, thr, bead, tracers, allow_dark=tracers,
-                           edge_threshold=_check_edge(edge_threshold))
+                           edge_threshold=_check_edge(edge_threshold), min_size=seed_size)
     seen = np.zeros((n,) + reference.shape, dtype=bool)
     for k in tqdm(range(1, n), disable=not progress, desc="segmentation", unit="frame"):
         cur = reference.check(get(k))
