@@ -10,7 +10,9 @@ by the intersection over union with the true channel of every frame that has one
     python benchmarks/segmentation_iou.py                 # about 25 min on 2 shared cores
     python benchmarks/segmentation_iou.py --levels 1 --seeds 0
 
-It writes ``benchmarks/results/segmentation_iou.json`` and prints a Markdown table.
+It adds each film's row to ``benchmarks/results/segmentation_iou.json`` as soon as it
+is measured (a row of the same level and seed is replaced, so runs of a few levels
+each build one table) and prints a Markdown table of the rows of this run.
 """
 
 from __future__ import annotations
@@ -53,6 +55,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--frames", type=int, default=120)
     args = parser.parse_args()
+    out = Path(__file__).parent / "results" / "segmentation_iou.json"
+    out.parent.mkdir(exist_ok=True)
+    stored = json.loads(out.read_text()) if out.is_file() else []
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for level in args.levels:
@@ -68,9 +73,9 @@ def main() -> None:
                            segment_channels=whole, film_seconds=seconds)
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    out = Path(__file__).parent / "results" / "segmentation_iou.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(rows, indent=1))
+                stored = [r for r in stored if (r["level"], r["seed"]) != (level, seed)] + [row]
+                stored.sort(key=lambda r: (r["level"], r["seed"]))
+                out.write_text(json.dumps(stored, indent=1))
     print("\n| level | seed | paper's rule mean / min | segment_channel mean / min "
           "| segment_channels mean / min |\n|---|---|---|---|---|")
     for r in rows:
