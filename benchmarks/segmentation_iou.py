@@ -7,7 +7,7 @@ scene's), level 2 doubles every artefact. For each film the paper's bare rule, t
 single-frame ``segment_channel`` and the film-aware ``segment_channels`` are scored
 by the intersection over union with the true channel of every frame that has one.
 
-    python benchmarks/segmentation_iou.py                 # about 25 min on 2 shared cores
+    python benchmarks/segmentation_iou.py                 # 5-10 min per film on 2 shared cores
     python benchmarks/segmentation_iou.py --levels 1 --seeds 0
 
 It adds each film's row to ``benchmarks/results/segmentation_iou.json`` as soon as it

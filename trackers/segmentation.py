@@ -46,12 +46,12 @@ from scipy import ndimage
 
 from pde_granular.validation import check_positive
 
-__all__ = ["PAPER_RULE", "segment_channel", "segment_channels", "channel_area"]
+__all__ = ["PAPER_RULE", "channel_area", "segment_channel", "segment_channels"]
 
 #: the options of :func:`segment_channel` that make it the paper's bare per-pixel rule
 #: ``frame < threshold · initial_frame``
-PAPER_RULE: dict[str, Any] = dict(normalise=False, tracers=False, hole_size=0, min_size=0,
-                                  edge_threshold=None)
+PAPER_RULE: dict[str, Any] = {"normalise": False, "tracers": False, "hole_size": 0,
+                              "min_size": 0, "edge_threshold": None}
 
 # Without the channel's grey level (normalise=False), a pixel whose first-frame value
 # is below this fraction of the local packing brightness is a tracer of frame 0: the

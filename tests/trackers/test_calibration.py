@@ -9,17 +9,22 @@ import numpy as np
 import pytest
 
 from trackers import FrameSource
-from trackers.calibration import (CalibrationError, calibrate_film, packing_region,
-                                  pixel_size_from_image)
+from trackers.calibration import (
+    CalibrationError,
+    calibrate_film,
+    packing_region,
+    pixel_size_from_image,
+)
 
 
 @pytest.fixture(scope="module")
 def film():
     """A small realistic virtual film, 100 x 200 px at 1 mm/px (0.2 x 0.1 m)."""
-    from pde_granular.virtual.camera import Camera
-    from pde_granular.virtual.experiment import run_virtual_experiment
     import tempfile
     from pathlib import Path
+
+    from pde_granular.virtual.camera import Camera
+    from pde_granular.virtual.experiment import run_virtual_experiment
 
     with tempfile.TemporaryDirectory() as tmp:
         ex = run_virtual_experiment(Path(tmp) / "v", p_in=200e3, n_frames=6, length=0.2,

@@ -12,7 +12,7 @@ The truth is the forward model's channel (its grid mask, drawn at the pixel
 centres), not anything the renderer thresholds; the test checks that below.
 """
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -34,7 +34,7 @@ def scores(masks, truth):
     return np.mean(values), np.min(values)
 
 
-@lru_cache(maxsize=None)
+@cache
 def film(level, seed):
     import tempfile
     from pathlib import Path
@@ -47,7 +47,7 @@ def film(level, seed):
     return ex
 
 
-@lru_cache(maxsize=None)
+@cache
 def film_scores(level, seed):
     ex = film(level, seed)
     masks = segment_channels(ex.frames)
