@@ -18,7 +18,10 @@ Boundary and mask convention (the same as :mod:`pde_granular.geometry` and py-pd
 
 * ``x = 0`` face: ``P = p_in``; ``x = length`` face: ``P = p_out``. The value sits on
   the face, half a cell from the first cell centre, i.e. a ghost value
-  ``2 p_face − P`` (py-pde's ``{"value": v}``).
+  ``2 p_face − P`` (py-pde's ``{"value": v}``). Where the image shows channel
+  between the face x = 0 and a column-0 centre (a channel lining the inlet, thinner
+  than half a cell), ``p_in`` sits at the channel's edge instead, by the rule of
+  eq:channeledge with θ from the x− entry of the edge fractions.
 * ``y = 0`` and ``y = width``: zero flux (ghost value ``P``).
 * Cells inside ``channel_mask`` are not unknowns: they are held at ``p_in``. Their rows
   of ``A`` and ``b`` are zero (so ``dP/dt = 0`` there) and the columns of ``A``
@@ -175,7 +178,9 @@ def check_edge_fractions(edge_fractions, shape) -> np.ndarray:
         neighbour in direction x−, x+, y−, y+ (read only where that neighbour is a
         channel cell and the cell itself is free). None means 1/2: the edge on the
         shared face. Values must lie in (0, 1]; those below :data:`THETA_MIN` are
-        raised to it.
+        raised to it. The x− entries of the free cells of column 0 are read too: the
+        distance to the inlet's ``p_in`` (1/2: the face x = 0; larger values are
+        lowered to 1/2).
     shape : tuple of int
         Grid shape ``(nx, ny)``.
     """
@@ -193,8 +198,11 @@ def check_edge_fractions(edge_fractions, shape) -> np.ndarray:
             "`edge_fractions` must lie in (0, 1]: the channel edge lies between a free "
             "cell centre and the centre of its channel neighbour (1/2: on their face)"
         )
-    return np.ascontiguousarray(
-        np.broadcast_to(np.maximum(theta, THETA_MIN), (4,) + shape), dtype=float)
+    theta = np.array(np.broadcast_to(np.maximum(theta, THETA_MIN), (4,) + shape), dtype=float)
+    # the inlet's p_in is on its face or inside the cell, never beyond the face: a
+    # number such as 1 (p_in at the channel cells' centres) leaves the inlet alone
+    np.minimum(theta[0, 0], 0.5, out=theta[0, 0])
+    return theta
 
 
 def edge_couplings(mask, edge_fractions, spacings) -> np.ndarray:
@@ -237,7 +245,10 @@ def channel_edge_fractions(cell: HeleShawCell, mask, image_mask) -> np.ndarray:
     numpy.ndarray, shape (4, nx, ny)
         θ in (0, 1] (at least :data:`THETA_MIN`); 1/2 where no channel neighbour.
         Where the segment shows no channel pixel at all (the cell became channel by
-        its area, not along this line) θ = 1, the channel cell's centre.
+        its area, not along this line) θ = 1, the channel cell's centre. The x−
+        entries of column 0 are the distance to the inlet's ``p_in`` instead (at most
+        1/2, the face): a channel along the inlet thinner than half a cell moves it
+        into the cell (see :func:`_inlet_fractions`).
     """
     mask = check_bool_array("mask", mask, cell.shape)
     img = np.asarray(image_mask)
@@ -275,7 +286,30 @@ def channel_edge_fractions(cell: HeleShawCell, mask, image_mask) -> np.ndarray:
         found = hit.any(axis=1)
         d_edge = np.where(found, distance[np.arange(ii.size), hit.argmax(axis=1)], h)
         theta[k, ii, jj] = np.clip(d_edge / h, THETA_MIN, 1.0)
+    theta[0, 0] = _inlet_fractions(cell, mask, img)
     return theta
+
+
+def _inlet_fractions(cell: HeleShawCell, mask: np.ndarray, img: np.ndarray) -> np.ndarray:
+    """θ towards the inlet face of the free cells of column 0 (eq:channeledge).
+
+    A channel thinner than half a cell along the inlet is not a grid cell of the
+    mask, yet it carries ``p_in`` closer to the cell centre than the face x = 0. Along
+    the pixel row through the centre, the run of channel pixels that starts at the
+    face ends at the edge: θ is the distance from the centre to the run's end (at
+    least :data:`THETA_MIN`, where the run reaches the centre). 1/2, the face, where
+    the row is not channel at x = 0 or where the cell is in the mask.
+    """
+    rows, cols = img.shape
+    dx, dy = cell.spacings
+    px, py = cell.length / cols, cell.width / rows
+    yc = (np.arange(cell.shape[1]) + 0.5) * dy
+    line = img[np.minimum((yc / py).astype(int), rows - 1)]  # (ny, cols)
+    n_pix = max(0, min(cols, int(np.ceil(0.5 * dx / px - 1e-9))))
+    # channel pixels contiguous from the face, up to the cell centre
+    run = np.cumprod(line[:, :n_pix], axis=1).sum(axis=1) if n_pix else np.zeros(len(yc), int)
+    theta = np.clip((0.5 * dx - run * px) / dx, THETA_MIN, 0.5)
+    return np.where(mask[0], 0.5, theta)
 
 
 def face_diffusivities(cell: HeleShawCell, diffusivity=1.0):
@@ -329,7 +363,8 @@ def laplacian_system(
         (A P)_ij = [D_{i+½,j}(P_{i+1,j} − P_ij) − D_{i−½,j}(P_ij − P_{i−1,j})] / Δx²
                  + [D_{i,j+½}(P_{i,j+1} − P_ij) − D_{i,j−½}(P_ij − P_{i,j−1})] / Δy²
 
-    where a Dirichlet face contributes ``2 D_ij (p_face − P_ij) / Δx²`` and the face
+    where a Dirichlet face contributes ``2 D_ij (p_face − P_ij) / Δx²`` (the inlet
+    ``D_ij (p_in − P_ij) / (θ Δx²)`` with the θ of its column-0 cell) and the face
     to a channel neighbour ``D_ij (p_in − P_ij) / (θ h²)`` (eq:channeledge, ``θ = 1/2``
     by default: again ``2 D_ij (p_in − P_ij)/h²``); those known parts go to ``b``.
 
@@ -382,10 +417,13 @@ def laplacian_system(
 
     # Dirichlet faces: half-cell distance doubles the coupling (ghost = 2v − P)
     diag = -(west + east + south + north)
-    diag[0] -= west[0]
+    # the inlet's p_in at θ of the column-0 cells (1/2: the face; closer where a
+    # channel thinner than half a cell lines the inlet, eq:channeledge)
+    inlet = west[0] / check_edge_fractions(edge_fractions, (nx, ny))[0, 0]
+    diag[0] += west[0] - inlet
     diag[-1] -= east[-1]
     rhs = np.zeros((nx, ny))
-    rhs[0] += 2.0 * west[0] * p_in
+    rhs[0] += inlet * p_in
     rhs[-1] += 2.0 * east[-1] * p_out
 
     # neighbour couplings, zero across the domain boundary
@@ -453,7 +491,8 @@ def apply_laplacian(
 
     Same discretisation and conventions as :func:`laplacian_system`, computed on a
     ghost-padded copy of the field: cells inside the mask are replaced by ``p_in``,
-    ghost values are ``2 p_face − P`` on the x faces and ``P`` on the y walls; the
+    ghost values are ``2 p_face − P`` on the x faces (``P + (p_in − P)/θ`` at the
+    inlet) and ``P`` on the y walls; the
     face to a channel cell is then replaced by the flux to the channel edge,
     ``D_c (p_in − P_c)/(θ h²)`` (eq:channeledge).
 
@@ -485,9 +524,11 @@ def apply_laplacian(
     )
 
     field = np.where(mask, p_in, pressure)
+    theta = check_edge_fractions(edge_fractions, (nx, ny))
     pad = np.empty((nx + 2, ny + 2))
     pad[1:-1, 1:-1] = field
-    pad[0, 1:-1] = 2.0 * p_in - field[0]
+    # the inlet's p_in at θ from the column-0 centres (the face when θ = 1/2)
+    pad[0, 1:-1] = field[0] + (p_in - field[0]) / theta[0, 0]
     pad[-1, 1:-1] = 2.0 * p_out - field[-1]
     pad[:, 0] = pad[:, 1]
     pad[:, -1] = pad[:, -2]

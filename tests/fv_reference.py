@@ -61,7 +61,8 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
     theta : callable, optional
         ``theta(i, j, di, dj)``: distance [spacings] from the centre of free cell
         (i, j) to the channel edge towards its channel neighbour (i + di, j + dj);
-        1/2 by default.
+        1/2 by default. ``theta(0, j, -1, 0)`` is the distance to the inlet's
+        ``p_in`` (at most 1/2, the face).
     """
     shape = (nx, ny)
     n = nx * ny
@@ -104,12 +105,14 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
                 for me, other in ((a, c), (c, a)):
                     add(idx(*me), idx(*me), -kf / phi[me])
                     add(idx(*me), idx(*other), kf / phi[me])
-    # Dirichlet faces: the face value is half a cell away
+    # Dirichlet faces: the face value is half a cell away (the inlet's may be closer:
+    # theta(0, j, -1, 0), a channel lining the inlet)
     for j in range(ny):
         for i, p_face in ((0, p_in), (nx - 1, p_out)):
             if mask[i, j]:
                 continue
-            kf = 2.0 * k[i, j] / dx**2 / phi[i, j]
+            dist = min(edge(0, j, -1, 0), 0.5) if i == 0 else 0.5
+            kf = k[i, j] / (dist * dx**2) / phi[i, j]
             add(idx(i, j), idx(i, j), -kf)
             b[idx(i, j)] += kf * p_face
 
@@ -136,10 +139,11 @@ def assemble(nx, ny, dx, dy, *, p_in, p_out=0.0, diffusivity, porosity, mask=Non
                     elif 0 <= up < n_dir:
                         add(r, r, -abs(vel) / h)
                         add(r, idx(*up_cell), abs(vel) / h)
-                    elif comp == 0:  # ghost 2 p_face − p of the upstream Dirichlet face
+                    elif comp == 0:  # the upstream Dirichlet face, half a cell away
                         face = p_in if up < 0 else p_out
-                        b[r] += abs(vel) / h * 2.0 * face
-                        add(r, r, -2.0 * abs(vel) / h)
+                        dist = min(edge(0, j, -1, 0), 0.5) if up < 0 else 0.5
+                        b[r] += abs(vel) / (dist * h) * face
+                        add(r, r, -abs(vel) / (dist * h))
                     # a sealed wall upstream contributes nothing
 
     if divergence is not None:

@@ -25,8 +25,10 @@ channel mask is replaced by the ghost ``P + (p_in − P)/θ`` that puts ``p_in``
 channel edge, at the distance ``θ`` (in spacings, from the live ``edge_fractions``
 buffer of shape (4, nx, ny), directions x−, x+, y−, y+) from the cell centre
 (eq:channeledge in :mod:`pde_granular.operators`; θ = 1/2 is the shared face, the
-ghost ``2 p_in − P`` of the x faces). Whatever the state holds inside the mask is
-never read.
+ghost ``2 p_in − P`` of the x faces). The inlet face x = 0 reads the same buffer: the
+x− entry of a column-0 cell is the distance to the inlet's ``p_in`` (1/2, the face,
+unless a channel thinner than half a cell lines the inlet there). Whatever the state
+holds inside the mask is never read.
 """
 
 from __future__ import annotations
@@ -89,7 +91,7 @@ def make_uniform_diffusion_kernel(
                     continue
                 c = P[i, j]
                 if i == 0:
-                    left = 2.0 * p_in - c
+                    left = c + (p_in - c) / th[0, i, j]
                 elif m[i - 1, j]:
                     left = c + (p_in - c) / th[0, i, j]
                 else:
@@ -154,7 +156,8 @@ def make_flux_diffusion_kernel(
     ``(κ/μ) ρ_f ∇P``, so the face value is the harmonic mean (series conductance of the
     two half cells) of ``K = κ P0/μ = φ D``, not of D, and ``1/φ`` of the cell is
     applied after the divergence. A Dirichlet face uses the cell's own K over half a
-    cell, the channel edge the cell's own K over ``θ`` cells (eq:channeledge), with
+    cell (the inlet over its ``θ``), the channel edge the cell's own K over ``θ`` cells
+    (eq:channeledge), with
     ``P_abs`` of the mean of the edge value and the cell's (exact for a conductance
     linear in P over that distance); the K stored in channel cells is never read.
     """
@@ -189,7 +192,7 @@ def make_flux_diffusion_kernel(
                 kc = phi[i, j] * dfield[i, j]
                 # x- face: the inlet face carries p_in with the cell's own K
                 if i == 0:
-                    fl = face(kc, kc, p_in, p_in) * 2.0 * (p_in - c)
+                    fl = face(kc, kc, p_in, p_in) * (p_in - c) / th[0, i, j]
                 elif m[i - 1, j]:
                     fl = face(kc, kc, p_in, c) * (p_in - c) / th[0, i, j]
                 else:
@@ -285,7 +288,7 @@ def make_advection_compaction_kernel(
                     vy = v[1, i, j]
                     if vx > 0:
                         if i == 0:
-                            up = 2.0 * p_in - c
+                            up = c + (p_in - c) / th[0, i, j]
                         else:
                             up = c + (p_in - c) / th[0, i, j] if m[i - 1, j] else P[i - 1, j]
                         acc -= vx * (c - up) / dx

@@ -295,9 +295,11 @@ class PorePressurePDE(PDEBase):
             Distance [spacings] from each free cell centre to the channel edge towards
             its neighbour in direction x−, x+, y−, y+, read where that neighbour is in
             the mask (eq:channeledge; e.g. from
-            :func:`pde_granular.operators.channel_edge_fractions` on the camera image).
-            None: 1/2, the edge on the channel cells' faces. 1 reproduces the older
-            rule with ``p_in`` at the channel cells' centres.
+            :func:`pde_granular.operators.channel_edge_fractions` on the camera image),
+            and towards the inlet's ``p_in`` in the x− entries of column 0 (at most
+            1/2, the face x = 0). None: 1/2, the edge on the channel cells' faces and
+            the inlet on its face. 1 reproduces the older rule with ``p_in`` at the
+            channel cells' centres (the inlet then stays on its face).
         """
         mask = check_bool_array("mask", mask, self.cell.shape)
         theta = check_edge_fractions(edge_fractions, self.cell.shape)
@@ -306,10 +308,16 @@ class PorePressurePDE(PDEBase):
         dx, dy = self.cell.spacings
         h2 = np.array([dx**2, dx**2, dy**2, dy**2])[:, None, None]
         touching = masked_neighbours(mask)
-        np.copyto(self._edge_extra, np.where(touching, (1.0 / theta - 1.0) / h2, 0.0).sum(0))
+        extra = np.where(touching, (1.0 / theta - 1.0) / h2, 0.0).sum(0)
         # Gershgorin: a channel face adds 1/(θh²) to the row instead of the 2/h² of a
         # free neighbour (diagonal and off-diagonal)
         excess = np.where(touching, (1.0 / theta - 2.0) / h2, 0.0).sum(0)
+        # the inlet face: p_in at θ instead of the face's ghost 2 p_in − P, which the
+        # plain stencil already holds (zero for θ = 1/2)
+        inlet = np.where(mask[0], 0.0, (1.0 / theta[0, 0] - 2.0) / dx**2)
+        extra[0] += inlet
+        excess[0] += inlet
+        np.copyto(self._edge_extra, extra)
         self._edge_excess = max(0.0, float(excess.max())) if excess.size else 0.0
         self.mask_updates = getattr(self, "mask_updates", 0) + 1
         if state is not None:
@@ -554,7 +562,8 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
     Pm = np.where(m, eq.p_in, P)
     g = np.empty((P.shape[0] + 2, P.shape[1] + 2))
     g[1:-1, 1:-1] = Pm
-    g[0, 1:-1] = 2 * eq.p_in - P[0]
+    # the inlet's p_in at θ from the column-0 centres (2 p_in − P on the face)
+    g[0, 1:-1] = P[0] + (eq.p_in - P[0]) / eq._theta[0, 0]
     g[-1, 1:-1] = 2 * eq.p_out - P[-1]
     g[1:-1, 0] = P[:, 0]
     g[1:-1, -1] = P[:, -1]

@@ -77,6 +77,81 @@ def test_linear_profile_from_the_edge_is_steady_in_every_stencil(theta):
     np.testing.assert_allclose(steady, linear, rtol=0, atol=1e-9 * P_IN)
 
 
+@pytest.mark.parametrize("theta", [0.05, 0.2])
+def test_linear_profile_from_a_channel_lining_the_inlet_is_steady(theta):
+    """A channel thinner than half a cell along the inlet: p_in at θ from column 0.
+
+    The profile linear from ``x_e = (1/2 − θ) Δx`` (p_in) to the outlet (0) is the
+    exact steady state of that geometry; every stencil must hold it, the advection
+    and compaction kernel included (a uniform velocity along x, no divergence), and
+    the independent reference must agree.
+    """
+    cell = HeleShawCell(length=0.05, width=0.015, spacing=5e-3)
+    nx, ny = cell.shape
+    dx, dy = cell.spacings
+    mask = np.zeros(cell.shape, bool)
+    edges = np.full((4,) + cell.shape, 0.5)
+    edges[0, 0] = theta
+    x_edge = (0.5 - theta) * dx
+    linear = P_IN * (cell.length - cell.x[:, None]) / (cell.length - x_edge) * np.ones((1, ny))
+    slope = -P_IN / (cell.length - x_edge)
+    scale = P_IN * D / dx**2
+    eq = PorePressurePDE(cell, P_IN, D, channel_mask=mask, edge_fractions=edges)
+    state = ScalarField(cell.grid, linear)
+    rates = {
+        "compiled": eq.make_pde_rhs(state, backend="numba")(state.data, 0.0),
+        "numpy": eq.evolution_rate(state).data,
+        "fused sweep": _DiffusionPropagator(eq, parallel=False).rate(linear.copy()),
+        "operator": D * apply_laplacian(linear, cell, mask, 1.0, P_IN, edge_fractions=edges),
+    }
+    a_mat, b_vec = laplacian_system(cell, mask, D, P_IN, edge_fractions=edges)
+    rates["sparse"] = (a_mat @ linear.ravel() + b_vec).reshape(cell.shape)
+    flux = PorePressurePDE(cell, P_IN, np.full(cell.shape, D), porosity=np.full(cell.shape, 0.5),
+                           channel_mask=mask, edge_fractions=edges)
+    rates["flux form"] = flux.make_pde_rhs(state, backend="numba")(state.data, 0.0)
+    for name, rate in rates.items():
+        assert np.abs(rate).max() <= 1e-10 * scale, (name, theta)
+    # upwind advection from the inlet sees the gradient over θ: −v ∂p/∂x exactly
+    v = np.zeros((2,) + cell.shape)
+    v[0] = 0.3
+    moving = PorePressurePDE(cell, P_IN, D, velocity=v, compaction=False, channel_mask=mask,
+                             edge_fractions=edges)
+    adv = moving.make_pde_rhs(state, backend="numba")(state.data, 0.0)
+    np.testing.assert_allclose(adv, -0.3 * slope, rtol=1e-9)
+    np.testing.assert_allclose(moving.evolution_rate(state).data, -0.3 * slope, rtol=1e-9)
+    a_ref, b_ref = ref.assemble(nx, ny, dx, dy, p_in=P_IN, diffusivity=D, porosity=0.5,
+                                mask=mask, velocity=v,
+                                theta=lambda i, j, di, dj: theta if (i, di) == (0, -1) else 0.5)
+    np.testing.assert_allclose(a_ref @ linear.ravel() + b_ref, -0.3 * slope, rtol=1e-9)
+    steady = steady_pressure(cell, P_IN, mask, edge_fractions=edges).data
+    np.testing.assert_allclose(steady, linear, rtol=0, atol=1e-9 * P_IN)
+    # the face rule misses this geometry
+    plain = PorePressurePDE(cell, P_IN, D, channel_mask=mask).evolution_rate(state).data
+    assert np.abs(plain).max() > 1e-3 * scale
+
+
+def test_inlet_fractions_from_an_image_and_the_centre_rule():
+    """The channel lining the inlet, read on the image; θ = 1 leaves the inlet alone."""
+    cell = HeleShawCell(length=0.04, width=0.02, spacing=5e-3, pixel_size=1e-3)
+    rows, cols = cell.image_shape()
+    image = np.zeros((rows, cols), bool)
+    image[:, :2] = True          # 2 mm along the whole inlet: below half a 5 mm cell
+    image[12, :3] = True         # deeper on the pixel row through a centre: it is covered
+    image[2, 3] = True           # a channel pixel on that row, cut off from the face
+    mask = cell.mask_from_image(image)
+    assert not mask.any()
+    theta = channel_edge_fractions(cell, mask, image)
+    assert theta[0, 0, 0] == pytest.approx((2.5e-3 - 2e-3) / 5e-3)
+    assert theta[0, 0, 1] == pytest.approx(0.1)
+    assert theta[0, 0, 2] == pytest.approx(0.05)  # the run reaches the centre
+    assert np.all(theta[0, 1:] == 0.5)            # not column 0: no channel neighbour
+    no_lining = channel_edge_fractions(cell, mask, np.zeros_like(image))
+    assert np.all(no_lining == 0.5)
+    # a number > 1/2 (θ = 1: p_in at the channel cells' centres) keeps the inlet's face
+    assert np.all(check_edge_fractions(1.0, cell.shape)[0, 0] == 0.5)
+    assert np.all(check_edge_fractions(1.0, cell.shape)[1:] == 1.0)
+
+
 def test_edge_rule_is_only_exact_where_it_puts_the_edge():
     """Face rule on an edge at θ = 0.3, centre rule on an edge on the face: not steady."""
     for theta, rule in ((0.3, None), (0.5, 1.0)):
@@ -138,22 +213,24 @@ TIP, Y_LO, Y_HI = 43.5e-3, 18.5e-3, 31.5e-3  # m: the finger, edges on 0.25 mm f
 FINE = 0.25e-3  # m: reference grid (and image) whose faces follow the finger
 
 
-def _finger_image():
+LINING = 1.75e-3  # m: a channel along the whole inlet, thinner than half a 5 mm cell
+
+
+def _finger_image(lining: float = 0.0):
     cols, rows = int(round(LENGTH / FINE)), int(round(WIDTH / FINE))
     x = (np.arange(cols) + 0.5) * FINE
     y = (np.arange(rows) + 0.5) * FINE
-    return (x[None, :] < TIP) & (y[:, None] > Y_LO) & (y[:, None] < Y_HI)
+    finger = (x[None, :] < TIP) & (y[:, None] > Y_LO) & (y[:, None] < Y_HI)
+    return finger | (x[None, :] < lining)
 
 
-@pytest.fixture(scope="module")
-def finger_reference():
+def _reference(image):
     """Independent FV reference on the 0.25 mm grid at 1 and 5 ms.
 
     Exact in time over the first 50 µs, then Crank–Nicolson steps of 10 µs (20 µs
     after 1 ms): against ``expm_multiply`` on the 0.5 mm grid such steps are within
     1e-5 p_in at 1 ms.
     """
-    image = _finger_image()
     mask = image.T  # the 0.5 mm grid is the image's pixel grid
     nx, ny = mask.shape
     a_mat, b_vec = ref.assemble(nx, ny, FINE, FINE, p_in=1.0, diffusivity=D, porosity=0.5,
@@ -164,13 +241,26 @@ def finger_reference():
     return image, {1e-3: p1, 5e-3: p5}
 
 
+@pytest.fixture(scope="module")
+def finger_reference():
+    return _reference(_finger_image())
+
+
+@pytest.fixture(scope="module")
+def lined_finger_reference():
+    return _reference(_finger_image(LINING))
+
+
 def _finger_errors(spacing, rule, image, fine_fields):
     from scipy.interpolate import RegularGridInterpolator
 
     cell = HeleShawCell(length=LENGTH, width=WIDTH, spacing=spacing, pixel_size=FINE)
     mask = cell.mask_from_image(image)
     edges = {"centre": 1.0, "face": None,
-             "sub-cell": channel_edge_fractions(cell, mask, image)}[rule]
+             "sub-cell": channel_edge_fractions(cell, mask, image)}.get(rule)
+    if rule == "sub-cell, inlet on its face":
+        edges = channel_edge_fractions(cell, mask, image)
+        edges[0, 0] = 0.5
     eq = PorePressurePDE(cell, 1.0, D, channel_mask=mask, edge_fractions=edges)
     state = eq.initial_state()
     out = {}
@@ -223,3 +313,33 @@ def test_channel_edge_meets_the_goals_on_a_static_finger(finger_reference):
     for t in (1e-3, 5e-3):
         ratio = results[5e-3, "sub-cell"][t]["rms"] / results[2e-3, "sub-cell"][t]["rms"]
         assert ratio >= 2.5**1.5, (t, ratio)
+
+
+def test_a_channel_lining_the_inlet_reaches_the_stencil(lined_finger_reference):
+    """The finger plus a 1.75 mm channel along the whole inlet (the forward model opens
+    the first column of its 2.5 mm grid; the camera sees 2 mm of channel there).
+
+    On the 5 mm grid the lining is no cell of the mask; read as the inlet's θ (p_in
+    0.75 mm from the column-0 centres instead of 2.5 mm) it lowers the RMS at 1 ms by
+    a sixth against the rule that keeps p_in on the inlet face, and the goals hold as
+    for the finger alone. On the 2 mm grid the lining covers column 0, which the
+    mask holds: both rules are one there. Measured (p_in; RMS / max beyond one cell
+    from the tip corners) at 1 and 5 ms: 5 mm sub-cell 5.3e-3 / 1.27e-2 and
+    2.8e-3 / 5.8e-3, inlet on its face 6.4e-3 / 1.29e-2 and 2.8e-3 / 5.8e-3; 2 mm
+    3.8e-4 / 2.4e-3 and 1.2e-4 / 1.1e-3. Near the inlet the finger's own pressure
+    dominates here; in the default run's first frames, when the channel is short, the
+    lining is the largest error (the summary's maximum fell from 0.051 to 0.034 p_in).
+    """
+    image, fine = lined_finger_reference
+    sub5 = _finger_errors(5e-3, "sub-cell", image, fine)
+    face5 = _finger_errors(5e-3, "sub-cell, inlet on its face", image, fine)
+    sub2 = _finger_errors(2e-3, "sub-cell", image, fine)
+    face2 = _finger_errors(2e-3, "sub-cell, inlet on its face", image, fine)
+    assert face5[1e-3]["rms"] >= 1.15 * sub5[1e-3]["rms"], (face5, sub5)
+    for t in (1e-3, 5e-3):
+        assert sub5[t]["rms"] <= 1e-2 and sub2[t]["rms"] <= 3e-3, (t, sub5, sub2)
+        assert sub2[t]["far"] <= 3e-3, (t, sub2)
+        assert face2[t] == sub2[t]
+    assert sub5[5e-3]["far"] <= 1e-2, sub5
+    # the first millisecond on 5 mm: within 1.5 x the goal, as for the finger alone
+    assert sub5[1e-3]["far"] <= 1.5e-2, sub5
