@@ -39,10 +39,10 @@ def _fit_lines(rheology: Path, truth: dict | None) -> list[str]:
                  "frontC); medians over the frames with a fit:", "",
                  "| fit | α (cm²/(kPa·s)) | ∇P_c (kPa/cm) | frames |", "|---|---|---|---|"]
         fitted = {}
-        for suffix, label in (("", "all-points fit (the project's reading of the paper: "
-                                   "every point ahead of the tip)"),
-                              ("_mobilised", "mobilised-points fit (faster than 5x the "
-                                             "velocity noise)")):
+        for suffix, label in (("", "all-points fit (the project's reading of the paper): "
+                                   "every point ahead of the tip"),
+                              ("_mobilised", "mobilised-points fit: the points faster than "
+                                             "5x the velocity noise")):
             if f"alpha{suffix}" not in ds:
                 continue
             alpha = ds[f"alpha{suffix}"].values
@@ -153,12 +153,25 @@ def _error_lines(estimate: dict[str, Any] | None) -> list[str]:
     lines += [
         (f"- first {estimate['frames']} frames repeated on a grid of "
          f"{estimate['fine_spacing'] * 1e3:.3g} mm (x{estimate['factor']} finer, channel "
-         f"from the {estimate['source']}, the paper's Crank–Nicolson in time); "
-         f"Richardson estimate for order {estimate['order']:g}:"),
-        (f"- maximum over the packing: {estimate['max']:.3g} p_in "
-         f"(plain difference {estimate['max_difference']:.3g} p_in)"),
+         f"from the {estimate['source']}, the paper's Crank–Nicolson in time), compared at "
+         f"each frame's time before its new channel cells act; Richardson estimate for "
+         f"order {estimate['order']:g}:"),
         f"- RMS over the packing: {estimate['rms']:.3g} p_in",
     ]
+    if "max_beyond_corners" in estimate:
+        lines += [
+            (f"- maximum beyond one cell from the channel's re-entrant corners: "
+             f"{estimate['max_beyond_corners']:.3g} p_in"),
+            (f"- maximum at those corners (the free cells sharing a vertex with one, "
+             f"{estimate['corner_cells']} over the frames): {estimate['max_corners']:.3g} p_in"),
+        ]
+    if "max_invaded" in estimate:
+        lines.append(
+            f"- next to the cells the channel reached one frame before (1 ms of transient): "
+            f"{estimate['max_invaded']:.3g} p_in; beyond the corners without them: "
+            f"{estimate['max_beyond_corners_settled']:.3g} p_in")
+    lines.append(f"- maximum over the packing: {estimate['max']:.3g} p_in "
+                 f"(plain difference {estimate['max_difference']:.3g} p_in)")
     if "analytic_max" in estimate:
         lines.append(f"- before the channel forms ({estimate['analytic_frames']} frames): "
                      f"{estimate['analytic_max']:.3g} p_in against the exact 1-D solution")

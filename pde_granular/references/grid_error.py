@@ -34,12 +34,13 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import HeleShawCell
-from ..operators import channel_edge_fractions
+from ..operators import channel_edge_fractions, masked_neighbours
 from ..validation import check_positive
 from .analytic import analytic_pressure_1d
 from .crank_nicolson import crank_nicolson_reference
 
-__all__ = ["grid_error_estimate", "refined_cell", "refined_masks"]
+__all__ = ["corner_cells", "error_regions", "grid_error_estimate", "refined_cell",
+           "refined_masks"]
 
 
 def refined_cell(cell: HeleShawCell, factor: int = 2) -> HeleShawCell:
@@ -80,6 +81,91 @@ def refined_masks(cell: HeleShawCell, masks, image_masks=None, factor: int = 2):
     return fine, fine_masks, edges
 
 
+def corner_cells(mask) -> np.ndarray:
+    """Free cells within one cell of a re-entrant corner of the packing.
+
+    A re-entrant corner of the packing (a convex corner of the channel, where the
+    pressure is singular for any scheme and converges slowly) is a grid vertex with
+    exactly one channel cell among its four, or two on a diagonal. The inlet face
+    counts as channel (it carries ``p_in`` too: a channel reaching the inlet has no
+    corner there), the sealed walls as mirrors and the outlet as packing. The cells
+    returned are the free cells sharing such a vertex: their centres are 0.71 cells
+    from it, the next ones at least 1.58.
+
+    Parameters
+    ----------
+    mask : array_like of bool, shape (nx, ny)
+        Channel mask.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (nx, ny)
+    """
+    mask = np.asarray(mask, dtype=bool)
+    pad = np.pad(mask, ((1, 0), (0, 0)), constant_values=True)        # inlet
+    pad = np.pad(pad, ((0, 1), (0, 0)), constant_values=False)        # outlet
+    pad = np.pad(pad, ((0, 0), (1, 1)), mode="edge")                  # sealed walls
+    # the four cells around each vertex (vertex (a, b) between pad cells a, a+1, b, b+1)
+    q00, q10 = pad[:-1, :-1], pad[1:, :-1]
+    q01, q11 = pad[:-1, 1:], pad[1:, 1:]
+    count = q00.astype(int) + q10 + q01 + q11
+    diagonal = (count == 2) & (q00 == q11)
+    corner = (count == 1) | diagonal
+    # a cell (i, j) has the vertices (i..i+1, j..j+1) of that array
+    near = corner[:-1, :-1] | corner[1:, :-1] | corner[:-1, 1:] | corner[1:, 1:]
+    return near & ~mask
+
+
+def error_regions(diff: list[np.ndarray], masks, *, invaded: list[np.ndarray] | None = None
+                  ) -> dict:
+    """Max and RMS of a pressure error over the regions the channel defines.
+
+    Parameters
+    ----------
+    diff : list of numpy.ndarray, shape (nx, ny)
+        Error per frame [any unit], read on the free cells of that frame's mask.
+    masks : sequence of numpy.ndarray of bool, shape (nx, ny)
+        The mask each error is measured outside of.
+    invaded : list of numpy.ndarray of bool, optional
+        Per frame, the free cells next to a channel cell added at the frame's start:
+        their field has evolved for one frame only since ``p_in`` reached them.
+
+    Returns
+    -------
+    dict
+        ``rms`` over the packing; ``max``; ``max_beyond_corners`` (cells farther than
+        one cell from a re-entrant corner, :func:`corner_cells`); ``max_corners``;
+        ``corner_cells`` (count); with ``invaded``: ``max_invaded`` over those cells
+        and ``max_beyond_corners_settled`` (beyond the corners and not next to the
+        last frame's new channel cells).
+    """
+    free_vals, far_vals, corner_vals, settled_vals, invaded_vals = [], [], [], [], []
+    n_corner = 0
+    for k, (e, m) in enumerate(zip(diff, masks)):
+        m = np.asarray(m, bool)
+        near = corner_cells(m)
+        n_corner += int(near.sum())
+        free_vals.append(e[~m])
+        far_vals.append(e[~m & ~near])
+        corner_vals.append(e[near])
+        if invaded is not None:
+            settled_vals.append(e[~m & ~near & ~invaded[k]])
+            invaded_vals.append(e[invaded[k] & ~m])
+
+    def peak(values):
+        flat = np.abs(np.concatenate(values)) if values else np.zeros(0)
+        return float(flat.max()) if flat.size else 0.0
+
+    everything = np.concatenate(free_vals)
+    out = {"max": peak(free_vals), "rms": float(np.sqrt(np.mean(everything**2))),
+           "max_beyond_corners": peak(far_vals), "max_corners": peak(corner_vals),
+           "corner_cells": n_corner}
+    if invaded is not None:
+        out["max_beyond_corners_settled"] = peak(settled_vals)
+        out["max_invaded"] = peak(invaded_vals)
+    return out
+
+
 def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffusivity,
                         frame_interval: float, *, image_masks=None, factor: int = 2,
                         order: float = 2.0) -> dict:
@@ -112,8 +198,11 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
     -------
     dict
         ``max``, ``rms``: the estimate of eq:richardson relative to ``p_in``, over
-        the packing (cells outside the run's channel) of frames 1 … n−1;
-        ``max_difference``: the plain ``max |P_h − I P_{h/2}|/p_in``; ``frames``,
+        the packing (cells outside the run's channel) of frames 1 … n−1, each at
+        ``t_k`` before frame k's mask acts; ``max_beyond_corners``, ``max_corners``,
+        ``max_invaded`` and ``max_beyond_corners_settled`` the same over the regions
+        of :func:`error_regions` (``corner_cells`` counts the corner cells over the
+        frames); ``max_difference``: the plain ``max |P_h − I P_{h/2}|/p_in``; ``frames``,
         ``fine_spacing`` [m], ``factor``, ``order``, ``source`` (``"image"`` or
         ``"grid masks"``); ``analytic_max`` and ``analytic_frames`` when some frames
         have no channel yet (the error against eq:analytic over them, else absent).
@@ -134,22 +223,25 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
     frames = crank_nicolson_reference(fine, p_in, d[: n - 1], fine_masks[: n - 1],
                                       frame_interval, 0.5, rannacher_steps=1,
                                       edge_fractions=None if edges is None else edges[: n - 1])
-    diff = []
+    diff, invaded = [], []
     h = factor // 2
     for k in range(1, n):
-        p = np.where(fine_masks[k], p_in, frames[k - 1])
-        blocks = p.reshape(nx, factor, ny, factor)
+        # both fields at t_k before frame k's mask acts: the run's free cells have not
+        # felt it yet, so neither may the fine field (frames[k − 1] holds p_in in the
+        # fine mask of frame k − 1, the one it ran with)
+        blocks = frames[k - 1].reshape(nx, factor, ny, factor)
         # the coarse centre lies on a fine vertex for an even factor: bilinear value
         centre = (blocks[:, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(1, 3)) if factor % 2 == 0
                   else blocks[:, h, :, h])
-        free = ~masks[k]
-        diff.append((pressure[k] - centre)[free])
-    diff_all = np.concatenate(diff) / p_in
+        diff.append((pressure[k] - centre) / p_in)
+        new = masks[k - 1] & ~(masks[k - 2] if k >= 2 else np.zeros_like(masks[0]))
+        invaded.append(masked_neighbours(new).any(axis=0))
     scale = float(factor) ** order / (float(factor) ** order - 1.0)
+    regions = error_regions(diff, masks[1:], invaded=invaded)
     out = {
-        "max": float(scale * np.abs(diff_all).max()),
-        "rms": float(scale * np.sqrt(np.mean(diff_all**2))),
-        "max_difference": float(np.abs(diff_all).max()),
+        **{key: (scale * v if key.startswith(("max", "rms")) else v)
+           for key, v in regions.items()},
+        "max_difference": regions["max"],
         "frames": n,
         "fine_spacing": float(min(fine.spacings)),
         "factor": int(factor),

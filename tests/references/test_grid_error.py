@@ -52,3 +52,52 @@ def test_estimate_sees_the_error_of_p_in_at_the_channel_cells_centres():
     assert "analytic_max" not in face
     with pytest.raises(ValueError, match="shape"):
         grid_error_estimate(cell, P_IN, np.zeros((1,) + cell.shape), masks[:1], d[:1], FRAME)
+
+
+def test_corner_cells_of_a_finger_from_the_inlet():
+    """A rectangular finger from the inlet has two re-entrant corners, at its tip.
+
+    Where it meets the inlet (which carries p_in too) and along its straight sides
+    there is none; the three free cells around each tip vertex are returned.
+    """
+    from pde_granular.references.grid_error import corner_cells
+
+    mask = np.zeros((8, 6), bool)
+    mask[:3, 2:4] = True  # x < 3 cells, 2 <= y < 4
+    near = corner_cells(mask)
+    expected = np.zeros_like(mask)
+    for i, j in ((3, 1), (2, 1), (3, 2), (3, 3), (3, 4), (2, 4)):
+        expected[i, j] = True
+    np.testing.assert_array_equal(near, expected)
+    # a finger along a sealed wall: the wall mirrors it, only the free tip corner counts
+    wall = np.zeros((8, 6), bool)
+    wall[:3, :2] = True
+    assert set(zip(*np.nonzero(corner_cells(wall)))) == {(3, 1), (2, 2), (3, 2)}
+    # two channel cells touching at a vertex only: that vertex is a corner twice over
+    diag = np.zeros((8, 6), bool)
+    diag[4, 2] = diag[5, 3] = True
+    assert corner_cells(diag)[4, 3] and corner_cells(diag)[5, 2]
+
+
+def test_error_regions_split_what_they_say():
+    from pde_granular.references.grid_error import corner_cells, error_regions
+
+    mask = np.zeros((8, 6), bool)
+    mask[:3, 2:4] = True
+    near = corner_cells(mask)
+    invaded = np.zeros_like(mask)
+    invaded[5, 5] = True
+    diff = np.full(mask.shape, 0.01)
+    diff[mask] = 7.0                 # inside the channel: never read
+    diff[3, 1] = -0.3                # a corner cell
+    diff[5, 5] = 0.2                 # next to a new channel cell, beyond the corners
+    diff[6, 0] = 0.05                # the largest settled one
+    out = error_regions([diff], [mask], invaded=[invaded])
+    free = ~mask
+    assert out["max_corners"] == pytest.approx(0.3)
+    assert out["max_beyond_corners"] == pytest.approx(0.2)
+    assert out["max_invaded"] == pytest.approx(0.2)
+    assert out["max_beyond_corners_settled"] == pytest.approx(0.05)
+    assert out["max"] == pytest.approx(0.3)
+    assert out["rms"] == pytest.approx(np.sqrt(np.mean(diff[free] ** 2)))
+    assert out["corner_cells"] == int(near.sum()) == 6
