@@ -186,8 +186,8 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
             table.append(("compaction", "max front error (m)", f"{out['front_error_max_m']:.4f}"))
         if "rheology" in files and Path(files["rheology"]).exists():
             out.update(_rheology_error(Path(files["rheology"]), truth))
-            for suffix, which in (("", "paper's fit, all points ahead of the tip"),
-                                  ("_mobilised", "fit over the mobilised points")):
+            for suffix, which in (("", "all-points fit (the project's reading of the paper)"),
+                                  ("_mobilised", "mobilised-points fit")):
                 if f"alpha_median_ratio{suffix}" in out:
                     table.append(("rheology", f"median α_fit / α_true ({which})",
                                   f"{out[f'alpha_median_ratio{suffix}']:.3f}"))

@@ -69,7 +69,11 @@ KPA = 1e-3  # Pa -> kPa
 KPA_PER_CM = 1e-5  # Pa/m -> kPa/cm
 CM2_PER_KPA_S = 1e7  # m²/(Pa s) -> cm²/(kPa s)
 
-#: paper's fits (Fig. frontC, frontD), drawn as references: α in cm²/(kPa s)
+#: legend of the fitted points of Figs. frontC/D: the fit over every point ahead of the
+#: tip; the paper says only "linear fits to the average velocity magnitude as function
+#: of pressure gradient", so which points enter is the project's reading
+ALL_POINTS_LABEL = "all-points fit (the project's reading of the paper)"
+#: the paper's published fits (Fig. frontC, frontD), drawn as references: α in cm²/(kPa s)
 PAPER_ALPHA_BEFORE = 9.8  # α = 9.8 t/t_c for t < t_c
 PAPER_ALPHA_AFTER = (41.68, 1.61)  # α = 41.68 exp(−1.61 t/t_c) for t > t_c
 PAPER_THRESHOLD_MIN = 1.5  # ∇P_c = 1.5 kPa/cm sqrt(t_c/t) for t <= t_c (eq:thresh)
@@ -363,12 +367,12 @@ def figure_alpha(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> Figu
     fig = Figure(figsize=(6, 4), constrained_layout=True)
     ax = fig.add_subplot()
     ax.errorbar(tt, a.values * CM2_PER_KPA_S, yerr=None if err is None else err * CM2_PER_KPA_S,
-                fmt="o", ms=3, capsize=2, label="fit")
+                fmt="o", ms=3, capsize=2, label=ALL_POINTS_LABEL)
     if math.isfinite(t_c):
         s = np.linspace(0, max(tt.max(), 1.0), 200)
         ref = np.where(s < 1, PAPER_ALPHA_BEFORE * s,
                        PAPER_ALPHA_AFTER[0] * np.exp(-PAPER_ALPHA_AFTER[1] * s))
-        ax.plot(s, ref, "k--", lw=0.8, label="paper fits")
+        ax.plot(s, ref, "k--", lw=0.8, label="the paper's published α(t/t_c) (eq:alphafit)")
     ax.set_xlabel(label)
     ax.set_ylabel(r"$\alpha$ (cm$^2$/(kPa s))")
     ax.set_title(r"$|\vec v_g| = \alpha |\nabla P| + c$ ahead of the channel tip")
@@ -383,7 +387,7 @@ def figure_threshold(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None) -> 
     fig = Figure(figsize=(6, 4), constrained_layout=True)
     ax = fig.add_subplot()
     ax.errorbar(tt, g.values * KPA_PER_CM, yerr=None if err is None else err * KPA_PER_CM,
-                fmt="o", ms=3, capsize=2, label="fit")
+                fmt="o", ms=3, capsize=2, label=ALL_POINTS_LABEL)
     if math.isfinite(t_c):
         s = np.linspace(0.05, 1.0, 100)
         ax.plot(s, PAPER_THRESHOLD_MIN / np.sqrt(s), "k-", lw=0.8,
