@@ -20,6 +20,34 @@ coarse.
 
 Run: ``python benchmarks/channel_edge_convergence.py`` (about a minute on one core);
 writes ``benchmarks/results/channel_edge_convergence.json``.
+
+``--run RUN_FOLDER`` measures the same on the channel of a run instead (the default
+run's: ``--run /work/final`` or any ``pde_granular.app.cli run`` output with the
+virtual camera's frames): the first ``--frames`` frames (20, those of the summary's
+estimate) are segmented as the run segments them, and their channel, held at ``p_in``
+from each frame on with the run's diffusivity of that frame, is solved
+
+* on the image's own pixel grid (1 mm): the channel there is the image, pixel by
+  pixel, with its edges on the cell faces: the converged reference of the image
+  channel, integrated by the paper's Crank–Nicolson scheme (sparse LU, one
+  backward-Euler start after each mask change, steps of ``--dt``), not by the
+  run's exponential solver; its time error is measured by halving the step over
+  the first frames;
+* on 5 mm and 2 mm grids (the default and the paper's), by the run's path (grid masks
+  and edge distances from the image, the exponential solver at the default
+  tolerance 1e-3), for three rules: ``face`` (θ = 1/2), ``sub-cell, inlet on its
+  face`` (the edges measured on the image, but ``p_in`` of the inlet on the face
+  x = 0: the rule before a channel lining the inlet was read) and ``sub-cell`` (the
+  edges and the inlet's lining measured on the image);
+* and, on 5 mm, :func:`cut_prototype`: a rule the package does not have (segments
+  between two free cells cut by channel pixels as well), to show what the remaining
+  maximum is made of.
+
+Errors at ``t_k`` before frame k's mask acts, over the packing of frames 1 … n−1
+(regions of :func:`pde_granular.references.grid_error.error_regions`: RMS, maximum
+beyond one cell from the re-entrant corners, maximum at the corners, maximum next to
+the cells invaded at the last frame); writes
+``benchmarks/results/channel_edge_default_run.json``.
 """
 
 from __future__ import annotations
@@ -126,9 +154,223 @@ def main(times=(1e-3, 10e-3), spacings=(5e-3, 2.5e-3, 2e-3, 1.25e-3, 0.625e-3)) 
     return result
 
 
+# the channel of a run --------------------------------------------------------------
+RUN_RULES = ("face", "sub-cell, inlet on its face", "sub-cell")
+
+
+def run_channel(folder: Path, n_frames: int):
+    """Segmented channel images, diffusivities, p_in and the cell of a run's first frames."""
+    import xarray as xr
+
+    from trackers.frames import FrameSource
+    from trackers.segmentation import segment_channels
+
+    with xr.open_dataset(folder / "results.nc") as ds:
+        d = ds["diffusivity"].values[:n_frames].astype(float)
+        attrs = dict(ds.attrs)
+    images = segment_channels(FrameSource(folder / "virtual" / "frames"),
+                              float(attrs.get("scene_frames_threshold", 0.3)), n_frames=n_frames)
+    geometry = dict(length=float(attrs["length"]), width=float(attrs["width"]),
+                    gap=float(attrs["gap"]), pixel_size=float(attrs["scene_cell_pixel_size"]))
+    return images, d, float(attrs["p_in"]), geometry, float(attrs["frame_interval"])
+
+
+def image_reference(geometry, images, d, p_in, frame, dt):
+    """Crank–Nicolson on the image's pixel grid: the field at each ``t_{k+1}``, frame k's mask.
+
+    Returns the fields ``[k, x, y]`` after frame k (k = 0 … n−1) and the pixel cell.
+    """
+    from pde_granular.references.crank_nicolson import crank_nicolson_reference
+
+    rows, cols = images.shape[1:]
+    cell = HeleShawCell(length=geometry["length"], width=geometry["width"],
+                        spacing=(geometry["length"] / cols, geometry["width"] / rows),
+                        gap=geometry["gap"], pixel_size=geometry["pixel_size"])
+    masks = np.ascontiguousarray(images.transpose(0, 2, 1))
+    h = min(cell.spacings)
+    # α = D Δt/h² per frame that gives steps of about dt (the step is per frame D)
+    alpha = float(np.max(d)) * dt / h**2
+    fields = crank_nicolson_reference(cell, p_in, d, masks, frame, alpha, rannacher_steps=1)
+    return fields, cell
+
+
+def run_rule(geometry, spacing, rule, images, d, p_in, frame, tolerance=1e-3):
+    """The run's path on a grid of ``spacing``: the field at each ``t_{k+1}`` and the masks."""
+    cell = HeleShawCell(length=geometry["length"], width=geometry["width"], spacing=spacing,
+                        gap=geometry["gap"], pixel_size=geometry["pixel_size"])
+    masks = np.stack([cell.mask_from_image(m) for m in images])
+    eq = PorePressurePDE(cell, p_in, float(d[0]))
+    state = eq.initial_state()
+    fields = []
+    for k, (mask, image) in enumerate(zip(masks, images)):
+        theta = None
+        if rule != "face":
+            theta = channel_edge_fractions(cell, mask, image)
+            if rule == "sub-cell, inlet on its face":
+                theta[0, 0] = 0.5
+        eq.set_diffusivity(float(d[k]))
+        eq.set_channel_mask(mask, state, edge_fractions=theta)
+        state = eq.solve(state, t_range=(k * frame, (k + 1) * frame), solver="exponential",
+                         tolerance=tolerance, tracker=None)
+        fields.append(state.data.copy())
+    return np.array(fields), masks, cell
+
+
+def at_centres(fields, fine_cell, cell):
+    """Fine fields at the centres of ``cell``: the fine cell there, or the mean of the four
+    around a fine vertex (a whole number of fine cells per coarse cell)."""
+    factor = int(round(cell.spacings[0] / fine_cell.spacings[0]))
+    nx, ny = cell.shape
+    blocks = fields.reshape(len(fields), nx, factor, ny, factor)
+    h = factor // 2
+    if factor % 2:
+        return blocks[:, :, h, :, h]
+    return blocks[:, :, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(2, 4))
+
+
+def rule_errors(fields, masks, reference_at_centres, p_in):
+    """Regions of the error at t_k (k = 1 … n−1) before frame k's mask acts."""
+    from pde_granular.operators import masked_neighbours
+    from pde_granular.references.grid_error import error_regions
+
+    diff, invaded = [], []
+    for k in range(1, len(masks)):
+        diff.append((fields[k - 1] - reference_at_centres[k - 1]) / p_in)
+        new = masks[k - 1] & ~(masks[k - 2] if k >= 2 else np.zeros_like(masks[0]))
+        invaded.append(masked_neighbours(new).any(axis=0))
+    return error_regions(diff, masks[1:], invaded=invaded)
+
+
+def _segment_cut(image, xc, yc, di, dj, h, px, py):
+    """Distance [spacings] from (xc, yc) to the first channel pixel on the segment of
+    length h in direction (di, dj), along the pixel row or column; None if none."""
+    rows, cols = image.shape
+    if di:
+        line, start, pitch, step = image[min(int(yc / py), rows - 1)], xc, px, di
+    else:
+        line, start, pitch, step = image[:, min(int(xc / px), cols - 1)], yc, py, dj
+    first = int(np.floor(start / pitch))
+    for n in range(int(np.ceil(h / pitch)) + 1):
+        p = first + n * step
+        if 0 <= p < line.size and line[p]:
+            distance = ((p if step > 0 else p + 1) * pitch - start) * step
+            return max(distance, 0.0) / h if distance <= h * (1 + 1e-9) else None
+    return None
+
+
+def cut_prototype(geometry, spacing, images, d, p_in, frame):
+    """A rule the package does not have, to measure what the remaining error is made of:
+    the segments between two *free* cell centres are cut too, at the first channel pixel
+    on them (the free cell's own conductance over that distance to p_in, as for a
+    channel neighbour; the two cells then no longer couple, so the operator stays
+    symmetric and an M-matrix). Assembled cell by cell with scipy, exact in time
+    (``expm_multiply`` of the augmented system per frame): independent of the package's
+    kernels and solver. Slow (a Python loop over the cells): 5 mm only.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import expm_multiply
+
+    cell = HeleShawCell(length=geometry["length"], width=geometry["width"], spacing=spacing,
+                        gap=geometry["gap"], pixel_size=geometry["pixel_size"])
+    nx, ny = cell.shape
+    h = cell.spacings[0]
+    rows_px, cols_px = images.shape[1:]
+    px, py = cell.length / cols_px, cell.width / rows_px
+    masks = np.stack([cell.mask_from_image(m) for m in images])
+    state = np.zeros(nx * ny)
+    fields = []
+    for k, (mask, image) in enumerate(zip(masks, images)):
+        theta = channel_edge_fractions(cell, mask, image)
+        r_idx, c_idx, vals, b = [], [], [], np.zeros(nx * ny)
+        dk = float(d[k])
+        for i in range(nx):
+            for j in range(ny):
+                if mask[i, j]:
+                    continue
+                row, diag = i * ny + j, 0.0
+                xc, yc = (i + 0.5) * h, (j + 0.5) * h
+                for n, (di, dj) in enumerate(((-1, 0), (1, 0), (0, -1), (0, 1))):
+                    a, c = i + di, j + dj
+                    if a < 0 or (0 <= a < nx and 0 <= c < ny and mask[a, c]):
+                        t = theta[n, i, j]
+                    elif a >= nx:
+                        diag -= 2 * dk / h**2  # the outlet face, p_out = 0
+                        continue
+                    elif c < 0 or c >= ny:
+                        continue  # sealed wall
+                    else:
+                        t = _segment_cut(image, xc, yc, di, dj, h, px, py)
+                        if t is None:
+                            diag -= dk / h**2
+                            r_idx.append(row), c_idx.append(a * ny + c), vals.append(dk / h**2)
+                            continue
+                    t = max(t, 0.05)
+                    diag -= dk / (t * h**2)
+                    b[row] += dk / (t * h**2) * p_in
+                r_idx.append(row), c_idx.append(row), vals.append(diag)
+        a_mat = sp.csr_matrix((vals, (r_idx, c_idx)), shape=(nx * ny, nx * ny))
+        aug = sp.bmat([[a_mat, sp.csr_matrix(b.reshape(-1, 1))],
+                       [sp.csr_matrix((1, nx * ny)), None]]).tocsr()
+        state[mask.ravel()] = p_in
+        state = expm_multiply(aug * frame, np.append(state, 1.0))[:-1]
+        fields.append(state.reshape(cell.shape).copy())
+    return np.array(fields), masks, cell
+
+
+def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
+             spacings=(5e-3, 2e-3)) -> dict:
+    t0 = time.perf_counter()
+    images, d, p_in, geometry, frame = run_channel(folder, n_frames)
+    print(f"{n_frames} frames segmented in {time.perf_counter() - t0:.0f} s", flush=True)
+    t0 = time.perf_counter()
+    reference, pixel_cell = image_reference(geometry, images, d, p_in, frame, dt)
+    print(f"reference {pixel_cell.shape} (Crank–Nicolson, steps ≈ {dt * 1e6:g} µs) in "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    check_frames = min(5, n_frames)
+    half, _ = image_reference(geometry, images[:check_frames], d[:check_frames], p_in, frame,
+                              dt / 2)
+    time_error = float(np.abs(half - reference[:check_frames]).max() / p_in)
+    print(f"  halving its step changes it by at most {time_error:.1e} p_in over "
+          f"{check_frames} frames", flush=True)
+    result: dict = {"run": str(folder), "frames": n_frames, "reference_spacing": pixel_cell.spacings,
+                    "reference_dt": dt, "reference_time_error": time_error,
+                    "reference_time_error_frames": check_frames, "cases": []}
+    for spacing in spacings:
+        for rule in RUN_RULES:
+            t0 = time.perf_counter()
+            fields, masks, cell = run_rule(geometry, spacing, rule, images, d, p_in, frame)
+            e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
+            result["cases"].append({"spacing": spacing, "rule": rule, **e})
+            print(f"  dx = {spacing * 1e3:g} mm {rule:28s}: rms {e['rms']:.2e}  max beyond corners "
+                  f"{e['max_beyond_corners']:.2e}  at corners {e['max_corners']:.2e}  next to "
+                  f"last frame's invasion {e['max_invaded']:.2e}  (settled "
+                  f"{e['max_beyond_corners_settled']:.2e}; {time.perf_counter() - t0:.0f} s)",
+                  flush=True)
+    t0 = time.perf_counter()
+    fields, masks, cell = cut_prototype(geometry, 5e-3, images, d, p_in, frame)
+    e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
+    result["cases"].append({"spacing": 5e-3, "rule": "prototype: free segments cut too", **e})
+    print(f"  dx = 5 mm prototype, free segments cut too: rms {e['rms']:.2e}  max beyond "
+          f"corners {e['max_beyond_corners']:.2e}  at corners {e['max_corners']:.2e}  next to "
+          f"last frame's invasion {e['max_invaded']:.2e}  ({time.perf_counter() - t0:.0f} s)",
+          flush=True)
+    return result
+
+
 if __name__ == "__main__":
-    out = main()
-    path = Path(__file__).with_name("results") / "channel_edge_convergence.json"
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--run", type=Path, help="a run folder: measure on its channel")
+    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--dt", type=float, default=10e-6,
+                        help="Crank–Nicolson step of the pixel-grid reference [s]")
+    args = parser.parse_args()
+    if args.run is None:
+        out, name = main(), "channel_edge_convergence.json"
+    else:
+        out, name = main_run(args.run, args.frames, args.dt), "channel_edge_default_run.json"
+    path = Path(__file__).with_name("results") / name
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {path}", file=sys.stderr)

@@ -9,6 +9,11 @@
   (``nonlinear=True`` by explicit Euler at half its stability limit, the linear form
   exactly in time).
 
+* ``tracker``: py-pde's ``crank-nicolson`` at the reference's own step with the
+  channel-mask tracker against the independent sparse-LU implementation of eq:C-N,
+  20 growing masks on a 30 × 16 grid (the case of
+  ``tests/trackers/test_channel_mask.py``), largest difference over the frames.
+
 Run: ``python benchmarks/readme_numbers.py`` (about 1.5 minutes of CPU time).
 """
 
@@ -55,6 +60,34 @@ def ideal_gas_gap(p_in: float = 250e3, p0: float = 1e5, spacing: float = 2e-3,
     return steady, gap, when
 
 
+def tracker_vs_crank_nicolson(n_frames: int = 20, alpha: float = 0.2, p_in: float = 1e5,
+                              frame: float = 1e-3) -> float:
+    """max |P_tracker − P_eq:C-N| / p_in over the frames, 20 growing masks at matching steps."""
+    from pde import MemoryStorage
+
+    from pde_granular.references.crank_nicolson import crank_nicolson_reference
+    from pde_granular.virtual.fingers import growing_finger_masks
+    from trackers import ChannelMaskTracker
+
+    cell = HeleShawCell(length=0.06, width=0.032, spacing=2e-3)
+    masks = growing_finger_masks(cell.shape, n_frames, seed=1)
+    reference = crank_nicolson_reference(cell, p_in, D, masks, frame, alpha=alpha)
+    dt = frame / round(frame / (alpha * cell.spacings[0] ** 2 / D))
+    eq = PorePressurePDE(cell, p_in, diffusivity=D)
+    storage = MemoryStorage()
+    eq.solve(eq.initial_state(), t_range=n_frames * frame, dt=dt, solver="crank-nicolson",
+             backend="numba", tracker=[ChannelMaskTracker(masks, frame, pde=eq),
+                                       storage.tracker(frame)])
+    worst = 0.0
+    for k in range(n_frames):
+        # the record at t_{k+1} already holds the mask of frame k+1
+        expected = reference[k].copy()
+        if k + 1 < n_frames:
+            expected[masks[k + 1]] = p_in
+        worst = max(worst, float(np.abs(storage.data[k + 1] - expected).max() / p_in))
+    return worst
+
+
 if __name__ == "__main__":
     e5, e2 = rigid_error(5e-3), rigid_error(2e-3)
     e1 = rigid_error(1e-3)
@@ -63,3 +96,5 @@ if __name__ == "__main__":
     steady, gap, when = ideal_gas_gap()
     print(f"ideal gas at 250 kPa: linearised profile off by {100 * steady:.1f} % of p_in at "
           f"steady state, {100 * gap:.1f} % at most during the transient (t = {when * 1e3:.3g} ms)")
+    print(f"mask tracker + py-pde crank-nicolson against eq:C-N, 20 growing masks, matching "
+          f"steps: {tracker_vs_crank_nicolson():.2g} p_in")
