@@ -189,10 +189,10 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
             for suffix, which in (("", "all-points fit (the project's reading of the paper)"),
                                   ("_mobilised", "mobilised-points fit")):
                 if f"alpha_median_ratio{suffix}" in out:
-                    table.append(("rheology", f"median α_fit / α_true ({which})",
+                    table.append(("rheology", f"median α_fit / α_true, {which}",
                                   f"{out[f'alpha_median_ratio{suffix}']:.3f}"))
                 if f"threshold_fit_median_Pa_per_m{suffix}" in out:
-                    table.append(("rheology", f"median fitted ∇P_c, Pa/m ({which})",
+                    table.append(("rheology", f"median fitted ∇P_c (Pa/m), {which}",
                                   f"{out[f'threshold_fit_median_Pa_per_m{suffix}']:.4g}"))
             table.append(("rheology", "mean true ∇P_c of the bead flow (Pa/m)",
                           f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
