@@ -46,7 +46,9 @@ from each frame on with the run's diffusivity of that frame, is solved
 Errors at ``t_k`` before frame k's mask acts, over the packing of frames 1 … n−1
 (regions of :func:`pde_granular.references.grid_error.error_regions`: RMS, maximum
 beyond one cell from the re-entrant corners, maximum at the corners, maximum next to
-the cells invaded at the last frame); writes
+the cells invaded at the last frame). ``--check-reference N`` solves the first N
+frames once more on a grid twice as fine as the pixels and reports how far the
+reference is from it at the coarse centres. Writes
 ``benchmarks/results/channel_edge_default_run.json``.
 """
 
@@ -317,8 +319,38 @@ def cut_prototype(geometry, spacing, images, d, p_in, frame):
     return np.array(fields), masks, cell
 
 
+def reference_check(geometry, images, d, p_in, frame, dt, reference, spacings=(5e-3, 2e-3)):
+    """The pixel-grid reference against the same channel on a grid twice as fine (each
+    pixel 2 × 2 cells), read at the coarse centres as the comparison reads it: the
+    reference's own error where it is used. Slow (0.9 M cells): the first frames only.
+    """
+    from pde_granular.references.crank_nicolson import crank_nicolson_reference
+
+    rows, cols = images.shape[1:]
+    pitch = (geometry["length"] / cols, geometry["width"] / rows)
+    pixel = HeleShawCell(length=geometry["length"], width=geometry["width"], spacing=pitch,
+                         gap=geometry["gap"], pixel_size=geometry["pixel_size"])
+    half = HeleShawCell(length=geometry["length"], width=geometry["width"],
+                        spacing=(pitch[0] / 2, pitch[1] / 2), gap=geometry["gap"],
+                        pixel_size=geometry["pixel_size"])
+    masks = np.ascontiguousarray(images.transpose(0, 2, 1).repeat(2, axis=1).repeat(2, axis=2))
+    alpha = float(np.max(d)) * dt / min(half.spacings) ** 2
+    fine = crank_nicolson_reference(half, p_in, d, masks, frame, alpha, rannacher_steps=1)
+    out = {}
+    for spacing in spacings:
+        cell = HeleShawCell(length=geometry["length"], width=geometry["width"], spacing=spacing,
+                            gap=geometry["gap"], pixel_size=geometry["pixel_size"])
+        a = at_centres(reference[:len(images)], pixel, cell)
+        b = at_centres(fine, half, cell)
+        grid = np.stack([cell.mask_from_image(m) for m in images])
+        diff = np.concatenate([np.abs(a[k - 1] - b[k - 1])[~grid[k]] / p_in
+                               for k in range(1, len(images))])
+        out[f"{spacing:g}"] = {"max": float(diff.max()), "rms": float(np.sqrt(np.mean(diff**2)))}
+    return out
+
+
 def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
-             spacings=(5e-3, 2e-3)) -> dict:
+             spacings=(5e-3, 2e-3), check_frames: int = 0) -> dict:
     t0 = time.perf_counter()
     images, d, p_in, geometry, frame = run_channel(folder, n_frames)
     print(f"{n_frames} frames segmented in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -346,6 +378,16 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
                   f"last frame's invasion {e['max_invaded']:.2e}  (settled "
                   f"{e['max_beyond_corners_settled']:.2e}; {time.perf_counter() - t0:.0f} s)",
                   flush=True)
+    if check_frames:
+        t0 = time.perf_counter()
+        n = min(check_frames, n_frames)
+        result["reference_check"] = reference_check(geometry, images[:n], d[:n], p_in, frame,
+                                                    dt, reference, spacings)
+        result["reference_check_frames"] = n
+        for key, c in result["reference_check"].items():
+            print(f"  the reference against the grid twice as fine at the {float(key) * 1e3:g} mm "
+                  f"centres, frames 1-{n - 1}: max {c['max']:.2e}, rms {c['rms']:.2e} "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
     t0 = time.perf_counter()
     fields, masks, cell = cut_prototype(geometry, 5e-3, images, d, p_in, frame)
     e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
@@ -365,11 +407,15 @@ if __name__ == "__main__":
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--dt", type=float, default=10e-6,
                         help="Crank–Nicolson step of the pixel-grid reference [s]")
+    parser.add_argument("--check-reference", type=int, default=0, metavar="N",
+                        help="also solve the first N frames on a grid twice as fine as the "
+                             "pixels (0.9 M cells; about 30 minutes for 10 frames)")
     args = parser.parse_args()
     if args.run is None:
         out, name = main(), "channel_edge_convergence.json"
     else:
-        out, name = main_run(args.run, args.frames, args.dt), "channel_edge_default_run.json"
+        out = main_run(args.run, args.frames, args.dt, check_frames=args.check_reference)
+        name = "channel_edge_default_run.json"
     path = Path(__file__).with_name("results") / name
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
