@@ -24,6 +24,14 @@ its place, eq:channeledge). The estimate contains the run's time error too, sinc
 re-entrant corners of the channel) the factor ``4/3`` underestimates it; the raw
 difference is reported as well.
 
+Both fields are compared at ``t_k`` before frame k's mask acts: the run's free cells
+have not felt the channel cells added at ``t_k`` yet, so the fine field is read as it
+ran over the frame before, not with p_in imposed in its own new cells. The error is
+reported by region (:func:`error_regions`): the RMS over the packing, the maximum
+beyond one cell from the re-entrant corners of the packing, where any scheme
+converges slowly (:func:`corner_cells`), the maximum at them, and the maximum next to
+the cells the channel reached one frame before.
+
 While the channel has not yet formed (empty masks) the exact solution is the 1-D
 series :func:`~pde_granular.references.analytic.analytic_pressure_1d`, and the run's
 error against it is reported directly.
