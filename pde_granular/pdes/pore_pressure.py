@@ -601,8 +601,9 @@ def _numpy_rate(eq: PorePressurePDE, P: np.ndarray) -> np.ndarray:
             edge = k(K, K, eq.p_in, c) * (nbr[kdir] - c)
             flux.append(np.where(touching[kdir], edge, f))
         fl, fr, fd, fu = flux
-        # Dirichlet faces: half-cell distance, face value on both sides of the mean
-        fl[0] = k(K[0], K[0], eq.p_in, eq.p_in) * 2 * (eq.p_in - c[0])
+        # Dirichlet faces: half-cell distance (the inlet's θ), face value on both sides
+        # of the mean
+        fl[0] = k(K[0], K[0], eq.p_in, eq.p_in) * (eq.p_in - c[0]) / eq._theta[0, 0]
         fr[-1] = k(K[-1], K[-1], eq.p_out, eq.p_out) * 2 * (eq.p_out - c[-1])
         rate = ((fl + fr) / dx**2 + (fd + fu) / dy**2) / phi
     if eq._advection or eq._compaction:

@@ -109,6 +109,7 @@ def test_linear_profile_from_a_channel_lining_the_inlet_is_steady(theta):
     flux = PorePressurePDE(cell, P_IN, np.full(cell.shape, D), porosity=np.full(cell.shape, 0.5),
                            channel_mask=mask, edge_fractions=edges)
     rates["flux form"] = flux.make_pde_rhs(state, backend="numba")(state.data, 0.0)
+    rates["flux form, numpy"] = flux.evolution_rate(state).data
     for name, rate in rates.items():
         assert np.abs(rate).max() <= 1e-10 * scale, (name, theta)
     # upwind advection from the inlet sees the gradient over θ: −v ∂p/∂x exactly
