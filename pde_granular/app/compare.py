@@ -186,13 +186,13 @@ def compare_with_truth(experiment, files: dict[str, Path], results: Path | None,
             table.append(("compaction", "max front error (m)", f"{out['front_error_max_m']:.4f}"))
         if "rheology" in files and Path(files["rheology"]).exists():
             out.update(_rheology_error(Path(files["rheology"]), truth))
-            for suffix, which in (("", "paper's fit, all points ahead of the tip"),
-                                  ("_mobilised", "fit over the mobilised points")):
+            for suffix, which in (("", "all-points fit (the project's reading of the paper)"),
+                                  ("_mobilised", "mobilised-points fit")):
                 if f"alpha_median_ratio{suffix}" in out:
-                    table.append(("rheology", f"median α_fit / α_true ({which})",
+                    table.append(("rheology", f"median α_fit / α_true, {which}",
                                   f"{out[f'alpha_median_ratio{suffix}']:.3f}"))
                 if f"threshold_fit_median_Pa_per_m{suffix}" in out:
-                    table.append(("rheology", f"median fitted ∇P_c, Pa/m ({which})",
+                    table.append(("rheology", f"median fitted ∇P_c (Pa/m), {which}",
                                   f"{out[f'threshold_fit_median_Pa_per_m{suffix}']:.4g}"))
             table.append(("rheology", "mean true ∇P_c of the bead flow (Pa/m)",
                           f"{out['threshold_true_mean_Pa_per_m']:.4g}"))
