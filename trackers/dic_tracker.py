@@ -22,7 +22,7 @@ from pde.trackers.base import TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
 from pde_granular.io.netcdf import FrameWriter
-from pde_granular.io.schema import DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES
+from pde_granular.io.schema import DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES, select
 
 from ._base import check_frame_interval_fits, frame_index
 from .dic import SplineImage, correlate, subset_grid
@@ -394,6 +394,10 @@ class StrainTracker(TrackerBase):
         Plane-fit window half width in grid points.
     interrupts : optional
         Default: the DIC tracker's frame interval.
+    include : sequence of str, optional
+        The variables ``output`` stores (all of them by default); a run keeps the
+        ones its figures draw (:data:`pde_granular.io.schema.STRAIN_FIGURE_VARIABLES`),
+        the rest follows from ``dic.nc``. :attr:`last_result` always has all.
     """
 
 
@@ -404,7 +408,11 @@ class StrainTracker(TrackerBase):
         *,
         window_radius: int = 2,
         interrupts: Any = None,
+        include: Any = None,
     ):
+        all_names = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
+        self.variables = select(all_names, all_names if include is None else include,
+                                "strain variables")
         dt = dic_tracker.frame_interval if dic_tracker is not None else 1e-3
         super().__init__(interrupts=dt if interrupts is None else interrupts)
         self.dic_tracker = dic_tracker
@@ -434,9 +442,8 @@ class StrainTracker(TrackerBase):
                 "y": (seq.y, "m", "subset centre across the flow"),
                 "x": (seq.x, "m", "subset centre along the flow"),
             }
-            variables = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
             self._writer = FrameWriter(
-                self.output, coords, variables,
+                self.output, coords, self.variables,
                 {"title": "strains of the total displacement and strain rates of the increments",
                  "window_radius": self.window_radius, "equation": "eq:strain"},
             )
@@ -467,8 +474,7 @@ class StrainTracker(TrackerBase):
         self._last_time = result.attrs.get("time")
         self.last_result = self.compute(result)
         if self._writer is not None:
-            names = list(STRAIN_VARIABLES) + list(STRAIN_RATE_VARIABLES)
-            self._writer.append(t, **_record(self.last_result, names))
+            self._writer.append(t, **_record(self.last_result, list(self._writer.variables)))
 
     def finalize(self, info=None) -> None:
         if self._writer is not None:

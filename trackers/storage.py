@@ -11,7 +11,7 @@ from pde.trackers.base import InfoDict, TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.io.checkpoint import accumulate_solver_info, package_versions
 from pde_granular.io.netcdf import FrameWriter, VariableSpec
-from pde_granular.io.schema import PRESSURE_VARIABLES, select
+from pde_granular.io.schema import PRESSURE_VARIABLES, digits_for, select, with_digits
 
 from ._base import frame_index
 
@@ -53,6 +53,14 @@ class PressureStorageTracker(TrackerBase):
         required when ``laplace_pressure`` is included.
     attrs : dict, optional
         Extra global attributes (scene description, ...).
+    pressure_dtype : str
+        Storage type of ``pressure`` and ``laplace_pressure`` (``"f8"`` or ``"f4"``).
+    pressure_rounding : float, optional
+        Largest rounding error [Pa] allowed in the stored pressures (netCDF4's
+        quantisation, which makes them compress several times better); None stores
+        every bit. The run uses :data:`pde_granular.io.schema.PRESSURE_ROUNDING` · p_in.
+    resume : (int, float), optional
+        Committed records and time of an interrupted run to append after.
     """
 
 
@@ -66,6 +74,7 @@ class PressureStorageTracker(TrackerBase):
         laplace=None,
         attrs: dict | None = None,
         pressure_dtype: str = "f8",
+        pressure_rounding: float | None = None,
         resume: tuple[int, float] | None = None,
     ):
         self.frame_interval = check_positive("frame_interval", frame_interval)
@@ -76,6 +85,8 @@ class PressureStorageTracker(TrackerBase):
         self.laplace = laplace
         self.attrs = dict(attrs or {})
         self.pressure_dtype = pressure_dtype
+        self.pressure_rounding = (None if pressure_rounding is None
+                                  else check_positive("pressure_rounding", pressure_rounding))
         # (committed records, committed time): reopen the file after that record and
         # skip the interrupt at the resumed run's start, which was stored before
         self.resume = resume
@@ -89,10 +100,10 @@ class PressureStorageTracker(TrackerBase):
             raise ValueError("PressureStorageTracker needs the PorePressurePDE: pass `pde=`")
         cell = self.pde.cell
         specs = pressure_file_schema(self.include)
+        digits = None if self.pressure_rounding is None else digits_for(self.pressure_rounding)
         for name in ("pressure", "laplace_pressure"):
             if name in specs:
-                s = specs[name]
-                specs[name] = VariableSpec(s.dims, s.units, s.long_name, self.pressure_dtype)
+                specs[name] = with_digits(specs[name], digits, self.pressure_dtype)
         attrs = {
             "title": "pore pressure of a granular packing under air injection",
             "Conventions": "CF-1.8",

@@ -65,6 +65,14 @@ def _pressure_error(results: Path, truth: xr.Dataset, p_in: float) -> dict[str, 
             "pressure_truth_refinement": int(truth["pressure"].shape[-2] // got.shape[-2])}
 
 
+def _truth_pixels(field: xr.DataArray, index, rows, cols) -> np.ndarray:
+    """Records ``index`` of an image truth at pixel ``rows`` x ``cols``, by label: on the
+    whole image (``row``, ``col``) or on the DIC's sampled pixels (``row_sample``,
+    ``col_sample``)."""
+    _, row_dim, col_dim = field.dims
+    return field.isel(time=index).sel({row_dim: rows, col_dim: cols}).values
+
+
 def _dic_error(dic_path: Path, truth: xr.Dataset, pixel_size: float) -> dict[str, float]:
     with xr.open_dataset(dic_path) as dic:
         frame_interval = float(np.median(np.diff(dic["time"].values))) if dic.sizes["time"] > 1 else None
@@ -75,8 +83,8 @@ def _dic_error(dic_path: Path, truth: xr.Dataset, pixel_size: float) -> dict[str
         v = dic["v"].values / pixel_size
     interval = frame_interval or float(truth["time"].values[1] - truth["time"].values[0])
     index = np.rint(times / interval).astype(int)
-    tu = truth["displacement_x_image"].values[index][:, rows][:, :, cols]
-    tv = truth["displacement_y_image"].values[index][:, rows][:, :, cols]
+    tu, tv = (_truth_pixels(truth[name], index, rows, cols)
+              for name in ("displacement_x_image", "displacement_y_image"))
     err = np.hypot(u - tu, v - tv)
     ok = np.isfinite(err)
     still = ok & (np.hypot(tu, tv) < 0.05)

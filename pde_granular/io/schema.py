@@ -18,17 +18,26 @@ __all__ = [
     "DIC_VARIABLES",
     "PRESSURE_VARIABLES",
     "PROFILE_VARIABLES",
+    "STRAIN_FIGURE_VARIABLES",
     "STRAIN_INCREMENT_VARIABLES",
     "STRAIN_RATE_VARIABLES",
     "STRAIN_TOTAL_VARIABLES",
     "STRAIN_VARIABLES",
+    "TRUTH_IMAGE_DISPLACEMENTS",
+    "TRUTH_SPARSE_FIELDS",
     "TRUTH_VARIABLES",
+    "PRESSURE_ROUNDING",
+    "digits_for",
     "select",
+    "truth_file_schema",
+    "with_digits",
 ]
 
 _GRID = ("time", "x", "y")
 _DIC = ("time", "y", "x")
 _IMAGE = ("time", "row", "col")
+#: the image pixels a run's DIC samples (its subset centres), see truth_file_schema
+_IMAGE_SAMPLED = ("time", "row_sample", "col_sample")
 # flag values of the variable's own type (CF §3.5)
 _CHANNEL_FLAG = {"flag_values": np.array([0, 1], np.int8), "flag_meanings": "packing channel"}
 
@@ -36,6 +45,34 @@ _CHANNEL_FLAG = {"flag_values": np.array([0, 1], np.int8), "flag_meanings": "pac
 def _f4(dims, units, long_name, digits):
     """A float32 variable rounded to ``digits`` decimals after the point before compression."""
     return VariableSpec(dims, units, long_name, "f4", {}, digits)
+
+
+def digits_for(max_error: float) -> int:
+    """The ``least_significant_digit`` whose rounding stays within ``max_error``.
+
+    netCDF4 rounds to a power of two no larger than ``10**-digits``, so the stored
+    value is within ``0.5 · 10**-digits ≤ max_error`` of the computed one.
+
+    Parameters
+    ----------
+    max_error : float
+        Largest rounding error allowed, in the variable's units (> 0).
+    """
+    if not (np.isfinite(max_error) and max_error > 0):
+        raise ValueError(f"`max_error` must be a positive number, got {max_error!r}")
+    return int(np.ceil(-np.log10(2.0 * max_error)))
+
+
+def with_digits(spec: VariableSpec, digits: int | None, dtype: str | None = None) -> VariableSpec:
+    """``spec`` stored with another rounding (and storage type)."""
+    return VariableSpec(spec.dims, spec.units, spec.long_name, dtype or spec.dtype,
+                        spec.attrs, digits)
+
+
+#: pressures are rounded relative to the injection pressure: within 2.5e-5 p_in (at
+#: 200 kPa the digits are -1, i.e. steps of 8 Pa and at most 4 Pa off), far below the
+#: analysis's error (~1e-2 p_in) and its solver tolerance (1e-3 p_in)
+PRESSURE_ROUNDING = 2.5e-5
 
 
 def select(specs: dict[str, VariableSpec], names, what: str = "variables") -> dict[str, VariableSpec]:
@@ -65,17 +102,21 @@ PROFILE_VARIABLES = {
     "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
 }
 
-#: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`): float32 rounded far below the
-#: DIC's own error (~1e-3 px): displacements to 5e-8 m (7e-5 px at 0.7 mm/px),
-#: velocities to 5e-5 m/s, correlation to 5e-5
+#: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`): float32 on a quantum of
+#: about the DIC's best error (~1e-3 px on DIC Challenge Sample 14), i.e. an eighth
+#: of its noise in a run (0.008 px at rest in the default run): displacements on
+#: 2**-20 m = 9.5e-7 m (max error 4.8e-7 m = 7e-4 px at 0.7 mm/px), correlation on
+#: 2**-10; velocities finer, on 2**-14 m/s = 6e-5 m/s, because the rheology fit sets
+#: its speed threshold from the median absolute velocity at rest, which a quantum
+#: of 1e-3 m/s (an eighth of the noise) shifts by 0.7 % in the fitted alpha
 DIC_VARIABLES = {
-    "u": _f4(_DIC, "m", "incremental displacement along x since the previous frame", 7),
-    "v": _f4(_DIC, "m", "incremental displacement along y since the previous frame", 7),
-    "u_total": _f4(_DIC, "m", "total Lagrangian displacement along x since the first frame", 7),
-    "v_total": _f4(_DIC, "m", "total Lagrangian displacement along y since the first frame", 7),
+    "u": _f4(_DIC, "m", "incremental displacement along x since the previous frame", 6),
+    "v": _f4(_DIC, "m", "incremental displacement along y since the previous frame", 6),
+    "u_total": _f4(_DIC, "m", "total Lagrangian displacement along x since the first frame", 6),
+    "v_total": _f4(_DIC, "m", "total Lagrangian displacement along y since the first frame", 6),
     "vx": _f4(_DIC, "m s-1", "granular velocity along x (increment / frame interval)", 4),
     "vy": _f4(_DIC, "m s-1", "granular velocity along y (increment / frame interval)", 4),
-    "correlation": _f4(_DIC, "1", "zero-normalised cross-correlation of the subset", 4),
+    "correlation": _f4(_DIC, "1", "zero-normalised cross-correlation of the subset", 3),
     "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
 }
 
@@ -91,26 +132,34 @@ _STRAINS = {
     "volumetric": "volumetric strain epsilon_xx + epsilon_yy",
 }
 #: ``strain.nc``: strains of the latest frame-to-frame (1 ms) increment, the paper's
-#: strain maps (Figs. EF, J), float32 to 5e-8 (the DIC's strain noise is ~1e-4) ...
+#: strain maps (Figs. EF, J), float32 on 2**-14 = 6.1e-5 (max error 3.1e-5; the DIC's
+#: strain noise is 8e-4 at rest in the default run, so the rounding adds 0.05 % to
+#: its variance) ...
 STRAIN_INCREMENT_VARIABLES = {
     f"{name}_increment": _f4(
-        _DIC, "1", f"{long_name} of the frame-to-frame displacement (increment)", 7)
+        _DIC, "1", f"{long_name} of the frame-to-frame displacement (increment)", 4)
     for name, long_name in _STRAINS.items()
 }
-#: ... the strains of the total displacement since the first frame, to 5e-7 ...
+#: ... the strains of the total displacement since the first frame, on the same
+#: quantum (their noise is larger, 1e-3 at rest) ...
 STRAIN_TOTAL_VARIABLES = {
     f"{name}_total": _f4(
-        _DIC, "1", f"{long_name} of the total displacement since the first frame", 6)
+        _DIC, "1", f"{long_name} of the total displacement since the first frame", 4)
     for name, long_name in _STRAINS.items()
 }
 #: ... both together ...
 STRAIN_VARIABLES = {**STRAIN_INCREMENT_VARIABLES, **STRAIN_TOTAL_VARIABLES}
-#: ... and the strain rates of the latest increment (increment / frame interval), to
-#: 5e-4 s-1 (noise ~0.1 s-1)
+#: ... and the strain rates of the latest increment (increment / frame interval), on
+#: 2**-4 = 0.0625 s-1 (max error 0.031 s-1; noise 0.8 s-1 at rest over 1 ms frames)
 STRAIN_RATE_VARIABLES = {
-    "volumetric_rate": _f4(_DIC, "s-1", "volumetric strain rate of the latest increment", 3),
-    "shear_rate": _f4(_DIC, "s-1", "shear strain rate of the latest increment", 3),
+    "volumetric_rate": _f4(_DIC, "s-1", "volumetric strain rate of the latest increment", 1),
+    "shear_rate": _f4(_DIC, "s-1", "shear strain rate of the latest increment", 1),
 }
+#: the strain variables a run stores by default (``[analyses] strain_variables =
+#: "figures"``): those the paper's strain figures draw (Figs. EF and J); the others
+#: follow from ``dic.nc`` with :func:`trackers.strain.green_lagrange_strain`
+STRAIN_FIGURE_VARIABLES = ("volumetric_rate", "shear_rate", "volumetric_increment",
+                           "gamma_xy_increment")
 
 #: ``compaction.nc`` (:class:`trackers.analysis_trackers.CompactionTracker`)
 COMPACTION_VARIABLES = {
@@ -132,17 +181,22 @@ _TRACER = ("time", "tracer")
 TRUTH_VARIABLES = {
     "channel_mask": VariableSpec(_GRID, "1", "channel (bead-free) cells on the grid", "i1",
                                  _CHANNEL_FLAG),
-    # the grid fields of the truth: float32 rounded far below the errors they measure
-    # (the analysis's pressure error is ~1e-2 p_in, its DIC error ~1e-2 px)
+    # the grid fields of the truth: float32 rounded far below the errors they are
+    # compared with (README, "Stored files"): the pressure within PRESSURE_ROUNDING
+    # p_in (truth_file_schema sets its digits from p_in),
+    # velocities on 2**-10 m/s (the DIC's velocity noise is 8e-3 m/s at 1 mm/px),
+    # the divergence on 2**-4 s-1 (the paper's peak is 2.5 s-1, the DIC's volumetric
+    # rate noise 0.8 s-1), displacements on 2**-17 m = 7.6e-6 m (the front is where
+    # they pass pixel_size / 10 = 1e-4 m), the solid fraction on 2**-14
     "pressure": _f4(_GRID, "Pa", "pore overpressure above P0, channel at p_in, on "
-                    "the forward grid (finer than the analysis grid)", 1),
-    "velocity_x": _f4(_GRID, "m s-1", "bead velocity along x during the frame", 5),
-    "velocity_y": _f4(_GRID, "m s-1", "bead velocity along y during the frame", 5),
+                    "the forward grid (finer than the analysis grid)", -1),
+    "velocity_x": _f4(_GRID, "m s-1", "bead velocity along x during the frame", 3),
+    "velocity_y": _f4(_GRID, "m s-1", "bead velocity along y during the frame", 3),
     "velocity_divergence": _f4(_GRID, "s-1", "divergence of the bead velocity "
-                               "(finite volume) during the frame", 4),
-    "total_displacement_x": _f4(_GRID, "m", _LAGRANGIAN.format("x", "cell centre"), 8),
-    "total_displacement_y": _f4(_GRID, "m", _LAGRANGIAN.format("y", "cell centre"), 8),
-    "solid_fraction": _f4(_GRID, "1", "solid (bead) area fraction", 6),
+                               "(finite volume) during the frame", 1),
+    "total_displacement_x": _f4(_GRID, "m", _LAGRANGIAN.format("x", "cell centre"), 5),
+    "total_displacement_y": _f4(_GRID, "m", _LAGRANGIAN.format("y", "cell centre"), 5),
+    "solid_fraction": _f4(_GRID, "1", "solid (bead) area fraction", 4),
     "mobility": VariableSpec(("time",), "m2 Pa-1 s-1", "prescribed Bingham mobility h^2/mu_B of the frame"),
     "bingham_viscosity": VariableSpec(("time",), "Pa s", "Bingham viscosity mu_B = h^2/mobility"),
     "channel_area": VariableSpec(("time",), "m2", "channel area A_c"),
@@ -154,13 +208,58 @@ TRUTH_VARIABLES = {
                                             "the bulk bead flow"),
     "tracer_col": VariableSpec(("tracer",), "px", "column of the tracer bead centre in frame 0"),
     "tracer_row": VariableSpec(("tracer",), "px", "row of the tracer bead centre in frame 0"),
-    "tracer_displacement_x": VariableSpec(_TRACER, "px", "total Lagrangian x displacement of the tracer"),
-    "tracer_displacement_y": VariableSpec(_TRACER, "px", "total Lagrangian y displacement of the tracer"),
+    # the rendered tracer positions on 2**-10 px (the renderer's input; no check reads them)
+    "tracer_displacement_x": _f4(_TRACER, "px", "total Lagrangian x displacement of the tracer", 3),
+    "tracer_displacement_y": _f4(_TRACER, "px", "total Lagrangian y displacement of the tracer", 3),
     "channel_mask_image": VariableSpec(_IMAGE, "1", "channel pixels of the frame", "i1", _CHANNEL_FLAG),
-    # image-resolution truth only where a check needs it (segmentation IoU, DIC error),
-    # rounded to 5e-5 px, far below the DIC error it is compared with
+    # image-resolution truth only where a check needs it: the mask at every pixel and
+    # frame (segmentation IoU); the increments every frame (the DIC check) on 2**-14 px
+    # = 6e-5 px, far below the DIC error they are compared with, and with the run's
+    # DIC at its subset centres only (truth_file_schema); the totals at every pixel on
+    # 2**-10 px = 1e-3 px (the DIC's totals drift by 1e-2 px and more)
     "displacement_x_image": _f4(_IMAGE, "px", _INCREMENT.format("x (u)"), 4),
     "displacement_y_image": _f4(_IMAGE, "px", _INCREMENT.format("y (v)"), 4),
-    "total_displacement_x_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), 4),
-    "total_displacement_y_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), 4),
+    "total_displacement_x_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), 3),
+    "total_displacement_y_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), 3),
 }
+
+#: the fields of the truth that no check reads frame by frame
+TRUTH_SPARSE_FIELDS = ("velocity_x", "velocity_y", "velocity_divergence", "solid_fraction",
+                       "total_displacement_x_image", "total_displacement_y_image",
+                       "tracer_displacement_x", "tracer_displacement_y")
+#: the image-resolution increments of the truth, which the DIC check reads
+TRUTH_IMAGE_DISPLACEMENTS = ("displacement_x_image", "displacement_y_image")
+
+
+def truth_file_schema(p_in: float, *, sampled: bool = False, every: int = 1) -> dict[str, VariableSpec]:
+    """The variables of ``virtual/truth.nc`` for a run at ``p_in`` [Pa].
+
+    The pressure is rounded within :data:`PRESSURE_ROUNDING` ``· p_in``. With
+    ``sampled`` the :data:`TRUTH_IMAGE_DISPLACEMENTS` are on dims ``time,
+    row_sample, col_sample`` (coordinates: the pixel rows and columns of the DIC's
+    subset centres; a reader selects pixels by label, ``.sel(row_sample=rows,
+    col_sample=cols)``, as it would ``.sel(row=rows, col=cols)`` on a complete
+    image). With ``every > 1`` the :data:`TRUTH_SPARSE_FIELDS` hold every n-th
+    frame and the last one, fill values (NaN) in the other records (``comment``
+    attributes say so).
+    """
+    specs = dict(TRUTH_VARIABLES)
+    specs["pressure"] = with_digits(specs["pressure"], digits_for(PRESSURE_ROUNDING * p_in))
+
+    def commented(name: str, comment: str) -> None:
+        s = specs[name]
+        specs[name] = VariableSpec(s.dims, s.units, s.long_name, s.dtype,
+                                   {**s.attrs, "comment": comment}, s.least_significant_digit)
+
+    if sampled:
+        for name in TRUTH_IMAGE_DISPLACEMENTS:
+            s = specs[name]
+            specs[name] = VariableSpec(_IMAGE_SAMPLED, s.units, s.long_name, s.dtype,
+                                       {**s.attrs, "comment": "at the pixels the run's DIC "
+                                        "samples (its subset centres) only"},
+                                       s.least_significant_digit)
+    if every > 1:
+        for name in TRUTH_SPARSE_FIELDS:
+            commented(name, f"stored at the frames k with k % {every} == 0 and at the "
+                            "last frame; NaN in the other records")
+    return specs

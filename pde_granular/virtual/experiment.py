@@ -59,7 +59,7 @@ from scipy import ndimage
 from ..validation import check_positive
 from ..geometry import HeleShawCell
 from ..io.netcdf import FrameWriter
-from ..io.schema import TRUTH_VARIABLES
+from ..io.schema import truth_file_schema
 from ..material import ATMOSPHERIC_PRESSURE, INITIAL_SOLID_FRACTION, diffusivity as _diffusivity
 from . import growth as _growth
 from .granular_flow import (
@@ -278,6 +278,8 @@ def run_virtual_experiment(
     write_frames: bool = True,
     keep_frames: bool = False,
     progress: bool = True,
+    truth_points: tuple[Any, Any] | None = None,
+    truth_fields_every: int = 1,
 ) -> VirtualExperiment:
     """Run a virtual injection experiment and write its frames and ground truth.
 
@@ -362,6 +364,19 @@ def run_virtual_experiment(
         Also keep the rendered frames in memory (``VirtualExperiment.frames``).
     progress : bool
         Show a tqdm progress bar.
+    truth_points : (rows, cols) of increasing 1-D int arrays, optional
+        Pixel rows and columns [px] at whose crossings ``truth.nc`` keeps the
+        frame-to-frame displacements ``displacement_*_image``, e.g. the subset
+        centres of the DIC that will be checked against them; they are then on dims
+        ``time, row_sample, col_sample`` with these pixel indices as coordinates
+        (select by label). None keeps every pixel on ``time, row, col``. The
+        channel mask image is always complete.
+    truth_fields_every : int
+        ``truth.nc`` keeps the fields that no check reads frame by frame
+        (:data:`pde_granular.io.schema.TRUTH_SPARSE_FIELDS`: velocities, divergence,
+        solid fraction, total displacement images, tracer displacements) at every n-th frame and the last
+        one; the other records hold the fill value (NaN). The returned
+        :class:`VirtualExperiment` has all frames. 1 (default) keeps every frame.
 
     Returns
     -------
@@ -493,7 +508,20 @@ def run_virtual_experiment(
         grid_spacing=dx, grid_spacing_units="m", analysis_spacing=spacing,
         rheology="prescribed: constant mobility and frozen threshold field",
     )
-    writer = FrameWriter(truth_path, coords, dict(TRUTH_VARIABLES), attrs)
+    if int(truth_fields_every) != truth_fields_every or truth_fields_every < 1:
+        raise ValueError(f"`truth_fields_every` must be a whole number >= 1, got "
+                         f"{truth_fields_every!r}")
+    truth_fields_every = int(truth_fields_every)
+    sampled = _truth_pixels(truth_points, geometry.shape)
+    if sampled is not None:
+        coords["row_sample"] = (sampled[0], "px", "image row of a pixel the DIC samples "
+                                "(a subset centre)")
+        coords["col_sample"] = (sampled[1], "px", "image column of a pixel the DIC "
+                                "samples (a subset centre)")
+    attrs["truth_fields_every"] = truth_fields_every
+    writer = FrameWriter(truth_path, coords,
+                         truth_file_schema(p_in, sampled=sampled is not None,
+                                           every=truth_fields_every), attrs)
     writer.write_static(threshold_gradient=threshold, flow_threshold_gradient=flow_threshold,
                         tracer_col=pattern.x, tracer_row=pattern.y)
 
@@ -548,19 +576,24 @@ def run_virtual_experiment(
         disp_px = np.stack([(tx - tx0) / geometry.pixel_size_x,
                             (ty - ty0) / geometry.pixel_size_y], axis=1)
         tracer_disp[k] = disp_px
+        increments = dict(displacement_x_image=inc_img[0], displacement_y_image=inc_img[1])
+        if sampled is not None:
+            increments = {name: values[np.ix_(*sampled)] for name, values in increments.items()}
+        fields = {}
+        if k % truth_fields_every == 0 or k == n_frames - 1:
+            fields = dict(velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
+                          velocity_divergence=divergence[k], solid_fraction=rho,
+                          total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
+                          tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1])
         writer.append(
             times[k],
             channel_mask=masks[k].astype(np.int8), pressure=pressure[k],
-            velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
-            velocity_divergence=divergence[k],
             total_displacement_x=displacement[k, 0], total_displacement_y=displacement[k, 1],
-            solid_fraction=rho, mobility=lam,
+            mobility=lam,
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
             channel_area=area[k], porosity=porosity[k], diffusivity=diffusivity[k],
             channel_mask_image=masks_img[k].astype(np.int8),
-            displacement_x_image=inc_img[0], displacement_y_image=inc_img[1],
-            total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
-            tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1],
+            **increments, **fields,
         )
         image = exposure.frame(k, pattern, disp_px, masks_img[k])
         if frames is not None:
@@ -655,6 +688,19 @@ def run_virtual_experiment(
         tracer_displacement=tracer_disp, frames=frames, parameters=parameters,
         divergence=divergence, refinement=refinement,
     )
+
+
+def _truth_pixels(points, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The ``(rows, cols)`` of ``truth_points``, checked against the image ``shape``."""
+    if points is None:
+        return None
+    rows, cols = (np.asarray(p) for p in points)
+    for name, idx, n in (("rows", rows, shape[0]), ("cols", cols, shape[1])):
+        if idx.ndim != 1 or idx.size == 0 or idx.dtype.kind not in "iu" or \
+                idx.min() < 0 or idx.max() >= n or np.any(np.diff(idx) <= 0):
+            raise ValueError(f"`truth_points` {name} must be a non-empty increasing 1-D "
+                             f"array of pixel indices in [0, {n}), got {idx!r}")
+    return rows.astype(np.int32), cols.astype(np.int32)
 
 
 def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:

@@ -15,6 +15,7 @@ from pde_granular.app.distributed import DIC_FILE, correlate_sequence
 from pde_granular.app.results import open_results
 from pde_granular.app.sweep import SWEEP_FILE, sweep
 from pde_granular.io.checkpoint import ResumeError, read_manifest
+from pde_granular.io.schema import PRESSURE_ROUNDING
 
 SHAPE = (64, 64)
 DIC = {"subset_radius": 10, "step": 4}
@@ -223,7 +224,9 @@ def test_sweep_of_real_runs_on_workers_is_linear_in_p_in(tmp_path, client):
     assert [r.status for r in runs] == ["complete", "complete"], [r.error for r in runs]
     ds = open_results(tmp_path / "s")
     ratio = ds["pressure"] / ds["injection__p_in"]
-    np.testing.assert_allclose(ratio.isel(run=0), ratio.isel(run=1), rtol=1e-12, atol=1e-12)
+    # each run stores its pressure rounded within PRESSURE_ROUNDING p_in
+    np.testing.assert_allclose(ratio.isel(run=0), ratio.isel(run=1), rtol=0,
+                               atol=2 * PRESSURE_ROUNDING)
     assert float(ds["pressure"].isel(run=1).max()) == pytest.approx(2e5)
 
 

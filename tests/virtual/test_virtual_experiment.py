@@ -8,6 +8,7 @@ import xarray as xr
 from scipy import ndimage
 
 from pde_granular.geometry import HeleShawCell
+from pde_granular.io.schema import truth_file_schema
 from pde_granular.virtual.experiment import run_virtual_experiment
 from pde_granular.virtual.render import (
     ImageGeometry,
@@ -116,9 +117,11 @@ def test_experiment_writes_frames_and_truth_with_units(experiment):
         assert ds.sizes["time"] == 25
         assert ds["pressure"].dims == ("time", "x", "y")
         assert ds["channel_mask_image"].dims == ("time", "row", "col")
-        # float32 rounded to 0.05 Pa (io.schema): equal to that and to float32's precision
+        # float32 rounded within PRESSURE_ROUNDING p_in (io.schema; 1 Pa steps at
+        # 150 kPa): equal to that and to float32's precision
+        digits = truth_file_schema(150e3)["pressure"].least_significant_digit
         np.testing.assert_allclose(ds["pressure"].values, ex.pressure, rtol=1.2e-7,
-                                   atol=1.0001 * storage_tolerance("pressure"))
+                                   atol=1.0001 * 0.5 * 10.0**-digits)
         assert np.abs(ds["pressure"].values - ex.pressure).max() > 0  # it is rounded
         np.testing.assert_array_equal(ds["channel_mask"].values.astype(bool), ex.channel_masks)
         assert ds.attrs["p_in"] == 150e3
@@ -187,7 +190,8 @@ def test_frames_draw_the_tracers_at_their_true_positions(experiment):
                          bit_depth=None)
     assert np.abs(ex.frames[k] / 255.0 - moved).max() > 0.2
     with xr.open_dataset(ex.truth_path) as ds:
-        np.testing.assert_allclose(ds["tracer_displacement_x"][k], ex.tracer_displacement[k, :, 0])
+        np.testing.assert_allclose(ds["tracer_displacement_x"][k], ex.tracer_displacement[k, :, 0],
+                                   rtol=0, atol=storage_tolerance("tracer_displacement_x"))
         assert ds["tracer_displacement_y"].attrs["units"] == "px"
 
 

@@ -260,6 +260,8 @@ class AnalysesTable(_Table):
     patterns: bool = _field(False, "bool")
     figures: bool = _field(True, "bool")
     store_every: int = _field(1, "count")
+    # strain.nc: the variables the figures draw, or every strain of both displacements
+    strain_variables: str = _field("figures", "text", choices=("figures", "all"))
     subset_radius: int = _field(20, "count", what="a whole number >= 1 px")
     subset_step: int = _field(3, "count", what="a whole number >= 1 px")
     scheduler: str = _field("", "text", what="'' (serial), 'local' or a scheduler address "

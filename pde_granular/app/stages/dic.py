@@ -71,7 +71,10 @@ def dic_trackers(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], film: 
     if plan["strain"]:
         from trackers.dic_tracker import StrainTracker
 
-        stage.writers["strain.nc"] = StrainTracker(dic, output / "strain.nc")
+        from ...io.schema import STRAIN_FIGURE_VARIABLES
+
+        include = None if scene.analyses.strain_variables == "all" else STRAIN_FIGURE_VARIABLES
+        stage.writers["strain.nc"] = StrainTracker(dic, output / "strain.nc", include=include)
         stage.files["strain"] = output / "strain.nc"
     if plan["compaction_zone"]:
         from trackers.analysis_trackers import CompactionTracker

@@ -10,7 +10,12 @@ from typing import Any
 from ...geometry import HeleShawCell
 from ..scenes import Scene
 
-__all__ = ["Film", "open_film"]
+__all__ = ["Film", "open_film", "TRUTH_FIELDS_EVERY"]
+
+#: the truth's velocity, divergence, solid fraction, total displacement images and
+#: tracer positions are kept every n-th frame (20 ms at 1 ms frames) and at the last:
+#: no check reads them frame by frame (unless the pressure takes the true velocity)
+TRUTH_FIELDS_EVERY = 20
 
 
 @dataclass
@@ -40,7 +45,22 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         length=cell.length, width=cell.width, spacing=cell.spacings[0],
         pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, gap=cell.gap,
         tracer_fraction=v.tracer_fraction, camera=v.make_camera(), seed=v.seed,
-        progress=progress, **v.model())
+        progress=progress, **_truth_sampling(scene, cell), **v.model())
+
+
+def _truth_sampling(scene: Scene, cell: HeleShawCell) -> dict[str, Any]:
+    """Where the truth keeps its image displacements and its per-frame grid fields:
+    at the run's DIC subset centres (the DIC check reads nothing else), and every
+    frame of the velocity only when the pressure stage takes it from the truth."""
+    a = scene.analyses
+    out: dict[str, Any] = {"truth_fields_every":
+                           1 if scene.material.velocity == "truth" else TRUTH_FIELDS_EVERY}
+    if a.wants_dic():
+        from trackers.dic.engine import subset_grid
+
+        cols, rows = subset_grid(cell.image_shape(), a.subset_radius, a.subset_step)
+        out["truth_points"] = (rows, cols)
+    return out
 
 
 def open_film(scene: Scene, cell: HeleShawCell, output: Path, *, reuse: bool = False,

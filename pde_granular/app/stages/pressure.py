@@ -15,6 +15,7 @@ import numpy as np
 
 from ...geometry import HeleShawCell
 from ...io.checkpoint import solver_stats_from_extra
+from ...io.schema import PRESSURE_ROUNDING
 from ..scenes import Scene
 from .masks import ChannelMasks
 
@@ -99,6 +100,8 @@ def storage_tracker(eq, scene: Scene, cell: HeleShawCell, plan: dict[str, bool],
     storage = PressureStorageTracker(
         path, eq, scene.time.frame_interval * scene.analyses.store_every,
         include=tuple(include), laplace=laplace, attrs=attrs,
+        # float32 rounded within 2.5e-5 p_in, far below the discretisation error
+        pressure_dtype="f4", pressure_rounding=PRESSURE_ROUNDING * eq.p_in,
         resume=None if point is None else (point.records["results.nc"], point.t))
     if point is not None:
         storage.solver_before = solver_stats_from_extra(point.extra)

@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 import xarray as xr
 
+from ...io.schema import STRAIN_FIGURE_VARIABLES
 from .derived import at_stored_frames
 
 __all__ = ["draw_figures", "STRAIN_FOR_FIGURES"]
 
 #: the variables of ``strain.nc`` the figures read
-STRAIN_FOR_FIGURES = ("volumetric_rate", "shear_rate", "volumetric_increment",
-                      "gamma_xy_increment")
+STRAIN_FOR_FIGURES = STRAIN_FIGURE_VARIABLES
 
 
 def _open(path: Path | None):
