@@ -58,7 +58,8 @@ from pde_granular.analysis.profiles import (
     width_averaged_profile,
 )
 from pde_granular.io.netcdf import FrameWriter
-from pde_granular.io.schema import COMPACTION_VARIABLES, PROFILE_VARIABLES, select
+from pde_granular.io.schema import (COMPACTION_VARIABLES, PROFILE_VARIABLES, select, subset_coords,
+                                    subset_dims)
 
 from .compaction import (
     CLOSING_RADIUS,
@@ -170,7 +171,8 @@ class CompactionTracker(TrackerBase):
             self.edges = ([float(e) for e in part["outlet_edge"].values]
                           if "outlet_edge" in part else [math.nan] * len(self.times))
             self.footprint = ds.attrs.get("footprint", self.footprint)
-            self.x, self.y = ds["x"].values.copy(), ds["y"].values.copy()
+            ydim, xdim = subset_dims(ds)
+            self.x, self.y = ds[xdim].values.copy(), ds[ydim].values.copy()
         self.writer = FrameWriter(self.path, mode="a", start=int(records))
 
     def _open(self, x: np.ndarray, y: np.ndarray) -> None:
@@ -179,8 +181,7 @@ class CompactionTracker(TrackerBase):
         variables = select(COMPACTION_VARIABLES, names)
         self.writer = FrameWriter(
             self.path,
-            {"y": (y, "m", "distance across the cell"),
-             "x": (x, "m", "distance from the inlet along the flow")},
+            subset_coords(y, x),
             variables,
             {"title": "compacted zone of the packing (appendix A2)",
              "displacement_threshold": self.threshold,
@@ -193,8 +194,9 @@ class CompactionTracker(TrackerBase):
             return
         self._last_seen = result
         check_total_displacement(result)
-        x = np.asarray(result["x"], dtype=float)
-        y = np.asarray(result["y"], dtype=float)
+        ydim, xdim = subset_dims(result)
+        x = np.asarray(result[xdim], dtype=float)
+        y = np.asarray(result[ydim], dtype=float)
         if self.footprint is None:
             # also after a resume, whose file may not hold it yet (written at the end)
             self.footprint = self._dic_footprint(result)
@@ -205,8 +207,8 @@ class CompactionTracker(TrackerBase):
         elif x.shape != self.x.shape or not np.allclose(x, self.x) or not np.allclose(y, self.y):
             raise ValueError("the DIC points changed during the run; the zone needs a fixed grid")
         dx, dy = _uniform_step(x, "x"), _uniform_step(y, "y")
-        mag = np.hypot(result["u_total"].transpose("y", "x").values,
-                       result["v_total"].transpose("y", "x").values)
+        mag = np.hypot(result["u_total"].transpose(ydim, xdim).values,
+                       result["v_total"].transpose(ydim, xdim).values)
         zone = compacted_zone(mag, self.threshold, self.closing_radius / dx)
         front = front_depth(zone, x, mag, self.threshold)
         area = zone_area(zone, (dx, dy))

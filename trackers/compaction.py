@@ -33,6 +33,7 @@ import xarray as xr
 from skimage.measure import label
 from skimage.morphology import isotropic_dilation, isotropic_erosion
 
+from pde_granular.io.schema import SUBSET_X, SUBSET_Y, subset_dims
 from pde_granular.validation import check_positive
 
 __all__ = [
@@ -366,7 +367,7 @@ def outlet_edge(magnitude, x_coords, footprint: float) -> float:
     return max(last, float(x[-1]) - check_positive("footprint", footprint, allow_zero=True))
 
 
-def check_metres(ds, names=("u_total", "v_total", "x", "y")) -> None:
+def check_metres(ds, names=("u_total", "v_total", "x", "y", SUBSET_X, SUBSET_Y)) -> None:
     """Raise when displacements or coordinates are labelled in pixels.
 
     The threshold and closing radius are metres; pixel data would be compared with
@@ -412,8 +413,8 @@ def compaction_from_dataset(
     Parameters
     ----------
     dic_ds : xarray.Dataset
-        DIC results with ``u_total``, ``v_total`` [m] on dims ``(time, y, x)`` in
-        metres.
+        DIC results with ``u_total``, ``v_total`` [m] on dims ``(time, y_subset,
+        x_subset)`` (a ``dic.nc``) or ``(time, y, x)``, coordinates in metres.
     threshold : float
         Displacement threshold [m].
     closing_radius : float
@@ -428,19 +429,20 @@ def compaction_from_dataset(
     Returns
     -------
     xarray.Dataset
-        ``compacted_zone`` (time, y, x) int8, ``front_depth`` (time) m,
+        ``compacted_zone`` (time and the input's two subset dims) int8, ``front_depth`` (time) m,
         ``zone_area`` (time) m2, ``front_speed`` (time) m s-1 and the attributes
         ``compaction_time`` [s] (NaN if the outlet was not reached),
         ``outlet_x``, ``footprint`` [m]; ``outlet_edge`` (time) m, the outlet as
         the DIC sees it in each frame.
     """
     check_total_displacement(dic_ds)
-    x = np.asarray(dic_ds["x"], dtype=float)
-    y = np.asarray(dic_ds["y"], dtype=float)
-    dx, dy = _spacing(x, "x"), _spacing(y, "y")
+    ydim, xdim = subset_dims(dic_ds)
+    x = np.asarray(dic_ds[xdim], dtype=float)
+    y = np.asarray(dic_ds[ydim], dtype=float)
+    dx, dy = _spacing(x, xdim), _spacing(y, ydim)
     radius_px = check_positive("closing_radius", closing_radius, allow_zero=True) / dx
-    u = dic_ds["u_total"].transpose("time", "y", "x").values
-    v = dic_ds["v_total"].transpose("time", "y", "x").values
+    u = dic_ds["u_total"].transpose("time", ydim, xdim).values
+    v = dic_ds["v_total"].transpose("time", ydim, xdim).values
     times = np.asarray(dic_ds["time"], dtype=float)
     zones = np.zeros(u.shape, dtype=np.int8)
     fronts = np.full(times.size, np.nan)
@@ -460,7 +462,7 @@ def compaction_from_dataset(
     speed = front_speed(fronts, times) if times.size > 1 else np.full(times.size, np.nan)
     ds = xr.Dataset(
         {
-            "compacted_zone": (("time", "y", "x"), zones, {
+            "compacted_zone": (("time", ydim, xdim), zones, {
                 "units": "1", "long_name": "compacted zone (1 = inside)"}),
             "front_depth": ("time", fronts, {
                 "units": "m", "long_name": "depth of the compaction front"}),
@@ -472,7 +474,7 @@ def compaction_from_dataset(
                 "units": "m", "long_name": "outlet as the DIC sees it (last column with data)"}),
         },
         coords={"time": ("time", times, {"units": "s"}),
-                "y": ("y", y, {"units": "m"}), "x": ("x", x, {"units": "m"})},
+                ydim: (ydim, y, {"units": "m"}), xdim: (xdim, x, {"units": "m"})},
         attrs={"compaction_time": t_c, "displacement_threshold": threshold,
                "closing_radius": closing_radius, "outlet_x": outlet,
                "footprint": footprint},

@@ -31,6 +31,7 @@ import numpy as np
 import xarray as xr
 from scipy.interpolate import RegularGridInterpolator
 
+from pde_granular.io.schema import subset_dims
 from pde_granular.validation import check_positive
 from pde_granular.analysis.profiles import pressure_gradient
 
@@ -648,8 +649,9 @@ def check_same_domain(pressure_ds: xr.Dataset, image_ds: xr.Dataset) -> None:
     dx, dy = _uniform_step(px, "x"), _uniform_step(py, "y")
     length = float(pressure_ds.attrs.get("length", px[-1] + 0.5 * dx))
     width = float(pressure_ds.attrs.get("width", py[-1] + 0.5 * dy))
-    ix = np.asarray(image_ds["x"], dtype=float)
-    iy = np.asarray(image_ds["y"], dtype=float)
+    iydim, ixdim = subset_dims(image_ds)
+    ix = np.asarray(image_ds[ixdim], dtype=float)
+    iy = np.asarray(image_ds[iydim], dtype=float)
     tol = 1e-6 * max(length, width)
     if ix.min() < -tol or ix.max() > length + tol or iy.min() < -tol or iy.max() > width + tol:
         raise ValueError(
@@ -793,13 +795,14 @@ def rheology_from_datasets(
     gy_coords = np.asarray(pressure_ds["y"], dtype=float)
     spacing = (_uniform_step(gx_coords, "x"), _uniform_step(gy_coords, "y"))
     width = float(pressure_ds.attrs.get("width", gy_coords[-1] + 0.5 * spacing[1]))
-    x = np.asarray(dic_ds["x"], dtype=float)
-    y = np.asarray(dic_ds["y"], dtype=float)
+    ydim, xdim = subset_dims(dic_ds)
+    x = np.asarray(dic_ds[xdim], dtype=float)
+    y = np.asarray(dic_ds[ydim], dtype=float)
     pressure = pressure_ds[name].transpose("time", "x", "y")
     has_mask = "channel_mask" in pressure_ds
     if has_mask:
         masks = pressure_ds["channel_mask"].transpose("time", "x", "y")
-    fields = {k: dic_ds[k].transpose("time", "y", "x") for k in ("u", "v", "vx", "vy")}
+    fields = {k: dic_ds[k].transpose("time", ydim, xdim) for k in ("u", "v", "vx", "vy")}
 
     n = d_times.size
     fits = []
@@ -957,8 +960,9 @@ def gradient_at_points(pressure_ds: xr.Dataset, dic_ds: xr.Dataset, k: int, *,
     p = pressure_ds[name].isel(time=j).transpose("x", "y").values
     gx, gy = pressure_gradient(p, spacing, float(pressure_ds.attrs["p_in"]),
                                float(pressure_ds.attrs.get("p_out", 0.0)), mask)
-    x = np.asarray(dic_ds["x"], dtype=float)
-    y = np.asarray(dic_ds["y"], dtype=float)
+    ydim, xdim = subset_dims(dic_ds)
+    x = np.asarray(dic_ds[xdim], dtype=float)
+    y = np.asarray(dic_ds[ydim], dtype=float)
     return (interpolate_to_points(gx, gx_coords, gy_coords, x, y),
             interpolate_to_points(gy, gx_coords, gy_coords, x, y))
 
@@ -976,6 +980,7 @@ def direction_correlation_map(pressure_ds: xr.Dataset, dic_ds: xr.Dataset, k: in
         ``cos θ``; NaN where not evaluated.
     """
     gx, gy = gradient_at_points(pressure_ds, dic_ds, k)
-    u = dic_ds["u"].isel(time=k).transpose("y", "x").values
-    v = dic_ds["v"].isel(time=k).transpose("y", "x").values
+    ydim, xdim = subset_dims(dic_ds)
+    u = dic_ds["u"].isel(time=k).transpose(ydim, xdim).values
+    v = dic_ds["v"].isel(time=k).transpose(ydim, xdim).values
     return direction_correlation(gx, gy, u, v, threshold)

@@ -16,6 +16,7 @@ import numpy as np
 import xarray as xr
 from pde.trackers.base import InfoDict, TrackerBase
 
+from pde_granular.io.schema import subset_dims
 from pde_granular.validation import check_positive
 
 from ._base import frame_index
@@ -51,7 +52,8 @@ class DICReplayTracker(TrackerBase):
         self._ds = xr.open_dataset(self.path)
         times = np.asarray(self._ds["time"], dtype=float)
         self._frames = {int(round(t / self.frame_interval)): i for i, t in enumerate(times)}
-        self.sequence = SimpleNamespace(x=self._ds["x"].values, y=self._ds["y"].values)
+        ydim, xdim = subset_dims(self._ds)
+        self.sequence = SimpleNamespace(x=self._ds[xdim].values, y=self._ds[ydim].values)
 
     def initialize(self, field, info: InfoDict | None = None) -> float:
         if self.path is None:

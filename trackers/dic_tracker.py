@@ -22,7 +22,8 @@ from pde.trackers.base import TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
 from pde_granular.io.netcdf import FrameWriter
-from pde_granular.io.schema import DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES, select
+from pde_granular.io.schema import (DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES,
+                                    SUBSET_COORDS, SUBSET_X, SUBSET_Y, select, subset_coords)
 
 from ._base import check_frame_interval_fits, frame_index
 from .dic import SplineImage, correlate, subset_grid
@@ -146,7 +147,7 @@ class DICSequence:
         k, ref = int(res.attrs["frame"]), int(res.attrs["reference_frame"])
         self.accumulator.add_result(res)
         dt = (k - ref) * self.frame_interval
-        dims = ("y", "x")
+        dims = (SUBSET_Y, SUBSET_X)
         data = self.si_fields(res, dt)
         variables = {
             name: (dims, data[name], {"units": spec.units, "long_name": spec.long_name})
@@ -159,8 +160,9 @@ class DICSequence:
         self.last_result = xr.Dataset(
             variables,
             coords={
-                "y": ("y", self.y, {"units": "m", "long_name": "subset centre across the flow"}),
-                "x": ("x", self.x, {"units": "m", "long_name": "subset centre along the flow"}),
+                name: (name, values, {"units": SUBSET_COORDS[name][0],
+                                      "long_name": SUBSET_COORDS[name][1]})
+                for name, values in ((SUBSET_Y, self.y), (SUBSET_X, self.x))
             },
             attrs={"time": t, "frame": k, "reference_frame": ref,
                    "frame_interval": dt, "pixel_size": self.pixel_size},
@@ -238,10 +240,7 @@ class DICSequence:
 
     def writer(self, path: str | os.PathLike, **attrs: Any) -> FrameWriter:
         """A :class:`FrameWriter` with this sequence's grid and DIC variables."""
-        coords = {
-            "y": (self.y, "m", "subset centre across the flow"),
-            "x": (self.x, "m", "subset centre along the flow"),
-        }
+        coords = subset_coords(self.y, self.x)
         variables = dict(DIC_VARIABLES)
         base = {
             "title": "subset DIC of the packing: displacements, velocities, correlation",
@@ -438,10 +437,7 @@ class StrainTracker(TrackerBase):
             raise ValueError("StrainTracker needs a DICTracker with frames (`dic_tracker`)")
         if self.output is not None and self._writer is None:
             seq = self.dic_tracker.sequence
-            coords = {
-                "y": (seq.y, "m", "subset centre across the flow"),
-                "x": (seq.x, "m", "subset centre along the flow"),
-            }
+            coords = subset_coords(seq.y, seq.x)
             self._writer = FrameWriter(
                 self.output, coords, self.variables,
                 {"title": "strains of the total displacement and strain rates of the increments",

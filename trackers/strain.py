@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 from scipy import ndimage
 
+from pde_granular.io.schema import subset_dims
 from pde_granular.validation import check_positive
 
 __all__ = ["displacement_gradient", "green_lagrange_strain"]
@@ -119,7 +120,9 @@ def green_lagrange_strain(
     Parameters
     ----------
     displacement : xarray.Dataset
-        Variables ``u``, ``v`` on dims ``(y, x)`` with coordinates ``y``, ``x``. Units
+        Variables ``u``, ``v`` on dims ``(y_subset, x_subset)`` (a DIC file or SI
+        result) or ``(y, x)`` (a pixel result of ``correlate``); the strains are on
+        the same dims. Units
         are read from the ``units`` attributes; when the displacement and the
         coordinates are in different units (``px`` and ``m``), ``pixel_size`` converts.
     window_radius : int
@@ -159,14 +162,17 @@ def green_lagrange_strain(
         if name not in displacement:
             raise KeyError(f"`displacement` has no variable `{name}`; it has {list(displacement.data_vars)}")
     du = displacement[u]
-    if du.dims != ("y", "x") or displacement[v].dims != ("y", "x"):
-        raise ValueError(f"`{u}` and `{v}` must have dims ('y', 'x'), got {du.dims}")
-    x = np.asarray(displacement["x"].values, dtype=float)
-    y = np.asarray(displacement["y"].values, dtype=float)
+    # a DIC file's subset coordinates, or the plain y, x of a pixel result
+    dims = subset_dims(displacement)
+    if du.dims != dims or displacement[v].dims != dims:
+        raise ValueError(f"`{u}` and `{v}` must have dims {dims}, got {du.dims}")
+    ydim, xdim = dims
+    x = np.asarray(displacement[xdim].values, dtype=float)
+    y = np.asarray(displacement[ydim].values, dtype=float)
     uu = np.asarray(du.values, dtype=float)
     vv = np.asarray(displacement[v].values, dtype=float)
     unit_u = du.attrs.get("units")
-    unit_x = displacement["x"].attrs.get("units")
+    unit_x = displacement[xdim].attrs.get("units")
     if unit_u and unit_x and unit_u != unit_x:
         if {unit_u, unit_x} != {"px", "m"}:
             raise ValueError(f"cannot combine displacement units {unit_u!r} with coordinate units {unit_x!r}")
@@ -187,7 +193,6 @@ def green_lagrange_strain(
     eyy = vy + 0.5 * (uy * uy + vy * vy)
     exy = 0.5 * (uy + vx) + 0.5 * (ux * uy + vx * vy)
     gamma = 0.5 * (uy + vx)
-    dims = ("y", "x")
 
     def var(values, long_name, units="1"):
         return (dims, values, {"units": units, "long_name": long_name})
@@ -209,6 +214,6 @@ def green_lagrange_strain(
         dt = check_positive("frame_interval", frame_interval)
         data["volumetric_rate"] = var((ux + vy) / dt, "volumetric strain rate epsilon_v / dt", "s-1")
         data["shear_rate"] = var(gamma / dt, "shear strain rate gamma_xy / dt", "s-1")
-    coords = {"y": displacement["y"], "x": displacement["x"]}
+    coords = {ydim: displacement[ydim], xdim: displacement[xdim]}
     attrs = {"window_radius": int(window_radius), "equation": "eq:strain"}
     return xr.Dataset(data, coords=coords, attrs=attrs)

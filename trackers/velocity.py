@@ -14,6 +14,7 @@ import numpy as np
 from pde.trackers.base import InfoDict, TrackerBase
 from scipy.interpolate import RegularGridInterpolator
 
+from pde_granular.io.schema import subset_dims
 from pde_granular.validation import check_positive
 
 from ._base import frame_index
@@ -34,8 +35,9 @@ def dic_velocity_on_grid(result, cell) -> np.ndarray:
     numpy.ndarray, shape (2, nx, ny)
         Velocity components along x and y [m/s].
     """
-    y = np.asarray(result["y"], dtype=float)
-    x = np.asarray(result["x"], dtype=float)
+    ydim, xdim = subset_dims(result)
+    y = np.asarray(result[ydim], dtype=float)
+    x = np.asarray(result[xdim], dtype=float)
     gx = np.clip(cell.x, x[0], x[-1])
     gy = np.clip(cell.y, y[0], y[-1])
     points = np.stack(np.meshgrid(gy, gx, indexing="xy"), axis=-1)  # (nx, ny, 2): (y, x)

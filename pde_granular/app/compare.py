@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from ..io.schema import subset_dims
+
 __all__ = ["intersection_over_union", "compare_with_truth", "restrict_to"]
 
 
@@ -77,8 +79,9 @@ def _dic_error(dic_path: Path, truth: xr.Dataset, pixel_size: float) -> dict[str
     with xr.open_dataset(dic_path) as dic:
         frame_interval = float(np.median(np.diff(dic["time"].values))) if dic.sizes["time"] > 1 else None
         times = dic["time"].values
-        cols = np.rint(dic["x"].values / pixel_size - 0.5).astype(int)
-        rows = np.rint(dic["y"].values / pixel_size - 0.5).astype(int)
+        ydim, xdim = subset_dims(dic)
+        cols = np.rint(dic[xdim].values / pixel_size - 0.5).astype(int)
+        rows = np.rint(dic[ydim].values / pixel_size - 0.5).astype(int)
         u = dic["u"].values / pixel_size
         v = dic["v"].values / pixel_size
     interval = frame_interval or float(truth["time"].values[1] - truth["time"].values[0])
@@ -103,7 +106,7 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
         fronts = comp["front_depth"].values
         # the DIC sees no further than its last subset centre: a true front beyond it
         # counts as reaching it
-        view_end = float(comp["x"].values[-1])
+        view_end = float(comp[subset_dims(comp)[1]].values[-1])
     interval = float(truth["time"].values[1] - truth["time"].values[0])
     index = np.rint(times / interval).astype(int)
     dx = cell.spacings[0]

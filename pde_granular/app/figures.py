@@ -40,6 +40,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
+from ..io.schema import subset_dims
 from ..analysis.profiles import (
     depth_analysis,
     gradient_magnitude,
@@ -232,12 +233,12 @@ def figure_velocity_gradient_maps(pressure_ds: xr.Dataset, dic_ds=None, analysis
     p_out = float(pressure_ds.attrs.get("p_out", 0.0))
     gx, gy = pressure_ds["x"].values, pressure_ds["y"].values
     spacing = (gx[1] - gx[0], gy[1] - gy[0])
-    x, y = dic_ds["x"].values, dic_ds["y"].values
+    x, y = _subset_xy(dic_ds)
     fig = Figure(figsize=(3.2 * (1 + len(fields)), 1.8 * len(rows) + 0.6), constrained_layout=True)
     axes = fig.subplots(len(rows), 1 + len(fields), squeeze=False)
     for r, k in enumerate(rows):
-        speed = np.hypot(dic_ds["vx"].isel(time=k).transpose("y", "x").values,
-                         dic_ds["vy"].isel(time=k).transpose("y", "x").values)
+        speed = np.hypot(dic_ds["vx"].isel(time=k).transpose(*subset_dims(dic_ds)).values,
+                         dic_ds["vy"].isel(time=k).transpose(*subset_dims(dic_ds)).values)
         # magnitudes: colour scale from zero, so a uniform field shows as uniform
         im = axes[r, 0].pcolormesh(x * CM, y * CM, speed, shading="auto", cmap="viridis",
                                    vmin=0.0, vmax=_positive_max(speed))
@@ -317,7 +318,7 @@ def _direction_maps(fig, grid, pressure_ds, dic_ds, times, n_maps: int) -> None:
 
     _check_pair(pressure_ds, dic_ds)
     threshold = _displacement_threshold(dic_ds)
-    x, y = dic_ds["x"].values, dic_ds["y"].values
+    x, y = _subset_xy(dic_ds)
     t = dic_ds["time"].values
     axes = []
     for c, k in enumerate(_pick_times(t, n_maps, times)[:n_maps]):
@@ -430,13 +431,13 @@ def figure_strain_rate_maps(pressure_ds=None, dic_ds=None, analysis_ds=None, *,
         _check_pair(pressure_ds, dic_ds)
     t = dic_ds["time"].values
     rows = _pick_times(t, n_times, times)
-    x, y = dic_ds["x"].values, dic_ds["y"].values
+    x, y = _subset_xy(dic_ds)
     fig = Figure(figsize=(7, 1.8 * len(rows) + 0.6), constrained_layout=True)
     axes = fig.subplots(len(rows), 2, squeeze=False)
     for r, k in enumerate(rows):
         for c, (name, label) in enumerate((("volumetric_rate", r"$\dot\epsilon_v$ (1/s)"),
                                            ("shear_rate", r"$\dot\gamma_{xy}$ (1/s)"))):
-            data = dic_ds[name].isel(time=k).transpose("y", "x").values
+            data = dic_ds[name].isel(time=k).transpose(*subset_dims(dic_ds)).values
             lim = _positive_max(np.abs(data))
             im = axes[r, c].pcolormesh(x * CM, y * CM, data, shading="auto", cmap="RdBu_r",
                                        vmin=-lim, vmax=lim)
@@ -507,8 +508,8 @@ def figure_velocity_profiles(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=N
 
     dic_ds, window = _windowed(dic_ds)
     tip_x, _ = _tips(pressure_ds, dic_ds, analysis_ds)
-    t, x, y = dic_ds["time"].values, dic_ds["x"].values, dic_ds["y"].values
-    vx = dic_ds["vx"].transpose("time", "y", "x").values
+    t, (x, y) = dic_ds["time"].values, _subset_xy(dic_ds)
+    vx = dic_ds["vx"].transpose("time", *subset_dims(dic_ds)).values
     stages = _stages(t, _compaction_time(dic_ds, analysis_ds))
     fig = Figure(figsize=(5.5 * len(stages), 4), constrained_layout=True)
     axes = fig.subplots(1, len(stages), squeeze=False)[0]
@@ -543,8 +544,8 @@ def figure_transverse_profiles(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds
 
     dic_ds, window = _windowed(dic_ds)
     tip_x, tip_y = _tips(pressure_ds, dic_ds, analysis_ds)
-    t, x, y = dic_ds["time"].values, dic_ds["x"].values, dic_ds["y"].values
-    vy = dic_ds["vy"].transpose("time", "y", "x").values
+    t, (x, y) = dic_ds["time"].values, _subset_xy(dic_ds)
+    vy = dic_ds["vy"].transpose("time", *subset_dims(dic_ds)).values
     frames = np.flatnonzero(_stages(t, _compaction_time(dic_ds, analysis_ds))[0][1]
                             & _growth_frames(tip_x, t))
     width = _width(pressure_ds)
@@ -582,15 +583,21 @@ def _stick_slip_event(tip_x: np.ndarray, t: np.ndarray, t_c: float) -> tuple[int
     return min(k, t.size - 1), f"no tip jump of 3 mm in 5 ms, {stage}: largest tip advance"
 
 
+def _subset_xy(dic_ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """Subset centres ``(x, y)`` [m] of a DIC dataset (``x_subset``, ``y_subset``)."""
+    ydim, xdim = subset_dims(dic_ds)
+    return dic_ds[xdim].values, dic_ds[ydim].values
+
+
 def _increment_strains(dic_ds: xr.Dataset, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric and shear strain of frame k's 1 ms increment: stored, else computed."""
     frame = dic_ds.isel(time=k)
     if "volumetric_increment" in frame and "gamma_xy_increment" in frame:
-        return (frame["volumetric_increment"].transpose("y", "x").values,
-                frame["gamma_xy_increment"].transpose("y", "x").values)
+        return (frame["volumetric_increment"].transpose(*subset_dims(frame)).values,
+                frame["gamma_xy_increment"].transpose(*subset_dims(frame)).values)
     from trackers.strain import green_lagrange_strain
 
-    strain = green_lagrange_strain(frame[["u", "v"]].transpose("y", "x"))
+    strain = green_lagrange_strain(frame[["u", "v"]].transpose(*subset_dims(frame)))
     return strain["volumetric"].values, strain["gamma_xy"].values
 
 
@@ -612,7 +619,7 @@ def figure_stick_slip(pressure_ds: xr.Dataset, dic_ds=None, analysis_ds=None, *,
     k, note = (int(frame), "chosen frame") if frame is not None else \
         _stick_slip_event(tip_x, t, _compaction_time(dic_ds, analysis_ds))
     frames = [j for j in range(k - 2, k + 4) if 0 <= j < t.size]
-    x, y = dic_ds["x"].values, dic_ds["y"].values
+    x, y = _subset_xy(dic_ds)
     box = (np.abs(x - tip_x[k]) <= half_size, np.abs(y - tip_y[k]) <= half_size)
     fig = Figure(figsize=(11, 2.0 * len(frames) + 2.2), constrained_layout=True)
     grid = fig.add_gridspec(len(frames) + 1, 4, height_ratios=[1.4] + [1] * len(frames))
@@ -642,10 +649,10 @@ def _stick_slip_row(fig, grid, r, pressure_ds, dic_ds, j, box) -> None:
     from trackers.coupling import direction_correlation_map
 
     cols, rows = box
-    x, y = dic_ds["x"].values[cols] * CM, dic_ds["y"].values[rows] * CM
+    x, y = (c[i] * CM for c, i in zip(_subset_xy(dic_ds), (cols, rows)))
     vol, shear = _increment_strains(dic_ds, j)
-    u = np.hypot(dic_ds["u"].isel(time=j).transpose("y", "x").values,
-                 dic_ds["v"].isel(time=j).transpose("y", "x").values)
+    u = np.hypot(dic_ds["u"].isel(time=j).transpose(*subset_dims(dic_ds)).values,
+                 dic_ds["v"].isel(time=j).transpose(*subset_dims(dic_ds)).values)
     c_dir = direction_correlation_map(pressure_ds, dic_ds, j, _displacement_threshold(dic_ds))
     panels = ((vol, r"$\epsilon_v$", "RdBu_r", True), (u * 1e6, r"$|\vec u_g|$ (µm)", "viridis", False),
               (shear, r"$\gamma_{xy}$", "RdBu_r", True), (c_dir, "$C_{dir}$", "RdYlGn", None))

@@ -14,6 +14,8 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..io.schema import subset_dims
+
 __all__ = ["write_movie"]
 
 
@@ -58,7 +60,8 @@ def _frame(pressure: xr.Dataset, k: int, dic, comp, speed_max: float) -> np.ndar
     i = 1
     if dic is not None:
         speed = _speed_at(dic, t)
-        dx, dy = dic["x"].values, dic["y"].values
+        ydim, xdim = subset_dims(dic)
+        dx, dy = dic[xdim].values, dic[ydim].values
         axes[i].imshow(np.zeros((2, 2)) if speed is None else speed, origin="lower",
                        extent=(dx[0], dx[-1], dy[0], dy[-1]), vmin=0, vmax=speed_max,
                        cmap="magma")
@@ -66,7 +69,8 @@ def _frame(pressure: xr.Dataset, k: int, dic, comp, speed_max: float) -> np.ndar
         i += 1
     if comp is not None:
         zone = _zone_at(comp, t)
-        cx, cy = comp["x"].values, comp["y"].values
+        ydim, xdim = subset_dims(comp)
+        cx, cy = comp[xdim].values, comp[ydim].values
         axes[i].imshow(np.zeros((2, 2)) if zone is None else zone, origin="lower",
                        extent=(cx[0], cx[-1], cy[0], cy[-1]), vmin=0, vmax=1, cmap="Greys")
         axes[i].set_title("compacted zone", fontsize=9)

@@ -2,8 +2,9 @@
 units, long names and storage types.
 
 Grid files (``results.nc``, the truth's grid fields) are on ``time, x, y`` like
-py-pde data; DIC files on ``time, y, x`` (subset centres in m); image fields of the
-truth on ``time, row, col``. Writers take their :class:`VariableSpec` from here, so a
+py-pde data; DIC files (``dic.nc``, ``strain.nc``, ``compaction.nc``) on ``time,
+y_subset, x_subset`` (subset centres in m, named apart from the grid's ``x``, ``y``);
+image fields of the truth on ``time, row, col``. Writers take their :class:`VariableSpec` from here, so a
 file's description (README, docstrings) and its contents cannot drift apart.
 """
 
@@ -19,6 +20,9 @@ __all__ = [
     "PRESSURE_VARIABLES",
     "PROFILE_VARIABLES",
     "STRAIN_FIGURE_VARIABLES",
+    "SUBSET_COORDS",
+    "SUBSET_X",
+    "SUBSET_Y",
     "STRAIN_INCREMENT_VARIABLES",
     "STRAIN_RATE_VARIABLES",
     "STRAIN_TOTAL_VARIABLES",
@@ -29,12 +33,25 @@ __all__ = [
     "PRESSURE_ROUNDING",
     "digits_for",
     "select",
+    "subset_coords",
+    "subset_dims",
     "truth_file_schema",
     "with_digits",
 ]
 
+#: coordinates of the DIC subset centres [m], distinct from the grid's ``x``, ``y`` so
+#: that a DIC file merged with a grid file keeps two grids instead of building the NaN
+#: union of both
+SUBSET_X = "x_subset"
+SUBSET_Y = "y_subset"
+#: ``name -> (units, long_name)`` of the subset coordinates in the files
+SUBSET_COORDS = {
+    SUBSET_Y: ("m", "subset centre across the flow (y of the DIC point)"),
+    SUBSET_X: ("m", "subset centre along the flow (x of the DIC point, from the inlet)"),
+}
+
 _GRID = ("time", "x", "y")
-_DIC = ("time", "y", "x")
+_DIC = ("time", SUBSET_Y, SUBSET_X)
 _IMAGE = ("time", "row", "col")
 #: the image pixels a run's DIC samples (its subset centres), see truth_file_schema
 _IMAGE_SAMPLED = ("time", "row_sample", "col_sample")
@@ -45,6 +62,24 @@ _CHANNEL_FLAG = {"flag_values": np.array([0, 1], np.int8), "flag_meanings": "pac
 def _f4(dims, units, long_name, digits):
     """A float32 variable rounded to ``digits`` decimals after the point before compression."""
     return VariableSpec(dims, units, long_name, "f4", {}, digits)
+
+
+def subset_dims(ds) -> tuple[str, str]:
+    """Names ``(y, x)`` of the subset coordinates of a DIC dataset.
+
+    ``(y_subset, x_subset)`` for the files and SI results of this package; ``(y,
+    x)`` for a dataset on the plain names (the pixel results of
+    :func:`trackers.dic.correlate`, or data a user built).
+    """
+    if SUBSET_X in ds.dims or SUBSET_X in getattr(ds, "coords", {}):
+        return SUBSET_Y, SUBSET_X
+    return "y", "x"
+
+
+def subset_coords(y, x) -> dict[str, tuple[np.ndarray, str, str]]:
+    """``FrameWriter`` coordinates of a DIC file: subset centres ``y``, ``x`` [m]."""
+    return {SUBSET_Y: (np.asarray(y), *SUBSET_COORDS[SUBSET_Y]),
+            SUBSET_X: (np.asarray(x), *SUBSET_COORDS[SUBSET_X])}
 
 
 def digits_for(max_error: float) -> int:

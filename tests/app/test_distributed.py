@@ -81,7 +81,7 @@ def test_one_block_reproduces_run_dic(tmp_path):
                                    atol=storage_tolerance(name) * 1.0001, err_msg=name)
     np.testing.assert_array_equal(got["time"].values, expected["time"].values)
     # and against the known motion: increment 0.03 (1 + 0.01 x) px, -0.02 px per frame
-    xs_px = got["x"].values / 0.7e-3 - 0.5
+    xs_px = got["x_subset"].values / 0.7e-3 - 0.5
     u_px = got["u"].values / 0.7e-3
     np.testing.assert_allclose(np.nanmedian(u_px, axis=(0, 1)), 0.03 * (1 + 0.01 * xs_px), atol=2e-3)
     manifest = read_manifest(tmp_path / "job")

@@ -76,3 +76,46 @@ def test_every_file_carries_the_scene_and_the_versions(run):
             assert "scene_injection_p_in" in ds.attrs and "version_py_pde" in ds.attrs, path.name
             for name in list(ds.coords) + list(ds.data_vars):
                 assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, (path.name, name)
+
+
+def test_grid_and_subset_coordinates_stay_apart(run):
+    """``xr.merge`` of a grid file and a DIC file keeps both grids as they are.
+
+    With one name for both (``x``, ``y``) the merge aligned the grid and the subset
+    centres into their union, NaN wherever one of them had no point.
+    """
+    import numpy as np
+    import xarray as xr
+
+    with xr.open_dataset(run / "results.nc") as res, xr.open_dataset(run / "dic.nc") as dic:
+        # the outer join that built the NaN union of two grids named alike
+        merged = xr.merge([res, dic], join="outer", compat="override", combine_attrs="override")
+        for name, dims in (("pressure", ("time", "x", "y")),
+                           ("u", ("time", "y_subset", "x_subset"))):
+            source = res if name == "pressure" else dic
+            # the times align (the DIC has no record at frame 0), the grids do not
+            got = merged[name].sel(time=source["time"])
+            assert got.dims == dims and got.shape == source[name].shape
+            np.testing.assert_array_equal(got.values, source[name].values)
+        for name in ("x_subset", "y_subset"):
+            assert dic[name].attrs["units"] == "m" and "subset" in dic[name].attrs["long_name"]
+    for name in ("strain.nc", "compaction.nc"):
+        with xr.open_dataset(run / name) as ds:
+            assert {"x_subset", "y_subset"} <= set(ds.dims) and not {"x", "y"} & set(ds.dims)
+
+
+def test_truth_increments_sit_on_the_dic_subset_centres(run):
+    """The truth keeps its frame-to-frame displacements at the pixels the run's DIC
+    correlated, read from the DIC file's own coordinates."""
+    import numpy as np
+    import xarray as xr
+
+    with xr.open_dataset(run / "dic.nc") as dic, \
+            xr.open_dataset(run / "virtual" / "truth.nc") as truth:
+        pixel = float(truth.attrs["pixel_size_x"])
+        cols = np.rint(dic["x_subset"].values / pixel - 0.5).astype(int)
+        rows = np.rint(dic["y_subset"].values / pixel - 0.5).astype(int)
+        assert truth["displacement_x_image"].dims == ("time", "row_sample", "col_sample")
+        np.testing.assert_array_equal(truth["row_sample"].values, rows)
+        np.testing.assert_array_equal(truth["col_sample"].values, cols)
+        assert truth["channel_mask_image"].dims == ("time", "row", "col")

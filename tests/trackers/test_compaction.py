@@ -216,7 +216,7 @@ def test_compaction_tracker_in_a_pypde_run(tmp_path):
     assert ds.attrs["mean_front_speed"] == pytest.approx(10.0, rel=0.05)
     for name in ("front_depth", "zone_area", "front_speed", "compacted_zone"):
         assert "units" in ds[name].attrs
-    assert ds["compacted_zone"].dims == ("time", "y", "x")
+    assert ds["compacted_zone"].dims == ("time", "y_subset", "x_subset")
     assert tracker.dataset()["front_depth"].size == ds["time"].size
     ds.close()
 

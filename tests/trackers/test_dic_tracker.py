@@ -47,10 +47,10 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
         assert ds.sizes["time"] == 4
         np.testing.assert_allclose(ds.time.values, DT_FRAME * np.arange(1, 5), rtol=1e-9)
         for name, unit in (("u", "m"), ("u_total", "m"), ("vx", "m s-1"), ("correlation", "1"),
-                           ("converged", "1"), ("x", "m"), ("y", "m")):
+                           ("converged", "1"), ("x_subset", "m"), ("y_subset", "m")):
             assert ds[name].attrs["units"] == unit, name
             assert ds[name].attrs["long_name"]
-        xs_px = ds.x.values / ps - 0.5
+        xs_px = ds.x_subset.values / ps - 0.5
         np.testing.assert_allclose(xs_px, np.arange(12, 90 - 12, 6), atol=1e-9)
         assert (ds.converged.values[-1] == 1).mean() > 0.6
         ok = np.isfinite(ds.u_total.values[-1])  # tracked through all four increments
@@ -123,7 +123,7 @@ def test_channel_pixels_are_excluded_from_the_roi(cell):
     seq.start(0)
     seq.advance(1)
     res = seq.advance(2)  # reference = frame 1, whose channel pixels are not material
-    col_px = res.x.values / cell.pixel_size - 0.5
+    col_px = res.x_subset.values / cell.pixel_size - 0.5
     assert np.all(np.isnan(res.u.values[:, col_px < 30]))
     good = col_px > 45
     np.testing.assert_allclose(res.u.values[:, good], 0.3 * cell.pixel_size, atol=0.01 * cell.pixel_size)
