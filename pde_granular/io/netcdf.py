@@ -180,7 +180,12 @@ class FrameWriter:
         ``"a"`` reopens an existing file and appends after its last frame, or after
         record ``start`` if given (a missing file is created as with ``"w"``).
     compress : bool
-        zlib level-1 compression of record variables (NETCDF4 format only).
+        zlib compression of record variables (NETCDF4 format only).
+    complevel : int
+        zlib level, 1 (default: fastest, for files written inside a run's loop) to 9;
+        level 6 stores the default run's truth 7 % smaller at twice the write time
+        (measured: 13.6 s against 6.7 s for its 120 records on a loaded machine),
+        which its forward model, at about a second per frame, can afford.
     format : str
         One of :data:`FORMATS`; ``"NETCDF4"`` (HDF5) by default.
     start : int, optional
@@ -217,6 +222,7 @@ class FrameWriter:
         *,
         mode: str = "w",
         compress: bool = True,
+        complevel: int = 1,
         format: str = "NETCDF4",
         start: int | None = None,
         durable: bool = False,
@@ -238,12 +244,14 @@ class FrameWriter:
                 f"creating {self.path} needs `coords` and `variables`; only an existing "
                 "file can be reopened without them (mode='a')"
             )
+        if int(complevel) != complevel or not 1 <= complevel <= 9:
+            raise ValueError(f"`complevel` must be a whole number from 1 to 9, got {complevel!r}")
         self.variables = dict(variables)
-        self._create(coords, attrs or {}, compress, format)
+        self._create(coords, attrs or {}, compress, format, int(complevel))
 
     # -- opening -------------------------------------------------------------------
 
-    def _create(self, coords, attrs, compress: bool, format: str) -> None:
+    def _create(self, coords, attrs, compress: bool, format: str, complevel: int = 1) -> None:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._ds = netCDF4.Dataset(self.path, "w", format=format)
@@ -286,7 +294,7 @@ class FrameWriter:
                 spec.dtype,
                 spec.dims,
                 zlib=compress and chunks is not None,
-                complevel=1,
+                complevel=complevel,
                 shuffle=True,
                 chunksizes=chunks,
                 fill_value=np.nan if spec.dtype.startswith("f") else None,

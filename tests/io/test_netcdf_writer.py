@@ -254,3 +254,18 @@ def test_sigkill_survival_statistics(tmp_path, fmt):
     outcome = kill_and_check(tmp_path, fmt, 100, seed=1)
     print(f"\n{fmt}: {outcome} after 100 SIGKILLs")
     assert outcome["intact"] == 100
+
+
+def test_complevel_is_checked_and_reaches_the_file(tmp_path):
+    import netCDF4
+
+    spec = {"p": VariableSpec(("time", "x"), "Pa", "pressure", "f4", {}, 2)}
+    coords = {"x": (np.arange(4000.0), "m", "x")}
+    with pytest.raises(ValueError, match="complevel"):
+        FrameWriter(tmp_path / "bad.nc", coords, spec, complevel=0)
+    smooth = np.sin(np.arange(4000.0) / 300.0) * 1e3
+    for level in (1, 6):
+        with FrameWriter(tmp_path / f"l{level}.nc", coords, spec, complevel=level) as w:
+            w.append(0.0, p=smooth)
+        with netCDF4.Dataset(tmp_path / f"l{level}.nc") as ds:
+            assert ds["p"].filters()["complevel"] == level
