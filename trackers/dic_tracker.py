@@ -22,7 +22,8 @@ from pde.trackers.base import TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
 from pde_granular.io.netcdf import FrameWriter
-from pde_granular.io.schema import DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES
+from pde_granular.io.schema import (DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES,
+                                    SUBSET_COORDS, SUBSET_X, SUBSET_Y, select, subset_coords)
 
 from ._base import check_frame_interval_fits, frame_index
 from .dic import SplineImage, correlate, subset_grid
@@ -146,7 +147,7 @@ class DICSequence:
         k, ref = int(res.attrs["frame"]), int(res.attrs["reference_frame"])
         self.accumulator.add_result(res)
         dt = (k - ref) * self.frame_interval
-        dims = ("y", "x")
+        dims = (SUBSET_Y, SUBSET_X)
         data = self.si_fields(res, dt)
         variables = {
             name: (dims, data[name], {"units": spec.units, "long_name": spec.long_name})
@@ -159,8 +160,9 @@ class DICSequence:
         self.last_result = xr.Dataset(
             variables,
             coords={
-                "y": ("y", self.y, {"units": "m", "long_name": "subset centre across the flow"}),
-                "x": ("x", self.x, {"units": "m", "long_name": "subset centre along the flow"}),
+                name: (name, values, {"units": SUBSET_COORDS[name][0],
+                                      "long_name": SUBSET_COORDS[name][1]})
+                for name, values in ((SUBSET_Y, self.y), (SUBSET_X, self.x))
             },
             attrs={"time": t, "frame": k, "reference_frame": ref,
                    "frame_interval": dt, "pixel_size": self.pixel_size},
@@ -238,10 +240,7 @@ class DICSequence:
 
     def writer(self, path: str | os.PathLike, **attrs: Any) -> FrameWriter:
         """A :class:`FrameWriter` with this sequence's grid and DIC variables."""
-        coords = {
-            "y": (self.y, "m", "subset centre across the flow"),
-            "x": (self.x, "m", "subset centre along the flow"),
-        }
+        coords = subset_coords(self.y, self.x)
         variables = dict(DIC_VARIABLES)
         base = {
             "title": "subset DIC of the packing: displacements, velocities, correlation",
@@ -394,6 +393,10 @@ class StrainTracker(TrackerBase):
         Plane-fit window half width in grid points.
     interrupts : optional
         Default: the DIC tracker's frame interval.
+    include : sequence of str, optional
+        The variables ``output`` stores (all of them by default); a run keeps the
+        ones its figures draw (:data:`pde_granular.io.schema.STRAIN_FIGURE_VARIABLES`),
+        the rest follows from ``dic.nc``. :attr:`last_result` always has all.
     """
 
 
@@ -404,7 +407,11 @@ class StrainTracker(TrackerBase):
         *,
         window_radius: int = 2,
         interrupts: Any = None,
+        include: Any = None,
     ):
+        all_names = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
+        self.variables = select(all_names, all_names if include is None else include,
+                                "strain variables")
         dt = dic_tracker.frame_interval if dic_tracker is not None else 1e-3
         super().__init__(interrupts=dt if interrupts is None else interrupts)
         self.dic_tracker = dic_tracker
@@ -430,13 +437,9 @@ class StrainTracker(TrackerBase):
             raise ValueError("StrainTracker needs a DICTracker with frames (`dic_tracker`)")
         if self.output is not None and self._writer is None:
             seq = self.dic_tracker.sequence
-            coords = {
-                "y": (seq.y, "m", "subset centre across the flow"),
-                "x": (seq.x, "m", "subset centre along the flow"),
-            }
-            variables = {**STRAIN_VARIABLES, **STRAIN_RATE_VARIABLES}
+            coords = subset_coords(seq.y, seq.x)
             self._writer = FrameWriter(
-                self.output, coords, variables,
+                self.output, coords, self.variables,
                 {"title": "strains of the total displacement and strain rates of the increments",
                  "window_radius": self.window_radius, "equation": "eq:strain"},
             )
@@ -467,8 +470,7 @@ class StrainTracker(TrackerBase):
         self._last_time = result.attrs.get("time")
         self.last_result = self.compute(result)
         if self._writer is not None:
-            names = list(STRAIN_VARIABLES) + list(STRAIN_RATE_VARIABLES)
-            self._writer.append(t, **_record(self.last_result, names))
+            self._writer.append(t, **_record(self.last_result, list(self._writer.variables)))
 
     def finalize(self, info=None) -> None:
         if self._writer is not None:

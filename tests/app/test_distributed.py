@@ -15,6 +15,7 @@ from pde_granular.app.distributed import DIC_FILE, correlate_sequence
 from pde_granular.app.results import open_results
 from pde_granular.app.sweep import SWEEP_FILE, sweep
 from pde_granular.io.checkpoint import ResumeError, read_manifest
+from pde_granular.io.schema import PRESSURE_ROUNDING
 
 SHAPE = (64, 64)
 DIC = {"subset_radius": 10, "step": 4}
@@ -80,7 +81,7 @@ def test_one_block_reproduces_run_dic(tmp_path):
                                    atol=storage_tolerance(name) * 1.0001, err_msg=name)
     np.testing.assert_array_equal(got["time"].values, expected["time"].values)
     # and against the known motion: increment 0.03 (1 + 0.01 x) px, -0.02 px per frame
-    xs_px = got["x"].values / 0.7e-3 - 0.5
+    xs_px = got["x_subset"].values / 0.7e-3 - 0.5
     u_px = got["u"].values / 0.7e-3
     np.testing.assert_allclose(np.nanmedian(u_px, axis=(0, 1)), 0.03 * (1 + 0.01 * xs_px), atol=2e-3)
     manifest = read_manifest(tmp_path / "job")
@@ -223,7 +224,9 @@ def test_sweep_of_real_runs_on_workers_is_linear_in_p_in(tmp_path, client):
     assert [r.status for r in runs] == ["complete", "complete"], [r.error for r in runs]
     ds = open_results(tmp_path / "s")
     ratio = ds["pressure"] / ds["injection__p_in"]
-    np.testing.assert_allclose(ratio.isel(run=0), ratio.isel(run=1), rtol=1e-12, atol=1e-12)
+    # each run stores its pressure rounded within PRESSURE_ROUNDING p_in
+    np.testing.assert_allclose(ratio.isel(run=0), ratio.isel(run=1), rtol=0,
+                               atol=2 * PRESSURE_ROUNDING)
     assert float(ds["pressure"].isel(run=1).max()) == pytest.approx(2e5)
 
 
