@@ -35,6 +35,8 @@ import numba as nb
 import numpy as np
 from pde.backends.numba.utils import make_array_constructor
 
+from ..solvers import threads
+
 __all__ = [
     "make_uniform_diffusion_kernel",
     "make_flux_diffusion_kernel",
@@ -57,7 +59,37 @@ def _keep(kernel, *buffers):
 
 
 def _jit(n_cells: int):
-    return nb.njit(parallel=n_cells >= _PARALLEL_MIN_CELLS, fastmath=False, cache=False)
+    """Compile a ``kernel(P, out)``: serial on small grids, else with a thread budget.
+
+    On grids of at least ``_PARALLEL_MIN_CELLS`` cells the loop is compiled parallel
+    and wrapped so that each call runs on ``threads.thread_budget[0]`` threads (read
+    by address, so a solver can change it between calls). The budget is set here, at
+    build time, from the cores that are free (:func:`threads.choose_threads`): a
+    py-pde solver that calls the rate from its own compiled loop keeps that choice for
+    the run, while the exponential solver refreshes it every frame.
+    """
+    if n_cells < _PARALLEL_MIN_CELLS:
+        return nb.njit(parallel=False, fastmath=False, cache=False)
+    threads.update_budget(n_cells, min_work=_PARALLEL_MIN_CELLS)
+
+    def decorate(func):
+        return _budgeted(nb.njit(parallel=True, fastmath=False, cache=False)(func))
+
+    return decorate
+
+
+def _budgeted(body):
+    """``body(P, out)`` run on the live thread budget, the caller's count restored after."""
+    get_budget = make_array_constructor(threads.thread_budget)
+
+    @nb.njit
+    def kernel(P: np.ndarray, out: np.ndarray) -> None:
+        before = nb.get_num_threads()
+        nb.set_num_threads(get_budget()[0])
+        body(P, out)
+        nb.set_num_threads(before)
+
+    return kernel
 
 
 def make_uniform_diffusion_kernel(

@@ -50,12 +50,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba as nb
 import numpy as np
 from pde.solvers.base import SolverBase
 from scipy.stats import poisson
 
 from ..validation import check_positive
-from . import _sweeps
+from . import _sweeps, threads
 from .chebyshev import accumulation_bounds, chebyshev_coefficients, truncation_tails
 
 __all__ = ["ExponentialSolver"]
@@ -97,9 +98,13 @@ class ExponentialSolver(SolverBase):
         equation is a max-norm contraction).
     method : {"auto", "chebyshev", "uniformization"}
         Propagator, see the module description.
-    parallel : bool
-        Spread the stencil sweeps over threads (rows of x). Off by default: on a
-        machine whose cores are busy, threads cost more than they gain.
+    parallel : bool or None
+        Spread the stencil sweeps over threads (rows of x). ``None`` (default) chooses
+        the thread count every frame from the cores that are free
+        (:func:`pde_granular.solvers.threads.choose_threads`): one thread while other
+        processes keep the cores busy, where two threads were measured up to 16 times
+        slower than one; all free cores on an idle machine. ``True`` uses numba's
+        current thread count (``numba.set_num_threads``), ``False`` one thread.
     max_step : float, optional
         Longest interval [s] one propagator covers; longer stepper calls are split.
         Default: split only where ρτ would exceed 1e6.
@@ -115,7 +120,7 @@ class ExponentialSolver(SolverBase):
         *,
         tolerance: float = 1e-6,
         method: str = "auto",
-        parallel: bool = False,
+        parallel: bool | None = None,
         max_step: float | None = None,
         backend: str = "numba",
     ):
@@ -126,7 +131,7 @@ class ExponentialSolver(SolverBase):
         if method not in _METHODS:
             raise ValueError(f"`method` must be one of {_METHODS}, got {method!r}")
         self.method = method
-        self.parallel = bool(parallel)
+        self.parallel = None if parallel is None else bool(parallel)
         self.max_step = None if max_step is None else check_positive("max_step", max_step)
         self.max_lambda = 1e6
         _check_pde(pde)
@@ -142,7 +147,7 @@ class ExponentialSolver(SolverBase):
         fast = (eq.terms == ("diffusion",) and eq.diffusivity_field is None
                 and getattr(eq, "porosity_field", None) is None)
         if fast:
-            propagator = _DiffusionPropagator(eq, self.parallel)
+            propagator = _DiffusionPropagator(eq)
         else:
             propagator = _GenericPropagator(eq)
         self.info.update(
@@ -153,7 +158,8 @@ class ExponentialSolver(SolverBase):
             tolerance=self.tolerance,
             method=self.method,
             kernel="uniform-diffusion" if fast else "pde-rate-kernel",
-            parallel=self.parallel if fast else None,
+            parallel=self.parallel,
+            threads_frames={},  # thread count -> stepper calls that used it
             rate_evaluations=0,
             degree_max=0,
             estimated_error=0.0,
@@ -264,13 +270,28 @@ class ExponentialSolver(SolverBase):
             if max_interval is not None:
                 chunks = max(chunks, math.ceil(interval / max_interval * (1 - 1e-12)))
             tau = interval / chunks
-            for _ in range(chunks):
-                advance(P, tau, rho)
-                info["steps"] += 1
+            n_threads = self._threads(P.size)
+            info["threads_frames"][n_threads] = info["threads_frames"].get(n_threads, 0) + 1
+            propagator.threads = n_threads
+            budget_before = int(threads.thread_budget[0])
+            threads.thread_budget[0] = n_threads  # read by the PDE's compiled rate
+            try:
+                with threads.use_threads(n_threads):
+                    for _ in range(chunks):
+                        advance(P, tau, rho)
+                        info["steps"] += 1
+            finally:
+                threads.thread_budget[0] = budget_before
             state.data[...] = P
             return t_end
 
         return stepper
+
+    def _threads(self, n_cells: int) -> int:
+        """Threads for the next interval: the user's choice, or what is free now."""
+        if self.parallel is None:
+            return threads.choose_threads(n_cells)
+        return nb.get_num_threads() if self.parallel else 1
 
 
 # ----------------------------------------------------------------------------------
@@ -325,12 +346,12 @@ def _check_state(eq, state) -> None:
 class _DiffusionPropagator:
     """Fused sweeps for ``D∇²P`` with uniform D (the paper's model)."""
 
-    def __init__(self, eq, parallel: bool):
+    def __init__(self, eq):
         self.eq = eq
         self.shape = eq.cell.shape
         dx, dy = eq.cell.spacings
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
-        self.parallel = bool(parallel)
+        self.threads = 1  # set by the stepper before each interval
         self.mask = np.zeros(self.shape, dtype=np.bool_)
         self.extra = np.zeros(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
@@ -376,13 +397,13 @@ class _DiffusionPropagator:
         a, b, acc = self.work
         return _sweeps.chebyshev_diffusion(
             P, a, b, acc, self.mask, self.extra, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
-            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
+            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads > 1)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
         return _sweeps.poisson_diffusion(
             P, a, b, acc, self.mask, self.extra, 2.0 * self.d / rho, weights, k0, m, self.eq.p_in,
-            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.parallel)
+            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads > 1)
 
 
 class _GenericPropagator:
@@ -394,6 +415,7 @@ class _GenericPropagator:
         self.kernel = eq.make_rate_kernel()
         self.work = tuple(np.empty(self.shape) for _ in range(4))
         self._diag: float | None = None
+        self.threads = 1  # the compiled rate reads threads.thread_budget itself
 
     def refresh(self) -> None:
         self._diag = None  # velocity, D or mask may have changed since the last call

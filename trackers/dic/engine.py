@@ -24,6 +24,8 @@ from typing import Any, Sequence
 import numpy as np
 import xarray as xr
 
+from pde_granular.solvers.threads import choose_threads, use_threads
+
 from .bspline import SplineImage, interpolation_order
 from .icgn import (
     FLAG_MEANINGS,
@@ -39,6 +41,10 @@ from .seeds import choose_seed_points, integer_displacement
 
 __all__ = ["correlate", "subset_template", "subset_grid", "prepare_image"]
 
+
+# fewer subsets than this are solved on one thread: a parallel batch would hold a
+# handful of subsets per thread and wait at its barrier for the slowest
+_PARALLEL_MIN_SUBSETS = 256
 
 #: dataset names of the warp parameters, in the layout of ``N_PARAMS``
 _PARAM_NAMES = (
@@ -170,7 +176,7 @@ def correlate(
     min_texture: float = 0.02,
     batch_size: int = 128,
     coarse_factor: int = 4,
-    parallel: bool = True,
+    parallel: bool | None = None,
 ) -> xr.Dataset:
     """Local subset DIC between two images, returning displacements on a grid.
 
@@ -232,8 +238,13 @@ def correlate(
         Cold start without explicit seeds: propagate first over every
         ``coarse_factor``-th grid point, then start all points from the nearest coarse
         solution (1 propagates over the full grid directly).
-    parallel : bool
-        Use all numba threads; False runs on one thread.
+    parallel : bool or None
+        ``None`` (default): the warm-started solve of all points at once (one long
+        parallel region) on every usable core, the propagation's short batches on
+        as many threads as there are free cores
+        (:func:`pde_granular.solvers.threads.choose_threads`; one on a loaded
+        machine). True: numba's current thread count (``numba.set_num_threads``)
+        throughout; False: one thread.
 
     Returns
     -------
@@ -317,14 +328,23 @@ def correlate(
         float(min_correlation),
     )
     threads_before = nb.get_num_threads()
-    if not parallel:
-        nb.set_num_threads(1)
+    if parallel is None:
+        # batches of the propagation are short regions (a few ms): threads only on
+        # free cores; the warm-started solve of all points is one long region
+        n_points = int(valid.sum())
+        nb.set_num_threads(choose_threads(n_points, min_work=_PARALLEL_MIN_SUBSETS))
+        n_bulk = choose_threads(n_points, min_work=_PARALLEL_MIN_SUBSETS, coarse=True)
+    else:
+        if not parallel:
+            nb.set_num_threads(1)
+        n_bulk = nb.get_num_threads()
     n_threads = nb.get_num_threads()
     solve = dict(
         kernel_args=kernel_args, ref=ref, cur=cur, radius=radius,
         search_radius=int(search_radius), n_seeds=int(n_seeds), max_seeds=int(max_seeds),
         max_failed_seeds=int(max_failed_seeds),
-        batch_size=int(batch_size), n_threads=n_threads, textured=global_std > 0.0,
+        batch_size=int(batch_size), n_threads=n_threads, n_bulk=n_bulk,
+        textured=global_std > 0.0,
     )
     try:
         guess = None
@@ -391,11 +411,12 @@ def correlate(
 
 def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
                 search_radius, n_seeds, max_seeds, max_failed_seeds, batch_size, n_threads,
-                textured):
+                n_bulk, textured):
     """Solve every valid point of the grid ``xs × ys``; flat result arrays.
 
-    ``guess`` (ny, nx, 6) warm-starts all points with a finite guess in parallel;
-    the rest grows from them and from FFT seeds by reliability-guided propagation.
+    ``guess`` (ny, nx, 6) warm-starts all points with a finite guess in parallel
+    (on ``n_bulk`` threads); the rest grows from them and from FFT seeds by
+    reliability-guided propagation (on ``n_threads``).
     """
     nyg, nxg = ys.size, xs.size
     npts = nxg * nyg
@@ -417,7 +438,8 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
         pts = np.flatnonzero(finite).astype(np.int64)
         if pts.size:
             g = np.nan_to_num(g_all[pts])
-            solve_points(*args, pts, g, params, zncc, status, iterations, n_threads)
+            with use_threads(n_bulk):
+                solve_points(*args, pts, g, params, zncc, status, iterations, n_bulk)
             ok = status[pts] == OK
             state[pts[ok]] = SOLVED
             attempts[pts] = 1
