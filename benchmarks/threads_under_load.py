@@ -7,7 +7,7 @@ Three components, each timed with one thread (serial), with all of numba's threa
 
 * ``rate``: py-pde's explicit Euler loop around the compiled rate of
   ``PorePressurePDE`` on the paper's grid (350 × 160 cells, a branching finger), one
-  call of the rate per step, 50 steps of 2.5 µs per timing;
+  call of the rate per step, 150 steps of 2.5 µs per timing;
 * ``sweeps``: the exponential solver with the channel-mask tracker, 5 frames of 1 ms
   at tolerance 1e-3 on the same grid;
 * ``dic-warm``: ``correlate`` of a 400 × 400 speckle pair (radius 20, step 5), warm
@@ -110,7 +110,7 @@ def make_rate_case(cell, masks):
         threads.thread_budget[0] = n  # what make_rate_kernel sets from the load
         try:
             t0 = time.perf_counter()
-            _euler_loop(kernel, P, rate, 2.5e-6, 50)
+            _euler_loop(kernel, P, rate, 2.5e-6, 150)
             return time.perf_counter() - t0
         finally:
             threads.thread_budget[0] = before
@@ -181,7 +181,7 @@ def report(phase: str, result: dict, load_before: str, load_after: str) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--load-processes", type=int, default=threads.available_cores())
     parser.add_argument("--max-load-seconds", type=float, default=300.0,
                         help="each busy loop ends by itself after this long")

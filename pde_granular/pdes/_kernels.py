@@ -79,13 +79,14 @@ def _jit(n_cells: int):
 
 
 def _budgeted(body):
-    """``body(P, out)`` run on the live thread budget, the caller's count restored after."""
+    """``body(P, out)`` on the live thread budget (at most the caller's numba count)."""
     get_budget = make_array_constructor(threads.thread_budget)
 
     @nb.njit
     def kernel(P: np.ndarray, out: np.ndarray) -> None:
         before = nb.get_num_threads()
-        nb.set_num_threads(get_budget()[0])
+        # a caller that lowered numba's count (numba.set_num_threads) keeps its limit
+        nb.set_num_threads(min(before, get_budget()[0]))
         body(P, out)
         nb.set_num_threads(before)
 

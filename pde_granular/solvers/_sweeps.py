@@ -13,7 +13,11 @@ bookkeeping as long as the polynomial's coefficients sum to one.
 The uniform-diffusion sweeps assume the state holds ``p_in`` inside the channel mask
 (the solver enforces it); a neighbour in the mask then contributes ``p_in`` through
 the state itself and the stencil needs no mask branches, only a select that freezes
-masked cells. The channel edge of eq:channeledge (``p_in`` at the distance θ h,
+masked cells. The Chebyshev path (:func:`clenshaw_sparse`) drops the select too: its
+row loop treats every cell as free and reads three arrays only, and the masked and
+channel-edge cells (a few per cent of the grid, listed once per interval) are
+corrected afterwards; measured 1.6 times faster per sweep on the paper's grid
+(``benchmarks/speed_ratios.py``, floor table). The channel edge of eq:channeledge (``p_in`` at the distance θ h,
 coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
 ``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
 (:attr:`PorePressurePDE.edge_extra`, zero away from the channel); in the
@@ -25,12 +29,14 @@ captured, so each function compiles once per process (and is cached on disk).
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 __all__ = [
     "sweep_serial",
     "sweep_parallel",
     "clenshaw_serial",
     "clenshaw_parallel",
+    "clenshaw_sparse",
     "chebyshev_diffusion",
     "poisson_diffusion",
     "chebyshev_combine",
@@ -143,6 +149,127 @@ def _clenshaw_row(i, v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, id
 
 
 @nb.njit(**_JIT)
+def _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """One x row of ``out ← a·v + α(u + sd·∇²u) − out`` as if no cell were masked.
+
+    No mask and no channel-edge term: the loop reads three arrays, has no select and
+    vectorises; :func:`_clenshaw_fix` then corrects the few masked and edge cells.
+    """
+    nx, ny = u.shape
+    im = i - 1 if i > 0 else 0
+    ip = i + 1 if i < nx - 1 else nx - 1
+    al = 1.0 if i > 0 else -1.0
+    bl = 0.0 if i > 0 else 2.0 * p_in
+    ar = 1.0 if i < nx - 1 else -1.0
+    br = 0.0 if i < nx - 1 else 2.0 * p_out
+    ul = u[im]
+    ur = u[ip]
+    uc = u[i]
+    vc = v[i]
+    oc = out[i]
+    asd = alpha * sd
+    if ny == 1:
+        c = uc[0]
+        lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2
+        oc[0] = a * vc[0] + alpha * c + asd * lap - oc[0]
+        return
+    c = uc[0]
+    lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2 + (uc[1] - c) * idy2
+    oc[0] = a * vc[0] + alpha * c + asd * lap - oc[0]
+    for j in range(1, ny - 1):
+        c = uc[j]
+        lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (
+            uc[j - 1] + uc[j + 1] - 2.0 * c
+        ) * idy2
+        oc[j] = a * vc[j] + alpha * c + asd * lap - oc[j]
+    j = ny - 1
+    c = uc[j]
+    lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (uc[j - 1] - c) * idy2
+    oc[j] = a * vc[j] + alpha * c + asd * lap - oc[j]
+
+
+@nb.njit(**_JIT)
+def _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_in):
+    """Correct :func:`_clenshaw_free_row`'s result on the masked and the edge cells.
+
+    A masked cell is frozen (X is the identity there): ``out = a·v + α u − out_old``
+    with ``out_old`` from ``saved``, gathered before the sweep, so the value is
+    exactly that of the masked stencil. A free cell beside the channel adds the
+    edge coupling ``α sd · extra · (p_in − u)`` of eq:channeledge.
+    """
+    ny = u.shape[1]
+    for k in range(masked.size):
+        i, j = divmod(masked[k], ny)
+        out[i, j] = a * v[i, j] + alpha * u[i, j] - saved[k]
+    asd = alpha * sd
+    for k in range(edges.size):
+        i, j = divmod(edges[k], ny)
+        out[i, j] += asd * edge_extra[k] * (p_in - u[i, j])
+
+
+@nb.njit(**_JIT)
+def _gather(out, masked, saved):
+    ny = out.shape[1]
+    for k in range(masked.size):
+        i, j = divmod(masked[k], ny)
+        saved[k] = out[i, j]
+
+
+@nb.njit(**_JIT)
+def _sparse_cells(mask, extra):
+    """Flat indices of the masked cells, and of the free cells with a channel edge."""
+    nx, ny = mask.shape
+    n_mask = 0
+    n_edge = 0
+    for i in range(nx):
+        for j in range(ny):
+            if mask[i, j]:
+                n_mask += 1
+            elif extra[i, j] != 0.0:
+                n_edge += 1
+    masked = np.empty(n_mask, dtype=np.int64)
+    edges = np.empty(n_edge, dtype=np.int64)
+    edge_extra = np.empty(n_edge)
+    n_mask = 0
+    n_edge = 0
+    for i in range(nx):
+        for j in range(ny):
+            if mask[i, j]:
+                masked[n_mask] = i * ny + j
+                n_mask += 1
+            elif extra[i, j] != 0.0:
+                edges[n_edge] = i * ny + j
+                edge_extra[n_edge] = extra[i, j]
+                n_edge += 1
+    return masked, edges, edge_extra
+
+
+@nb.njit(**_JIT)
+def clenshaw_sparse(v, u, out, masked, edges, edge_extra, saved, a, alpha, sd, p_in, p_out,
+                    idx2, idy2, parallel):
+    """One Clenshaw step ``out ← a·v + α X u − out``: free-row loop plus sparse fix-up.
+
+    Same result as :func:`clenshaw_serial` (to rounding) at about the cost of a plain
+    stencil: the mask and the channel edge touch a few per cent of the cells, so they
+    are applied afterwards to those cells only (``masked``, ``edges`` from
+    :func:`_sparse_cells`; ``saved`` holds one value per masked cell).
+    """
+    _gather(out, masked, saved)
+    if parallel:
+        _clenshaw_free_parallel(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
+    else:
+        for i in range(u.shape[0]):
+            _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
+    _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_in)
+
+
+@nb.njit(parallel=True, **_JIT)
+def _clenshaw_free_parallel(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
+    for i in nb.prange(u.shape[0]):
+        _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
+
+
+@nb.njit(**_JIT)
 def clenshaw_serial(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2):
     """One Clenshaw step ``out ← a·v + α X u − out`` over the grid."""
     for i in range(u.shape[0]):
@@ -186,24 +313,19 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     b2[:, :] = 0.0
     beta1 = 0.0
     beta2 = 0.0
+    # the mask and the channel edges are fixed over the interval: list them once
+    masked, edges, edge_extra = _sparse_cells(mask, extra)
+    saved = np.empty(masked.size)
     for k in range(m, 0, -1):
-        if parallel:
-            clenshaw_parallel(P, b1, b2, mask, extra, coeffs[k], 2.0, sd,
-                              beta1 * p_in, beta1 * p_out, idx2, idy2)
-        else:
-            clenshaw_serial(P, b1, b2, mask, extra, coeffs[k], 2.0, sd,
-                            beta1 * p_in, beta1 * p_out, idx2, idy2)
+        clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[k], 2.0, sd,
+                        beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
         beta0 = coeffs[k] + 2.0 * beta1 - beta2
         b1, b2 = b2, b1
         beta2 = beta1
         beta1 = beta0
     # S = c_0 P + X b_1 − b_2
-    if parallel:
-        clenshaw_parallel(P, b1, b2, mask, extra, coeffs[0], 1.0, sd,
-                          beta1 * p_in, beta1 * p_out, idx2, idy2)
-    else:
-        clenshaw_serial(P, b1, b2, mask, extra, coeffs[0], 1.0, sd,
-                        beta1 * p_in, beta1 * p_out, idx2, idy2)
+    clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[0], 1.0, sd,
+                    beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
     spread, clip = _finish(P, P, b2, 1.0 - total, lo, hi)
     return 0.0, clip
 

@@ -1,0 +1,267 @@
+"""Speed ratios of the README, measured interleaved in one run, and the solver's floor.
+
+    python benchmarks/speed_ratios.py [--rounds 5] [--frames 30] [--cn-frames 3]
+    python benchmarks/speed_ratios.py --floor-only
+
+**Case** (issue 16): the paper's grid (350 × 160 cells of 2 mm), D = 0.32 m²/s,
+p_in = 100 kPa, 30 channel masks of a branching finger
+(``growing_finger_masks(seed=16, branching=0.3, advance=4)``, a sequence no test
+uses), one mask per 1 ms frame set by ``ChannelMaskTracker``, from rest. Target: a
+maximum error below 1e-4 p_in over all frame ends and cells.
+
+**Error** against the exponential solver at tolerance 1e-11, which is itself checked
+in this run against ``scipy.sparse.linalg.expm_multiply`` of the augmented operator
+of :func:`pde_granular.operators.laplacian_system` (an independent implementation of
+the stencil) on the first frames.
+
+**Time**: every method runs once per round, the rounds interleave the methods
+(A B C … A B C …). A run's time per frame is taken between its first and its last
+tracker call (compilation excluded), wall clock and process CPU; the paper's
+Crank–Nicolson (scipy, LU once per frame) runs ``--cn-frames`` frames per round. Each
+ratio is baseline / candidate within a round; the table gives the median over rounds
+and the smallest–largest. The load average is printed beside every round.
+
+**Floor** (``--floor-only`` prints it alone): for tolerances 1e-3 … 1e-8 the sweeps
+per frame of ``exponential``, the cost of one of its fused sweeps, and the cost of a
+plain numba 5-point stencil ``out = w + s ∇²w`` on the same grid (no mask, no
+accumulation, one thread), timed interleaved; floor = sweeps × plain stencil.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+from pde.trackers.base import TrackerBase
+from scipy.sparse.linalg import expm_multiply
+
+from pde_granular import HeleShawCell, PorePressurePDE, crank_nicolson_reference
+from pde_granular.operators import laplacian_system
+from pde_granular.solvers import _sweeps
+from pde_granular.solvers.threads import use_threads
+from pde_granular.virtual.fingers import growing_finger_masks
+from trackers import ChannelMaskTracker
+
+P_IN, D, FRAME = 100e3, 0.32, 1e-3
+TARGET = 1e-4
+FLOOR_TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+
+
+def case_masks(cell: HeleShawCell, n_frames: int) -> np.ndarray:
+    return growing_finger_masks(cell.shape, n_frames, advance=4.0, branching=0.3, seed=16)
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+class _Clock(TrackerBase):
+    """Wall and CPU time at every frame end; copies the state if asked."""
+
+    def __init__(self, keep: bool):
+        super().__init__(interrupts=FRAME)
+        self.keep = keep
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self.frames: list[np.ndarray] = []
+
+    def handle(self, field, t):
+        self.wall.append(time.perf_counter())
+        self.cpu.append(time.process_time())
+        if self.keep and t > 0.5 * FRAME:
+            self.frames.append(field.data.copy())
+
+
+def run_pypde(cell, masks, keep=False, threads=1, **solve):
+    """(frames, wall per frame, CPU per frame, solver info) of one py-pde run."""
+    eq = PorePressurePDE(cell, P_IN, D)
+    clock = _Clock(keep)
+    with use_threads(threads):
+        _, info = eq.solve(eq.initial_state(), t_range=len(masks) * FRAME,
+                           tracker=[clock, ChannelMaskTracker(masks, FRAME, pde=eq)],
+                           ret_info=True, **solve)
+    n = len(clock.wall) - 1
+    return (np.array(clock.frames), (clock.wall[-1] - clock.wall[0]) / n,
+            (clock.cpu[-1] - clock.cpu[0]) / n, info["solver"])
+
+
+def run_cn(cell, masks, keep=False):
+    t0, c0 = time.perf_counter(), time.process_time()
+    frames = crank_nicolson_reference(cell, P_IN, D, masks, FRAME, alpha=0.5)
+    n = len(masks)
+    return frames, (time.perf_counter() - t0) / n, (time.process_time() - c0) / n, {}
+
+
+def expm_frames(cell, masks) -> np.ndarray:
+    P = np.zeros(cell.shape)
+    out = []
+    for mask in masks:
+        P[mask] = P_IN
+        A, b = laplacian_system(cell, mask, D, P_IN, 0.0)
+        n = A.shape[0]
+        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, n)), None]])
+        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
+        P[mask] = P_IN
+        out.append(P.copy())
+    return np.array(out)
+
+
+def methods(cell, masks, cn_frames: int) -> dict:
+    """name -> runner(keep) returning (frames, wall/frame, cpu/frame, info)."""
+
+    def exp(tol, threads):
+        return lambda keep: run_pypde(cell, masks, keep, threads=threads, solver="exponential",
+                                      tolerance=tol, parallel=threads > 1)
+
+    def euler(steps):
+        return lambda keep: run_pypde(cell, masks, keep, threads=1, solver="euler",
+                                      dt=FRAME / steps, adaptive=False, backend="numba")
+
+    return {
+        "exponential tol 1e-3, 1 thread": exp(1e-3, 1),
+        "exponential tol 1e-3, 2 threads": exp(1e-3, 2),
+        "exponential tol 1e-4, 1 thread": exp(1e-4, 1),
+        "exponential tol 1e-4, 2 threads": exp(1e-4, 2),
+        # 3.03 µs is next to the stability limit 2/ρ = 3.125 µs; the error falls
+        # linearly with dt, 0.5 µs is the first of these below the target
+        **{f"py-pde euler dt {FRAME / n * 1e6:.2f} µs": euler(n) for n in (330, 1000, 2000)},
+        "py-pde crank-nicolson dt 2.50 µs": lambda keep: run_pypde(
+            cell, masks[:cn_frames], keep, threads=1, solver="crank-nicolson", dt=FRAME / 400,
+            backend="numba"),
+        "paper Crank–Nicolson (scipy)": lambda keep: run_cn(cell, masks[:cn_frames], keep),
+    }
+
+
+def ratios_table(times: dict, errors: dict, work: dict) -> None:
+    names = list(times)
+    print("\n| method | max error / p_in | wall per frame [ms] | CPU per frame [ms] | sweeps or steps per frame |")
+    print("|---|---:|---:|---:|---:|")
+    for name in names:
+        wall = np.array([w for w, _ in times[name]]) * 1e3
+        cpu = np.array([c for _, c in times[name]]) * 1e3
+        print(f"| {name} | {errors[name]:.1e} | {np.median(wall):.3g} ({wall.min():.3g}–{wall.max():.3g}) "
+              f"| {np.median(cpu):.3g} | {work.get(name, '–')} |")
+    ok = [n for n in names if errors[n] < TARGET]
+    builtins = [n for n in ok if n.startswith("py-pde")]
+    base = min(builtins, key=lambda n: np.median([w for w, _ in times[n]])) if builtins else None
+    cn = "paper Crank–Nicolson (scipy)"
+    print(f"\nfastest py-pde built-in below {TARGET:g} p_in: {base}")
+    print("\n| candidate | baseline | ratio, wall: median (min–max) | ratio, CPU: median |")
+    print("|---|---|---:|---:|")
+    for cand in (n for n in ok if n.startswith("exponential")):
+        for ref in ([base] if base else []) + [cn]:
+            w = np.array([a[0] / b[0] for a, b in zip(times[ref], times[cand])])
+            c = np.array([a[1] / b[1] for a, b in zip(times[ref], times[cand])])
+            print(f"| {cand} | {ref} | {np.median(w):.0f}× ({w.min():.0f}–{w.max():.0f}) | {np.median(c):.0f}× |")
+
+
+@nb.njit(cache=True, boundscheck=False)
+def plain_stencil(w, out, s, idx2, idy2):
+    """``out = w + s ∇²w`` on the interior: the cheapest application of the operator."""
+    nx, ny = w.shape
+    for i in range(1, nx - 1):
+        for j in range(1, ny - 1):
+            c = w[i, j]
+            out[i, j] = c + s * ((w[i - 1, j] + w[i + 1, j] - 2.0 * c) * idx2
+                                 + (w[i, j - 1] + w[i, j + 1] - 2.0 * c) * idy2)
+
+
+def sweep_costs(cell, mask, rounds: int, calls: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """µs per fused Clenshaw sweep and per plain stencil, interleaved, one thread."""
+    dx, dy = cell.spacings
+    idx2, idy2 = 1 / dx**2, 1 / dy**2
+    rng = np.random.default_rng(0)
+    u, v, out = (rng.uniform(0, P_IN, cell.shape) for _ in range(3))
+    extra = np.zeros(cell.shape)
+    sd = 2.0 * D / (8 * D * idx2)
+    fused, plain = [], []
+    with use_threads(1):
+        _sweeps.clenshaw_serial(v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2)
+        plain_stencil(u, out, sd, idx2, idy2)
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                _sweeps.clenshaw_serial(v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2)
+            fused.append((time.perf_counter() - t0) / calls)
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                plain_stencil(u, out, sd, idx2, idy2)
+            plain.append((time.perf_counter() - t0) / calls)
+    return np.array(fused) * 1e6, np.array(plain) * 1e6
+
+
+def floor_table(cell, masks, reference, rounds: int) -> None:
+    fused, plain = sweep_costs(cell, masks[-1], rounds)
+    print(f"\nfloor (load {load()}): fused sweep {np.median(fused):.1f} µs "
+          f"({fused.min():.1f}–{fused.max():.1f}), plain numba 5-point stencil "
+          f"{np.median(plain):.1f} µs ({plain.min():.1f}–{plain.max():.1f}), one thread, "
+          f"{cell.shape[0]} × {cell.shape[1]} cells")
+    runs = {tol: [] for tol in FLOOR_TOLERANCES}
+    errors, sweeps = {}, {}
+    for r in range(rounds):
+        for tol in FLOOR_TOLERANCES:
+            frames, wall, cpu, info = run_pypde(cell, masks, keep=r == 0, threads=1,
+                                                solver="exponential", tolerance=tol,
+                                                parallel=False)
+            runs[tol].append(wall)
+            if r == 0:
+                errors[tol] = float(np.abs(frames - reference).max() / P_IN)
+                sweeps[tol] = info["rate_evaluations"] / len(masks)
+    p_us = float(np.median(plain))
+    print("\n| tolerance | max error / p_in | sweeps per frame | floor = sweeps × plain stencil [ms] "
+          "| measured per frame, 1 thread [ms] | measured / floor |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for tol in FLOOR_TOLERANCES:
+        wall = np.array(runs[tol]) * 1e3
+        floor = sweeps[tol] * p_us * 1e-3
+        print(f"| {tol:.0e} | {errors[tol]:.1e} | {sweeps[tol]:.0f} | {floor:.2f} | "
+              f"{np.median(wall):.2f} ({wall.min():.2f}–{wall.max():.2f}) | {np.median(wall) / floor:.1f} |")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--cn-frames", type=int, default=3)
+    parser.add_argument("--check-frames", type=int, default=2,
+                        help="frames of the reference checked against expm_multiply")
+    parser.add_argument("--floor-only", action="store_true")
+    args = parser.parse_args(argv)
+    cell = HeleShawCell()
+    masks = case_masks(cell, args.frames)
+    print(f"case: {cell.shape[0]} × {cell.shape[1]} cells, {len(masks)} masks, channel "
+          f"{masks[-1].mean() * 100:.1f} % of the cell at the end; load {load()}")
+    reference, *_ = run_pypde(cell, masks, keep=True, threads=1, solver="exponential",
+                              tolerance=1e-11, parallel=False)
+    if args.check_frames:
+        exact = expm_frames(cell, masks[: args.check_frames])
+        gap = np.abs(reference[: args.check_frames] - exact).max() / P_IN
+        print(f"reference (exponential, tol 1e-11) against expm_multiply over the first "
+              f"{args.check_frames} frames: {gap:.1e} p_in")
+    if not args.floor_only:
+        runners = methods(cell, masks, args.cn_frames)
+        times = {name: [] for name in runners}
+        errors, work = {}, {}
+        for name, run in runners.items():  # compile, and the error of each method
+            frames, _, _, info = run(True)
+            errors[name] = float(np.abs(frames - reference[: len(frames)]).max() / P_IN)
+            if "rate_evaluations" in info:
+                work[name] = f"{info['rate_evaluations'] / len(masks):.0f} sweeps"
+            elif "steps" in info:
+                work[name] = f"{info['steps'] / len(masks):.0f} steps"
+        for r in range(args.rounds):
+            for name, run in runners.items():
+                _, wall, cpu, _ = run(False)
+                times[name].append((wall, cpu))
+            print(f"round {r + 1}: load {load()}", flush=True)
+        ratios_table(times, errors, work)
+    floor_table(cell, masks, reference, max(3, args.rounds // 2 + 1))
+    print(f"\nload average at the end: {load()}")
+
+
+if __name__ == "__main__":
+    main()
