@@ -170,36 +170,49 @@ def plain_stencil(w, out, s, idx2, idy2):
                                  + (w[i, j - 1] + w[i, j + 1] - 2.0 * c) * idy2)
 
 
-def sweep_costs(cell, mask, rounds: int, calls: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """µs per fused Clenshaw sweep and per plain stencil, interleaved, one thread."""
+def sweep_costs(cell, mask, rounds: int, calls: int = 200) -> dict:
+    """µs per sweep, one thread, interleaved: the solver's Chebyshev sweep
+    (``clenshaw_sparse``), the earlier one with the mask select in the loop
+    (``clenshaw_serial``) and the plain stencil."""
     dx, dy = cell.spacings
     idx2, idy2 = 1 / dx**2, 1 / dy**2
     rng = np.random.default_rng(0)
     u, v, out = (rng.uniform(0, P_IN, cell.shape) for _ in range(3))
     extra = np.zeros(cell.shape)
     sd = 2.0 * D / (8 * D * idx2)
-    fused, plain = [], []
+    masked, edges, edge_extra = _sweeps._sparse_cells(mask, extra)
+    saved = np.empty(masked.size)
+    kernels = {
+        "solver sweep (clenshaw_sparse)": lambda: _sweeps.clenshaw_sparse(
+            v, u, out, masked, edges, edge_extra, saved, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2,
+            False),
+        "earlier sweep with the mask select (clenshaw_serial)": lambda: _sweeps.clenshaw_serial(
+            v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2),
+        "plain numba 5-point stencil": lambda: plain_stencil(u, out, sd, idx2, idy2),
+    }
+    costs = {name: [] for name in kernels}
     with use_threads(1):
-        _sweeps.clenshaw_serial(v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2)
-        plain_stencil(u, out, sd, idx2, idy2)
+        for f in kernels.values():
+            f()
         for _ in range(rounds):
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                _sweeps.clenshaw_serial(v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2)
-            fused.append((time.perf_counter() - t0) / calls)
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                plain_stencil(u, out, sd, idx2, idy2)
-            plain.append((time.perf_counter() - t0) / calls)
-    return np.array(fused) * 1e6, np.array(plain) * 1e6
+            for name, f in kernels.items():
+                t0 = time.perf_counter()
+                for _ in range(calls):
+                    f()
+                costs[name].append((time.perf_counter() - t0) / calls * 1e6)
+    return {name: np.array(c) for name, c in costs.items()}
 
 
 def floor_table(cell, masks, reference, rounds: int) -> None:
-    fused, plain = sweep_costs(cell, masks[-1], rounds)
-    print(f"\nfloor (load {load()}): fused sweep {np.median(fused):.1f} µs "
-          f"({fused.min():.1f}–{fused.max():.1f}), plain numba 5-point stencil "
-          f"{np.median(plain):.1f} µs ({plain.min():.1f}–{plain.max():.1f}), one thread, "
-          f"{cell.shape[0]} × {cell.shape[1]} cells")
+    costs = sweep_costs(cell, masks[-1], max(rounds, 5))
+    print(f"\ncost of one sweep, one thread, {cell.shape[0]} × {cell.shape[1]} cells, "
+          f"load {load()}:\n")
+    print("| sweep | µs: median (min–max) | / plain stencil |")
+    print("|---|---:|---:|")
+    plain = costs["plain numba 5-point stencil"]
+    for name, c in costs.items():
+        print(f"| {name} | {np.median(c):.1f} ({c.min():.1f}–{c.max():.1f}) | "
+              f"{np.median(c / plain):.2f} |")
     runs = {tol: [] for tol in FLOOR_TOLERANCES}
     errors, sweeps = {}, {}
     for r in range(rounds):

@@ -19,6 +19,10 @@ from scipy import ndimage
 
 __all__ = [
     "SplineImage",
+    "DEFAULT_INTERPOLATION",
+    "QUINTIC_BELOW_RADIUS",
+    "speckle_radius",
+    "choose_interpolation",
     "spline_coefficients",
     "spline_gradient_at_pixels",
     "evaluate",
@@ -32,16 +36,72 @@ _EXTRA = 24
 
 _ORDERS = {"bicubic": 3, "cubic": 3, "quintic": 5}
 
+#: interpolation of :func:`~trackers.dic.correlate` unless given: chosen per image
+DEFAULT_INTERPOLATION = "auto"
+#: "auto" takes quintic splines for speckles of a measured radius below this [px]
+#: (``benchmarks/dic_interpolation.py``, shift (0.35, −0.25) px, radius-20 subsets:
+#: noise-free, bicubic errs by 4.3e-3 px RMS at σ = 1 px and 0.9e-3 at 1.5 px, quintic
+#: by 1.0e-3 and 0.1e-3; from 1.5 px on bicubic's error is below a fifth of the
+#: 0.005 px noise of an 8-bit image with 1 % noise, and quintic costs 2–5 times the
+#: time per subset)
+QUINTIC_BELOW_RADIUS = 1.5
 
-def interpolation_order(interpolation: str | int) -> int:
-    """Translate ``"bicubic"``/``"quintic"`` (or 3/5) to the spline order."""
+
+def speckle_radius(image: np.ndarray) -> float:
+    """Radius σ [px] of Gaussian speckles that give the image's autocorrelation at 1 px.
+
+    A random field of Gaussian spots ``exp(−r²/2σ²)`` has the autocorrelation
+    ``exp(−r²/4σ²)``, so its value at a lag of one pixel, ``ρ₁ = 1 − g/(2V)`` with
+    ``g`` the mean squared difference of neighbouring pixels (rows and columns
+    averaged) and ``V`` the variance, gives ``σ = 1/(2√(−ln ρ₁))``. On rendered
+    speckles of σ = 1–4 px it returns σ to within 4 % (the pixel's area adds about
+    1/12 px² to σ²); noise lowers it (8-bit with 1 % noise: −1 % at 1 px, −8 % at
+    4 px), which errs towards the more accurate quintic splines.
+
+    Returns
+    -------
+    float
+        σ [px]; 0 for a field with no correlation between neighbours (noise), inf
+        for a constant image.
+    """
+    arr = np.asarray(image, dtype=np.float64)
+    if arr.ndim != 2 or min(arr.shape) < 2:
+        raise ValueError(f"`image` must be 2-D with at least 2 × 2 pixels, got shape {arr.shape}")
+    arr = arr - arr.mean()
+    variance = float(np.mean(arr * arr))
+    if variance == 0.0:
+        return math.inf
+    g = 0.5 * (float(np.mean(np.diff(arr, axis=0) ** 2)) + float(np.mean(np.diff(arr, axis=1) ** 2)))
+    rho1 = 1.0 - g / (2.0 * variance)
+    if rho1 <= 0.0:
+        return 0.0
+    if rho1 >= 1.0:
+        return math.inf
+    return 0.5 / math.sqrt(-math.log(rho1))
+
+
+def choose_interpolation(image: np.ndarray) -> str:
+    """``"quintic"`` for speckles finer than :data:`QUINTIC_BELOW_RADIUS`, else ``"bicubic"``."""
+    return "quintic" if speckle_radius(image) < QUINTIC_BELOW_RADIUS else "bicubic"
+
+
+def interpolation_order(interpolation: str | int, image: np.ndarray | None = None) -> int:
+    """Translate ``"bicubic"``/``"quintic"`` (or 3/5) to the spline order.
+
+    ``"auto"`` needs the ``image`` it is for (:func:`choose_interpolation`).
+    """
     if isinstance(interpolation, (int, np.integer)) and int(interpolation) in (3, 5):
         return int(interpolation)
+    name = str(interpolation).lower()
+    if name == "auto":
+        if image is None:
+            raise ValueError("`interpolation='auto'` chooses from an image; none was given")
+        name = choose_interpolation(image)
     try:
-        return _ORDERS[str(interpolation).lower()]
+        return _ORDERS[name]
     except KeyError:
         raise ValueError(
-            f"`interpolation` must be 'bicubic' or 'quintic', got {interpolation!r}"
+            f"`interpolation` must be 'auto', 'bicubic' or 'quintic', got {interpolation!r}"
         ) from None
 
 
@@ -260,12 +320,14 @@ class SplineImage:
     ----------
     image : ndarray, shape (rows, cols)
         Grey values, finite.
-    interpolation : {"bicubic", "quintic"}
+    interpolation : {"auto", "bicubic", "quintic"} or {3, 5}
+        "auto": quintic for speckles finer than :data:`QUINTIC_BELOW_RADIUS`
+        (measured on this image by :func:`speckle_radius`), else bicubic.
     """
 
-    def __init__(self, image: np.ndarray, interpolation: str | int = "bicubic"):
-        self.order = interpolation_order(interpolation)
+    def __init__(self, image: np.ndarray, interpolation: str | int = DEFAULT_INTERPOLATION):
         self.image = np.ascontiguousarray(image, dtype=np.float64)
+        self.order = interpolation_order(interpolation, self.image)
         self.coef = spline_coefficients(self.image, self.order)
         self._gradient: tuple[np.ndarray, np.ndarray] | None = None
 

@@ -26,7 +26,7 @@ import xarray as xr
 
 from pde_granular.solvers.threads import choose_threads, use_threads
 
-from .bspline import SplineImage, interpolation_order
+from .bspline import DEFAULT_INTERPOLATION, SplineImage, choose_interpolation, interpolation_order
 from .icgn import (
     FLAG_MEANINGS,
     N_PARAMS,
@@ -84,10 +84,26 @@ def subset_grid(shape: tuple[int, int], radius: int, step: int) -> tuple[np.ndar
     return xs, ys
 
 
-def prepare_image(image: Any, name: str, interpolation: str | int = "bicubic") -> SplineImage:
+def _auto_interpolation(reference: Any) -> str:
+    """The order "auto" gives both images of a pair, from the reference.
+
+    A :class:`SplineImage` keeps its order; an image that :func:`prepare_image` will
+    refuse gets "bicubic", so that the error message is about the image.
+    """
+    if isinstance(reference, SplineImage):
+        return "quintic" if reference.order == 5 else "bicubic"
+    arr = np.asarray(reference)
+    if arr.ndim != 2 or min(arr.shape) < 2 or not np.issubdtype(arr.dtype, np.number) \
+            or np.iscomplexobj(arr) or not np.all(np.isfinite(arr)):
+        return "bicubic"
+    return choose_interpolation(arr.astype(np.float64))
+
+
+def prepare_image(image: Any, name: str,
+                  interpolation: str | int = DEFAULT_INTERPOLATION) -> SplineImage:
     """Validate an image and wrap it as a :class:`SplineImage` (kept if already one)."""
     if isinstance(image, SplineImage):
-        if image.order != interpolation_order(interpolation):
+        if image.order != interpolation_order(interpolation, image.image):
             return SplineImage(image.image, interpolation)
         return image
     arr = np.asarray(image)
@@ -162,7 +178,7 @@ def correlate(
     roi: np.ndarray | None = None,
     shape: str = "circle",
     shape_order: int = 1,
-    interpolation: str = "bicubic",
+    interpolation: str = DEFAULT_INTERPOLATION,
     seeds: Sequence[tuple[float, float]] | None = None,
     initial_guess: Any = None,
     search_radius: int = 40,
@@ -197,8 +213,13 @@ def correlate(
         Shape function: 0 rigid translation, 1 affine (first order), 2 quadratic
         (second order; adds ``d2u_dx2 … d2v_dy2`` [1/px], resolves shorter
         wavelengths at about 2.5 times the cost).
-    interpolation : {"bicubic", "quintic"}
-        B-spline order for the deformed image.
+    interpolation : {"auto", "bicubic", "quintic"}
+        B-spline order for the deformed image. "auto" (default) measures the speckle
+        radius of the reference (:func:`~trackers.dic.bspline.speckle_radius`; a
+        :class:`SplineImage` reference keeps its order) and takes quintic splines
+        below 1.5 px, where bicubic ones leave a bias of up to 4e-3 px, and bicubic
+        ones otherwise, at a half to a fifth of the cost (table in the README,
+        *Image correlation*).
     seeds : sequence of (x, y) [px], optional
         Seed positions (snapped to the nearest grid point); default: ``n_seeds``
         points spread over the ROI.
@@ -267,6 +288,8 @@ def correlate(
     import numba as nb
 
     _check_pair(reference, deformed)
+    if str(interpolation).lower() == "auto":
+        interpolation = _auto_interpolation(reference)
     ref = prepare_image(reference, "reference", interpolation)
     cur = prepare_image(deformed, "deformed", interpolation)
     rows, cols = ref.shape
