@@ -14,11 +14,12 @@ Two 1024 × 1024 8-bit speckle frames with 1 % noise and a known smooth motion
   radius 20), read at the same grid points.
 
 Rates are subsets per second (grid points with a result / wall time, compilation
-excluded by a warm-up run; the best of three runs for the DIC engine, whose runs are
-short, so that load from other processes on the machine distorts less). The load
-average before and after goes into the JSON, and so does the process CPU time of
-each method: its per-CPU-second rate depends much less on other load. Prints a table
-with ratios against each baseline and writes ``benchmarks/results/dic_bench.json``.
+excluded by a warm-up run). The methods run interleaved, every method once per round
+(``--rounds``, default 3); the rate is the median over rounds, each ratio the median
+of the ratios within a round, both with their smallest–largest. The load average
+before and after goes into the JSON, and so does the process CPU time of each
+method: its per-CPU-second rate depends much less on other load. Prints the README's
+table and writes ``benchmarks/results/dic_bench.json``.
 
 Run: ``/work/venv/bin/python benchmarks/bench_dic.py [--size 1024]``
 """
@@ -60,23 +61,7 @@ def errors(u, v, tu, tv):
     }
 
 
-CPU_TIMES: dict[str, float] = {}
-
-
-def timed(fn, repeat=1, label=None):
-    """Best wall time of ``repeat`` runs; the CPU time of that run goes to CPU_TIMES."""
-    best = np.inf
-    out = None
-    for _ in range(repeat):
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        out = fn()
-        wall = time.perf_counter() - t0
-        if wall < best:
-            best = wall
-            if label is not None:
-                CPU_TIMES[label] = time.process_time() - c0
-    return best, out
+CPU_TIMES: dict[str, list[float]] = {}
 
 
 def main():
@@ -85,6 +70,7 @@ def main():
     parser.add_argument("--radius", type=int, default=20)
     parser.add_argument("--step", type=int, default=3)
     parser.add_argument("--pcc-sample", type=int, default=1500)
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--output", default=str(Path(__file__).parent / "results" / "dic_bench.json"))
     args = parser.parse_args()
     from skimage.registration import optical_flow_ilk, phase_cross_correlation
@@ -109,39 +95,8 @@ def main():
     correlate(ref[:150, :150], cur[:150, :150], r, step, shape_order=2)
 
     load_before = os.getloadavg()[0]
-    results = {}
-    cold = None
     threads = numba.get_num_threads()
-    for label, kwargs, parallel in (
-        ("dic_cold_parallel", {}, True),
-        ("dic_cold_serial", {}, False),
-        ("dic_cold_parallel_second_order", {"shape_order": 2}, True),
-    ):
-        wall, res = timed(lambda: correlate(ref, cur, r, step, parallel=parallel, **kwargs), 3, label)
-        cold = res if cold is None else cold
-        X, Y = np.meshgrid(res.x.values, res.y.values)
-        tu, tv = truth(X, Y, n)
-        n_ok = int(res.converged.sum())
-        results[label] = {
-            "wall_s": wall, "subsets": n_ok, "grid_points": int(res.u.size),
-            "subsets_per_s": n_ok / wall,
-            "mean_iterations": float(res.iterations.where(res.converged == 1).mean()),
-            **errors(res.u.values, res.v.values, tu, tv),
-        }
-    # the frame-to-frame case: the previous pair's field as the starting guess
-    for label, parallel in (("dic_warm_parallel", True), ("dic_warm_serial", False)):
-        wall, res = timed(
-            lambda: correlate(ref, cur, r, step, parallel=parallel, initial_guess=cold), 3, label
-        )
-        X, Y = np.meshgrid(res.x.values, res.y.values)
-        tu, tv = truth(X, Y, n)
-        n_ok = int(res.converged.sum())
-        results[label] = {
-            "wall_s": wall, "subsets": n_ok, "grid_points": int(res.u.size),
-            "subsets_per_s": n_ok / wall,
-            "mean_iterations": float(res.iterations.where(res.converged == 1).mean()),
-            **errors(res.u.values, res.v.values, tu, tv),
-        }
+    cold = correlate(ref, cur, r, step)  # the warm start's guess (the previous pair)
 
     # scikit-image phase correlation per subset (square 2r+1 patches), sampled
     rng = np.random.default_rng(0)
@@ -163,52 +118,98 @@ def main():
             out[i] = shift
         return out
 
-    tu, tv = truth(xs[ix].astype(float), ys[iy].astype(float), n)
-    for label, norm in (("skimage_phase_cross_correlation", "phase"),
-                        ("skimage_cross_correlation_unnormalised", None)):
-        wall, shifts = timed(lambda: pcc(norm), 1, label)
-        # the shift registers the moving patch onto the reference: displacement = −shift
-        results[label] = {
-            "wall_s": wall, "subsets": int(pick.size), "subsets_per_s": pick.size / wall,
-            "upsample_factor": 100, "normalization": str(norm),
-            "note": "41 x 41 square patch around each sampled grid point",
-            **errors(-shifts[:, 1], -shifts[:, 0], tu, tv),
-        }
-
     def ilk():
         return optical_flow_ilk(ref_f, cur_f, radius=r, num_warp=10, gaussian=False, prefilter=False)
 
-    wall, flow = timed(ilk, 1, "skimage_optical_flow_ilk")
-    X, Y = np.meshgrid(xs, ys)
-    tu, tv = truth(X, Y, n)
-    fv = flow[0][np.ix_(ys, xs)]
-    fu = flow[1][np.ix_(ys, xs)]
-    results["skimage_optical_flow_ilk"] = {
-        "wall_s": wall, "subsets": int(X.size), "subsets_per_s": X.size / wall,
-        "pixels_per_s": n * n / wall, "note": "dense per-pixel field, read at the DIC grid",
-        **errors(fu, fv, tu, tv),
+    methods = {
+        "dic_cold_parallel": lambda: correlate(ref, cur, r, step, parallel=True),
+        "dic_cold_serial": lambda: correlate(ref, cur, r, step, parallel=False),
+        "dic_cold_parallel_second_order": lambda: correlate(ref, cur, r, step, parallel=True,
+                                                            shape_order=2),
+        "dic_warm_parallel": lambda: correlate(ref, cur, r, step, parallel=True,
+                                               initial_guess=cold),
+        "dic_warm_serial": lambda: correlate(ref, cur, r, step, parallel=False,
+                                             initial_guess=cold),
+        "skimage_phase_cross_correlation": lambda: pcc("phase"),
+        "skimage_cross_correlation_unnormalised": lambda: pcc(None),
+        "skimage_optical_flow_ilk": ilk,
     }
+    # interleaved rounds: every method once per round, so that a change of the
+    # machine's load hits all of them alike; ratios are taken within a round
+    walls = {label: [] for label in methods}
+    outputs = {}
+    for k in range(args.rounds):
+        for label, fn in methods.items():
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            outputs[label] = fn()
+            walls[label].append(time.perf_counter() - t0)
+            CPU_TIMES.setdefault(label, []).append(time.process_time() - c0)
+        print(f"round {k + 1}: load {os.getloadavg()[0]:.2f}", flush=True)
 
-    base_pcc = results["skimage_phase_cross_correlation"]["subsets_per_s"]
-    base_ilk = results["skimage_optical_flow_ilk"]["subsets_per_s"]
+    results = {}
+    for label in methods:
+        wall = float(np.median(walls[label]))
+        out = outputs[label]
+        if label.startswith("dic"):
+            X, Y = np.meshgrid(out.x.values, out.y.values)
+            tu, tv = truth(X, Y, n)
+            n_ok = int(out.converged.sum())
+            results[label] = {
+                "subsets": n_ok, "grid_points": int(out.u.size),
+                "mean_iterations": float(out.iterations.where(out.converged == 1).mean()),
+                **errors(out.u.values, out.v.values, tu, tv),
+            }
+        elif label == "skimage_optical_flow_ilk":
+            X, Y = np.meshgrid(xs, ys)
+            tu, tv = truth(X, Y, n)
+            results[label] = {
+                "subsets": int(X.size), "pixels_per_s": n * n / wall,
+                "note": "dense per-pixel field, read at the DIC grid",
+                **errors(out[1][np.ix_(ys, xs)], out[0][np.ix_(ys, xs)], tu, tv),
+            }
+        else:
+            tu, tv = truth(xs[ix].astype(float), ys[iy].astype(float), n)
+            # the shift registers the moving patch onto the reference: displacement = −shift
+            results[label] = {
+                "subsets": int(pick.size), "upsample_factor": 100,
+                "normalization": "phase" if "phase" in label else "None",
+                "note": "41 x 41 square patch around each sampled grid point",
+                **errors(-out[:, 1], -out[:, 0], tu, tv),
+            }
+        rates = results[label]["subsets"] / np.array(walls[label])
+        results[label].update(wall_s=wall, wall_s_rounds=walls[label],
+                              subsets_per_s=results[label]["subsets"] / wall,
+                              subsets_per_s_min_max=[float(rates.min()), float(rates.max())])
+
+    def per_round_ratio(label, base):
+        """Median and range over rounds of the rate ratio label / base."""
+        ratio = (np.array(walls[base]) / results[base]["subsets"]) / (
+            np.array(walls[label]) / results[label]["subsets"])
+        return float(np.median(ratio)), float(ratio.min()), float(ratio.max())
+
     print(f"{n} x {n} px, radius {r} px, step {step} px, {threads} numba threads, "
           f"{os.cpu_count()} CPUs")
-    print(f"{'method':34s} {'subsets/s':>11s} {'vs PCC':>8s} {'vs ILK':>8s} "
-          f"{'RMS u':>8s} {'RMS v':>8s} {'bias u':>9s} {'iter':>5s} {'per CPU-s':>10s}")
+    print(f"{args.rounds} interleaved rounds; subsets/s median (min–max); ratios of the rates "
+          "within a round, median (min–max)")
+    print("| method | subsets/s | vs phase correlation | vs optical_flow_ilk | RMS u [px] "
+          "| RMS v [px] | per CPU-s |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for label, row in results.items():
-        row["cpu_s"] = CPU_TIMES[label]
+        row["cpu_s"] = float(np.median(CPU_TIMES[label]))
         row["subsets_per_cpu_s"] = row["subsets"] / row["cpu_s"]
-    for label, row in results.items():
-        row["ratio_vs_phase_cross_correlation"] = row["subsets_per_s"] / base_pcc
-        row["ratio_vs_optical_flow_ilk"] = row["subsets_per_s"] / base_ilk
-        print(f"{label:34s} {row['subsets_per_s']:11.0f} {row['ratio_vs_phase_cross_correlation']:8.1f} "
-              f"{row['ratio_vs_optical_flow_ilk']:8.2f} {row['rms_u_px']:8.4f} {row['rms_v_px']:8.4f} "
-              f"{row['bias_u_px']:+9.5f} {row.get('mean_iterations', float('nan')):5.2f} "
-              f"{row['subsets_per_cpu_s']:10.0f}")
-    par = results["dic_cold_parallel"]["subsets_per_s"]
-    ser = results["dic_cold_serial"]["subsets_per_s"]
-    print(f"parallel speed-up (cold): {par / ser:.2f}x; warm/cold: "
-          f"{results['dic_warm_parallel']['subsets_per_s'] / par:.2f}x")
+        row["ratio_vs_phase_cross_correlation"] = per_round_ratio(
+            label, "skimage_phase_cross_correlation")
+        row["ratio_vs_optical_flow_ilk"] = per_round_ratio(label, "skimage_optical_flow_ilk")
+        lo, hi = row["subsets_per_s_min_max"]
+        rp, ri = row["ratio_vs_phase_cross_correlation"], row["ratio_vs_optical_flow_ilk"]
+        print(f"| {label} | {row['subsets_per_s']:.0f} ({lo:.0f}–{hi:.0f}) | "
+              f"{rp[0]:.1f}× ({rp[1]:.1f}–{rp[2]:.1f}) | {ri[0]:.2f}× ({ri[1]:.2f}–{ri[2]:.2f}) | "
+              f"{row['rms_u_px']:.4f} | {row['rms_v_px']:.4f} | {row['subsets_per_cpu_s']:.0f} |")
+    par = per_round_ratio("dic_cold_parallel", "dic_cold_serial")
+    warm = per_round_ratio("dic_warm_parallel", "dic_warm_serial")
+    print(f"parallel / serial rate, same rounds: cold {par[0]:.2f}× ({par[1]:.2f}–{par[2]:.2f}), "
+          f"warm {warm[0]:.2f}× ({warm[1]:.2f}–{warm[2]:.2f})")
     meta = {
         "render_frame_s": render_s, "n_speckles": len(pat),
         "load_average_1min_before_after": [load_before, os.getloadavg()[0]],

@@ -157,7 +157,7 @@ def measure(cases: dict, repeats: int) -> dict:
             for variant in VARIANTS:
                 times[name][variant].append(run(variant))
             threads._cache.clear()
-            chosen[name].append(threads.choose_threads(10**9, coarse=name == "dic-warm"))
+            chosen[name].append(threads.choose_threads(10**9, min_work=0))
     return {"times": times, "chosen": chosen}
 
 

@@ -160,7 +160,7 @@ def threads_for_load(cores: int, others: float) -> int:
     return int(min(cores, max(1, math.ceil(free - 0.5))))
 
 
-def choose_threads(work: int = 1 << 30, *, min_work: int = 20_000, coarse: bool = False) -> int:
+def choose_threads(work: int = 1 << 30, *, min_work: int = 20_000) -> int:
     """Numba threads for a parallel loop over ``work`` items on this machine now.
 
     Parameters
@@ -169,16 +169,6 @@ def choose_threads(work: int = 1 << 30, *, min_work: int = 20_000, coarse: bool 
         Items of the loop (cells of a stencil sweep, subsets of a DIC batch).
     min_work : int
         Below this many items thread start-up costs more than the loop: one thread.
-    coarse : bool
-        The loop is one long parallel region (tens of milliseconds or more per thread,
-        e.g. the DIC's warm-started solve of every subset at once) rather than many
-        short ones. A descheduled thread then delays the barrier by a time slice out
-        of a long region, and the cores' fair sharing gives a process with more
-        threads more CPU time: all usable cores are returned whatever the load. The
-        warm-started DIC ran 0.72 times the serial time with two threads at load 7–10
-        on two cores, where the stencil sweeps ran 6–23 times slower
-        (``benchmarks/threads_under_load.py``).
-
     Returns
     -------
     int
@@ -186,8 +176,6 @@ def choose_threads(work: int = 1 << 30, *, min_work: int = 20_000, coarse: bool 
     """
     if work < min_work:
         return 1
-    if coarse:
-        return available_cores()
     now = time.monotonic()
     if now - _cache.get("t", -math.inf) > REFRESH_SECONDS:
         cores = available_cores()

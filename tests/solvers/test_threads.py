@@ -91,13 +91,6 @@ def test_load_of_this_process_alone_keeps_the_threads(monkeypatch):
     assert threads.choose_threads(10**6) == 2
 
 
-def test_coarse_regions_take_the_usable_cores_under_load(monkeypatch):
-    mock_machine(monkeypatch, affinity=2, pool=2, load=9.0, running=(10, 1), own=1.0)
-    assert threads.choose_threads(10**6) == 1
-    assert threads.choose_threads(10**6, coarse=True) == 2
-    assert threads.choose_threads(100, min_work=256, coarse=True) == 1
-
-
 def test_small_loops_stay_serial(monkeypatch):
     mock_machine(monkeypatch, affinity=8, pool=8, load=0.0)
     assert threads.choose_threads(19_999) == 1

@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import xarray as xr
 
-from pde_granular.solvers.threads import choose_threads, use_threads
+from pde_granular.solvers.threads import choose_threads
 
 from .bspline import DEFAULT_INTERPOLATION, SplineImage, choose_interpolation, interpolation_order
 from .icgn import (
@@ -260,12 +260,11 @@ def correlate(
         ``coarse_factor``-th grid point, then start all points from the nearest coarse
         solution (1 propagates over the full grid directly).
     parallel : bool or None
-        ``None`` (default): the warm-started solve of all points at once (one long
-        parallel region) on every usable core, the propagation's short batches on
-        as many threads as there are free cores
+        ``None`` (default): as many numba threads as there are free cores
         (:func:`pde_granular.solvers.threads.choose_threads`; one on a loaded
-        machine). True: numba's current thread count (``numba.set_num_threads``)
-        throughout; False: one thread.
+        machine, where two threads were measured from 0.7 to 1.4 times the serial
+        time, ``benchmarks/threads_under_load.py`` and ``bench_dic.py``). True:
+        numba's current thread count (``numba.set_num_threads``); False: one thread.
 
     Returns
     -------
@@ -352,22 +351,15 @@ def correlate(
     )
     threads_before = nb.get_num_threads()
     if parallel is None:
-        # batches of the propagation are short regions (a few ms): threads only on
-        # free cores; the warm-started solve of all points is one long region
-        n_points = int(valid.sum())
-        nb.set_num_threads(choose_threads(n_points, min_work=_PARALLEL_MIN_SUBSETS))
-        n_bulk = choose_threads(n_points, min_work=_PARALLEL_MIN_SUBSETS, coarse=True)
-    else:
-        if not parallel:
-            nb.set_num_threads(1)
-        n_bulk = nb.get_num_threads()
+        nb.set_num_threads(choose_threads(int(valid.sum()), min_work=_PARALLEL_MIN_SUBSETS))
+    elif not parallel:
+        nb.set_num_threads(1)
     n_threads = nb.get_num_threads()
     solve = dict(
         kernel_args=kernel_args, ref=ref, cur=cur, radius=radius,
         search_radius=int(search_radius), n_seeds=int(n_seeds), max_seeds=int(max_seeds),
         max_failed_seeds=int(max_failed_seeds),
-        batch_size=int(batch_size), n_threads=n_threads, n_bulk=n_bulk,
-        textured=global_std > 0.0,
+        batch_size=int(batch_size), n_threads=n_threads, textured=global_std > 0.0,
     )
     try:
         guess = None
@@ -434,12 +426,11 @@ def correlate(
 
 def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
                 search_radius, n_seeds, max_seeds, max_failed_seeds, batch_size, n_threads,
-                n_bulk, textured):
+                textured):
     """Solve every valid point of the grid ``xs × ys``; flat result arrays.
 
-    ``guess`` (ny, nx, 6) warm-starts all points with a finite guess in parallel
-    (on ``n_bulk`` threads); the rest grows from them and from FFT seeds by
-    reliability-guided propagation (on ``n_threads``).
+    ``guess`` (ny, nx, 6) warm-starts all points with a finite guess in parallel;
+    the rest grows from them and from FFT seeds by reliability-guided propagation.
     """
     nyg, nxg = ys.size, xs.size
     npts = nxg * nyg
@@ -461,8 +452,7 @@ def _solve_grid(xs, ys, valid, guess, seeds, *, kernel_args, ref, cur, radius,
         pts = np.flatnonzero(finite).astype(np.int64)
         if pts.size:
             g = np.nan_to_num(g_all[pts])
-            with use_threads(n_bulk):
-                solve_points(*args, pts, g, params, zncc, status, iterations, n_bulk)
+            solve_points(*args, pts, g, params, zncc, status, iterations, n_threads)
             ok = status[pts] == OK
             state[pts[ok]] = SOLVED
             attempts[pts] = 1
