@@ -22,9 +22,10 @@ ratio is baseline / candidate within a round; the table gives the median over ro
 and the smallest–largest. The load average is printed beside every round.
 
 **Floor** (``--floor-only`` prints it alone): for tolerances 1e-3 … 1e-8 the sweeps
-per frame of ``exponential``, the cost of one of its fused sweeps, and the cost of a
-plain numba 5-point stencil ``out = w + s ∇²w`` on the same grid (no mask, no
-accumulation, one thread), timed interleaved; floor = sweeps × plain stencil.
+per frame of ``exponential``, the cost of one of its sweeps, and the cost of a plain
+numba 5-point stencil ``out = w + s ∇²w`` on the same grid (no mask, no
+accumulation), all on one thread and in process CPU time, the sweep timings
+interleaved with the solver runs; floor = sweeps × plain stencil.
 """
 
 from __future__ import annotations
@@ -170,10 +171,12 @@ def plain_stencil(w, out, s, idx2, idy2):
                                  + (w[i, j - 1] + w[i, j + 1] - 2.0 * c) * idy2)
 
 
-def sweep_costs(cell, mask, rounds: int, calls: int = 200) -> dict:
-    """µs per sweep, one thread, interleaved: the solver's Chebyshev sweep
-    (``clenshaw_sparse``), the earlier one with the mask select in the loop
-    (``clenshaw_serial``) and the plain stencil."""
+def sweep_kernels(cell, mask, calls: int = 100) -> dict:
+    """name -> timer() returning the CPU µs of one sweep (mean over ``calls``), one thread.
+
+    The solver's Chebyshev sweep (``clenshaw_sparse``), the earlier one with the mask
+    select in its loop (``clenshaw_serial``) and the plain stencil.
+    """
     dx, dy = cell.spacings
     idx2, idy2 = 1 / dx**2, 1 / dy**2
     rng = np.random.default_rng(0)
@@ -190,49 +193,59 @@ def sweep_costs(cell, mask, rounds: int, calls: int = 200) -> dict:
             v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2),
         "plain numba 5-point stencil": lambda: plain_stencil(u, out, sd, idx2, idy2),
     }
-    costs = {name: [] for name in kernels}
-    with use_threads(1):
-        for f in kernels.values():
-            f()
-        for _ in range(rounds):
-            for name, f in kernels.items():
-                t0 = time.perf_counter()
+
+    def timer(f):
+        def run() -> float:
+            with use_threads(1):
+                f()
+                c0 = time.process_time()
                 for _ in range(calls):
                     f()
-                costs[name].append((time.perf_counter() - t0) / calls * 1e6)
-    return {name: np.array(c) for name, c in costs.items()}
+                return (time.process_time() - c0) / calls * 1e6
+        return run
+
+    return {name: timer(f) for name, f in kernels.items()}
 
 
 def floor_table(cell, masks, reference, rounds: int) -> None:
-    costs = sweep_costs(cell, masks[-1], max(rounds, 5))
-    print(f"\ncost of one sweep, one thread, {cell.shape[0]} × {cell.shape[1]} cells, "
-          f"load {load()}:\n")
-    print("| sweep | µs: median (min–max) | / plain stencil |")
-    print("|---|---:|---:|")
-    plain = costs["plain numba 5-point stencil"]
-    for name, c in costs.items():
-        print(f"| {name} | {np.median(c):.1f} ({c.min():.1f}–{c.max():.1f}) | "
-              f"{np.median(c / plain):.2f} |")
+    """Sweeps per frame × cost per sweep, interleaved with the solver runs (CPU time).
+
+    CPU time, not wall: everything here runs on one thread, and on a shared machine
+    the wall time of a single-threaded loop includes the time spent waiting for a core.
+    """
+    timers = sweep_kernels(cell, masks[-1])
+    costs = {name: [] for name in timers}
     runs = {tol: [] for tol in FLOOR_TOLERANCES}
     errors, sweeps = {}, {}
     for r in range(rounds):
+        for name, timer in timers.items():
+            costs[name].append(timer())
         for tol in FLOOR_TOLERANCES:
             frames, wall, cpu, info = run_pypde(cell, masks, keep=r == 0, threads=1,
                                                 solver="exponential", tolerance=tol,
                                                 parallel=False)
-            runs[tol].append(wall)
+            runs[tol].append(cpu)
             if r == 0:
                 errors[tol] = float(np.abs(frames - reference).max() / P_IN)
                 sweeps[tol] = info["rate_evaluations"] / len(masks)
+    costs = {name: np.array(c) for name, c in costs.items()}
+    plain = costs["plain numba 5-point stencil"]
+    print(f"\ncost of one sweep, CPU time, one thread, {cell.shape[0]} × {cell.shape[1]} cells, "
+          f"{rounds} rounds interleaved with the runs below, load {load()}:\n")
+    print("| sweep | µs: median (min–max) | / plain stencil |")
+    print("|---|---:|---:|")
+    for name, c in costs.items():
+        print(f"| {name} | {np.median(c):.1f} ({c.min():.1f}–{c.max():.1f}) | "
+              f"{np.median(c / plain):.2f} |")
     p_us = float(np.median(plain))
     print("\n| tolerance | max error / p_in | sweeps per frame | floor = sweeps × plain stencil [ms] "
-          "| measured per frame, 1 thread [ms] | measured / floor |")
+          "| measured CPU per frame, 1 thread [ms] | measured / floor |")
     print("|---|---:|---:|---:|---:|---:|")
     for tol in FLOOR_TOLERANCES:
-        wall = np.array(runs[tol]) * 1e3
+        cpu = np.array(runs[tol]) * 1e3
         floor = sweeps[tol] * p_us * 1e-3
         print(f"| {tol:.0e} | {errors[tol]:.1e} | {sweeps[tol]:.0f} | {floor:.2f} | "
-              f"{np.median(wall):.2f} ({wall.min():.2f}–{wall.max():.2f}) | {np.median(wall) / floor:.1f} |")
+              f"{np.median(cpu):.2f} ({cpu.min():.2f}–{cpu.max():.2f}) | {np.median(cpu) / floor:.2f} |")
 
 
 def main(argv=None) -> None:
@@ -263,9 +276,9 @@ def main(argv=None) -> None:
             frames, _, _, info = run(True)
             errors[name] = float(np.abs(frames - reference[: len(frames)]).max() / P_IN)
             if "rate_evaluations" in info:
-                work[name] = f"{info['rate_evaluations'] / len(masks):.0f} sweeps"
+                work[name] = f"{info['rate_evaluations'] / len(frames):.0f} sweeps"
             elif "steps" in info:
-                work[name] = f"{info['steps'] / len(masks):.0f} steps"
+                work[name] = f"{info['steps'] / len(frames):.0f} steps"
         for r in range(args.rounds):
             for name, run in runners.items():
                 _, wall, cpu, _ = run(False)

@@ -16,9 +16,10 @@ the state itself and the stencil needs no mask branches, only a select that free
 masked cells. The Chebyshev path (:func:`clenshaw_sparse`) drops the select too: its
 row loop treats every cell as free and reads three arrays only, and the masked and
 channel-edge cells (a few per cent of the grid, listed once per interval) are
-corrected afterwards; measured 1.6 times faster per sweep on the paper's grid
-(``benchmarks/speed_ratios.py``, floor table). The channel edge of eq:channeledge (``p_in`` at the distance θ h,
-coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
+corrected afterwards; measured 1.15 times less CPU time per sweep on the paper's grid
+(``benchmarks/speed_ratios.py``, floor table).
+
+The channel edge of eq:channeledge (``p_in`` at the distance θ h, coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
 ``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
 (:attr:`PorePressurePDE.edge_extra`, zero away from the channel); in the
 augmented recurrences the face value is scaled like the x faces' values, and so is
