@@ -14,9 +14,11 @@ the reference with every speckle moved by (0.35, −0.25) px. Two cases: noise-f
 ``correlate`` with radius-20 circular subsets, step 6 px, affine shape functions,
 warm start (every subset solved at once, the frame-to-frame case), one thread. Per
 case: bias of u and v (mean error) [px], RMS of the error about the truth [px], the
-standard deviation about the mean (noise) [px], and subsets per second, bicubic and
-quintic interleaved over ``--rounds`` rounds (median; the ratio quintic/bicubic of
-the time is the median of the per-round ratios). The load average is printed beside.
+standard deviation about the mean (noise) [px], and subsets per CPU second (process
+CPU time: one thread, so waiting for a core on a shared machine is not counted),
+bicubic and quintic interleaved over ``--rounds`` rounds (median; the ratio
+quintic/bicubic of the time is the median of the per-round ratios). The load average
+is printed beside.
 """
 
 from __future__ import annotations
@@ -70,9 +72,9 @@ def main(argv=None) -> None:
             times = {o: [] for o in ORDERS}
             for _ in range(args.rounds):
                 for o in ORDERS:
-                    t0 = time.perf_counter()
+                    t0 = time.process_time()
                     correlate(ref, moved, interpolation=o, **kw)
-                    times[o].append(time.perf_counter() - t0)
+                    times[o].append(time.process_time() - t0)
             ratio = np.median(np.array(times["quintic"]) / np.array(times["bicubic"]))
             for o in ORDERS:
                 bu, bv, rms, noise = errors(res[o])
@@ -81,7 +83,7 @@ def main(argv=None) -> None:
             print(f"σ = {sigma} px, {'noisy' if noisy else 'noise-free'} done; load "
                   f"{os.getloadavg()[0]:.2f}", flush=True)
     print("\n| images | speckle σ [px] | interpolation | bias u [px] | bias v [px] | RMS [px] "
-          "| noise [px] | subsets/s (1 thread) | time quintic / bicubic |")
+          "| noise [px] | subsets per CPU-s | time quintic / bicubic |")
     print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
     for noisy, sigma, o, bu, bv, rms, noise, rate, ratio in rows:
         print(f"| {'1 % noise, 8 bit' if noisy else 'noise-free'} | {sigma:g} | {o} | {bu:+.5f} | "

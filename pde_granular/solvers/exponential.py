@@ -102,8 +102,9 @@ class ExponentialSolver(SolverBase):
         Spread the stencil sweeps over threads (rows of x). ``None`` (default) chooses
         the thread count every frame from the cores that are free
         (:func:`pde_granular.solvers.threads.choose_threads`): one thread while other
-        processes keep the cores busy, where two threads were measured up to 16 times
-        slower than one; all free cores on an idle machine. ``True`` uses numba's
+        processes keep the cores busy, where two threads were measured 13–25 times
+        slower than one (``benchmarks/threads_under_load.py``, ``speed_ratios.py``);
+        all free cores on an idle machine. ``True`` uses numba's
         current thread count (``numba.set_num_threads``), ``False`` one thread.
     max_step : float, optional
         Longest interval [s] one propagator covers; longer stepper calls are split.
