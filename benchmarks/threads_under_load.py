@@ -15,7 +15,9 @@ Three components, each timed with one thread (serial), with all of numba's threa
 * ``dic-cold``: the same pair from FFT seeds (propagation in batches of 128 subsets).
 
 Each phase (first "idle", then "loaded") runs the variants interleaved (serial,
-parallel, default, serial, …) for ``--repeats`` rounds and prints per component the
+parallel, default; then parallel, default, serial; …: the order rotates so that no
+variant always follows the parallel one) for ``--repeats`` rounds and prints per
+component the
 median time, the spread (smallest–largest) and the medians of the per-round ratios
 parallel/serial and default/serial, with the load average and the run queue beside.
 The loaded phase starts ``--load-processes`` busy-loop processes, each of which ends
@@ -152,9 +154,12 @@ def measure(cases: dict, repeats: int) -> dict:
     """Interleaved timings: {component: {variant: [seconds per round]}}."""
     times = {name: {v: [] for v in VARIANTS} for name in cases}
     chosen = {name: [] for name in cases}
-    for _ in range(repeats):
+    for k in range(repeats):
+        # the order of the variants rotates from round to round: a run right after
+        # the parallel one finds the caches cold and numba's idle threads still spinning
+        order = VARIANTS[k % 3:] + VARIANTS[: k % 3]
         for name, run in cases.items():
-            for variant in VARIANTS:
+            for variant in order:
                 times[name][variant].append(run(variant))
             threads._cache.clear()
             chosen[name].append(threads.choose_threads(10**9, min_work=0))
