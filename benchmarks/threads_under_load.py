@@ -20,6 +20,10 @@ variant always follows the parallel one) for ``--repeats`` rounds and prints per
 component the
 median time, the spread (smallest–largest) and the medians of the per-round ratios
 parallel/serial and default/serial, with the load average and the run queue beside.
+A fourth variant, "serial again", repeats the serial run: its ratio to the serial one
+is what the load alone does to two identical runs, the yardstick for the others. The
+process CPU time of default against serial is printed too: where the default chose
+one thread it does the serial run's work, and the CPU ratio shows it.
 The loaded phase starts ``--load-processes`` busy-loop processes, each of which ends
 by itself after ``--max-load-seconds``, and stops them in a ``finally`` block.
 
@@ -48,7 +52,9 @@ from trackers import ChannelMaskTracker
 from trackers.dic import correlate
 
 P_IN, D, FRAME = 100e3, 0.32, 1e-3
-VARIANTS = ("serial", "parallel", "default")
+# "serial again" is the serial run once more: its ratio to "serial" is the spread that
+# the machine's load alone puts between two identical runs
+VARIANTS = ("serial", "parallel", "default", "serial again")
 _BUSY = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
 
 
@@ -82,7 +88,7 @@ def busy_load(n_processes: int, seconds: float):
 
 
 def threads_of(variant: str, work: int, min_work: int) -> int:
-    if variant == "serial":
+    if variant.startswith("serial"):
         return 1
     if variant == "parallel":
         return int(nb.config.NUMBA_NUM_THREADS)
@@ -111,9 +117,9 @@ def make_rate_case(cell, masks):
         before = int(threads.thread_budget[0])
         threads.thread_budget[0] = n  # what make_rate_kernel sets from the load
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             _euler_loop(kernel, P, rate, 2.5e-6, 150)
-            return time.perf_counter() - t0
+            return time.perf_counter() - t0, time.process_time() - c0
         finally:
             threads.thread_budget[0] = before
 
@@ -123,13 +129,13 @@ def make_rate_case(cell, masks):
 def make_sweep_case(cell, masks):
     def run(variant: str) -> float:
         eq = PorePressurePDE(cell, P_IN, D)
-        parallel = {"serial": False, "parallel": True, "default": None}[variant]
+        parallel = {"parallel": True, "default": None}.get(variant, False)
         with threads.use_threads(int(nb.config.NUMBA_NUM_THREADS)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             eq.solve(eq.initial_state(), t_range=(len(masks) - 1) * FRAME, solver="exponential",
                      tolerance=1e-3, parallel=parallel,
                      tracker=[ChannelMaskTracker(masks, FRAME, pde=eq)])
-            return time.perf_counter() - t0
+            return time.perf_counter() - t0, time.process_time() - c0
 
     return run
 
@@ -140,24 +146,24 @@ def make_dic_case(warm: bool):
     moved = render_speckles(pattern, (400, 400), displacement=(0.35, -0.25))
 
     def run(variant: str) -> float:
-        parallel = {"serial": False, "parallel": True, "default": None}[variant]
+        parallel = {"parallel": True, "default": None}.get(variant, False)
         with threads.use_threads(int(nb.config.NUMBA_NUM_THREADS)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             correlate(ref, moved, subset_radius=20, step=5,
                       initial_guess=(0.35, -0.25) if warm else None, parallel=parallel)
-            return time.perf_counter() - t0
+            return time.perf_counter() - t0, time.process_time() - c0
 
     return run
 
 
 def measure(cases: dict, repeats: int) -> dict:
-    """Interleaved timings: {component: {variant: [seconds per round]}}."""
+    """Interleaved timings: {component: {variant: [(wall, CPU) seconds per round]}}."""
     times = {name: {v: [] for v in VARIANTS} for name in cases}
     chosen = {name: [] for name in cases}
     for k in range(repeats):
         # the order of the variants rotates from round to round: a run right after
         # the parallel one finds the caches cold and numba's idle threads still spinning
-        order = VARIANTS[k % 3:] + VARIANTS[: k % 3]
+        order = VARIANTS[k % len(VARIANTS):] + VARIANTS[: k % len(VARIANTS)]
         for name, run in cases.items():
             for variant in order:
                 times[name][variant].append(run(variant))
@@ -169,24 +175,28 @@ def measure(cases: dict, repeats: int) -> dict:
 def report(phase: str, result: dict, load_before: str, load_after: str) -> None:
     print(f"\n{phase}: load before {load_before}, after {load_after}")
     print("| component | serial [ms] | parallel [ms] | default [ms] | parallel / serial | "
-          "default / serial | default threads |")
-    print("|---|---|---|---|---:|---:|---|")
+          "default / serial | serial again / serial | default / serial, CPU | default threads |")
+    print("|---|---|---|---|---:|---:|---:|---:|---|")
     for name, per in result["times"].items():
         cells = []
-        for v in VARIANTS:
-            t = np.array(per[v]) * 1e3
+        wall = {v: np.array([w for w, _ in per[v]]) for v in VARIANTS}
+        cpu = {v: np.array([c for _, c in per[v]]) for v in VARIANTS}
+        for v in VARIANTS[:3]:
+            t = wall[v] * 1e3
             cells.append(f"{np.median(t):.1f} ({t.min():.1f}–{t.max():.1f})")
-        s = np.array(per["serial"])
-        par = np.median(np.array(per["parallel"]) / s)
-        dflt = np.array(per["default"]) / s
+        ratios = []
+        for v in ("parallel", "default", "serial again"):
+            r = wall[v] / wall["serial"]
+            ratios.append(f"{np.median(r):.2f} ({r.min():.2f}–{r.max():.2f})")
+        cpu_ratio = np.median(cpu["default"] / cpu["serial"])
         chosen = sorted(set(result["chosen"][name]))
-        print(f"| {name} | {' | '.join(cells)} | {par:.2f} | {np.median(dflt):.2f} "
-              f"({dflt.min():.2f}–{dflt.max():.2f}) | {chosen} |")
+        print(f"| {name} | {' | '.join(cells)} | {' | '.join(ratios)} | {cpu_ratio:.2f} "
+              f"| {chosen} |")
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--repeats", type=int, default=8)
     parser.add_argument("--load-processes", type=int, default=threads.available_cores())
     parser.add_argument("--max-load-seconds", type=float, default=300.0,
                         help="each busy loop ends by itself after this long")
