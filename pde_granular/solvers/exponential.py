@@ -102,7 +102,7 @@ class ExponentialSolver(SolverBase):
         Spread the stencil sweeps over threads (rows of x). ``None`` (default) chooses
         the thread count every frame from the cores that are free
         (:func:`pde_granular.solvers.threads.choose_threads`): one thread while other
-        processes keep the cores busy, where two threads were measured 13–25 times
+        processes keep the cores busy, where two threads were measured 11–25 times
         slower than one (``benchmarks/threads_under_load.py``, ``speed_ratios.py``);
         all free cores on an idle machine. ``True`` uses numba's
         current thread count (``numba.set_num_threads``), ``False`` one thread.

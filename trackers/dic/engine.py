@@ -262,8 +262,8 @@ def correlate(
     parallel : bool or None
         ``None`` (default): as many numba threads as there are free cores
         (:func:`pde_granular.solvers.threads.choose_threads`; one on a loaded
-        machine, where two threads were measured from 0.7 to 1.4 times the serial
-        time, ``benchmarks/threads_under_load.py`` and ``bench_dic.py``). True:
+        machine, where two threads were measured from 0.8 to 1.4 times the serial
+        time, ``benchmarks/threads_under_load.py``). True:
         numba's current thread count (``numba.set_num_threads``); False: one thread.
 
     Returns
