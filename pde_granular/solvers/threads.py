@@ -5,7 +5,7 @@ the DIC's subset loop are numba ``prange`` loops. A parallel region ends in a ba
 the region is only done when the slowest thread is. On a core that another process
 also wants, a thread can be descheduled for a whole time slice (milliseconds), so a
 region that takes 50–200 µs on free cores can take milliseconds; on the shared
-2-core machine two threads were measured 11–21 times slower than one for the rate
+2-core machine two threads were measured 11–19 times slower than one for the rate
 and the sweeps while the load was 13–18, and from 0.8 to 1.4 times the serial time
 for the DIC (``benchmarks/threads_under_load.py``). Losing the
 parallel gain (below 2× on two cores) costs far less than that, so the rule below
