@@ -280,3 +280,42 @@ def test_nonlinear_and_foreign_pdes_are_refused():
 
     with pytest.raises(TypeError, match="PorePressurePDE"):
         ExponentialSolver(pde.DiffusionPDE())
+
+
+def test_sparse_clenshaw_step_matches_the_masked_stencil():
+    """The sweep with the mask and edges applied afterwards equals the masked loop.
+
+    Reference: an explicit numpy evaluation of ``a·v + α(u + sd·(∇²u + extra·(p_in − u)))
+    − out`` off the mask and ``a·v + α u − out`` on it, with the x ghosts 2·face − u and
+    sealed y walls.
+    """
+    from pde_granular.solvers import _sweeps
+
+    rng = np.random.default_rng(3)
+    nx, ny = 23, 17
+    v, u, out = (rng.uniform(0.0, P_IN, (nx, ny)) for _ in range(3))
+    mask = np.zeros((nx, ny), dtype=bool)
+    mask[:8, 7:9] = True
+    mask[4, 2:14] = True
+    extra = np.zeros((nx, ny))
+    extra[8, 7:9] = 3e5
+    extra[:8, 6] = 1e5
+    extra[mask] = 7.0  # never read inside the mask
+    a, alpha, sd, p_in, p_out, idx2, idy2 = 0.3, 2.0, 1e-6, 3e4, 5e3, 2.5e5, 1.6e5
+    padded = np.pad(u, 1, mode="edge")
+    padded[0, 1:-1] = 2 * p_in - u[0]
+    padded[-1, 1:-1] = 2 * p_out - u[-1]
+    lap = ((padded[:-2, 1:-1] + padded[2:, 1:-1] - 2 * u) * idx2
+           + (padded[1:-1, :-2] + padded[1:-1, 2:] - 2 * u) * idy2)
+    expected = np.where(mask, a * v + alpha * u - out,
+                        a * v + alpha * (u + sd * (lap + extra * (p_in - u))) - out)
+    masked, edges, edge_extra = _sweeps._sparse_cells(mask, extra)
+    assert masked.size == mask.sum() and edges.size == np.count_nonzero(extra[~mask])
+    for parallel in (False, True):
+        got = out.copy()
+        _sweeps.clenshaw_sparse(v, u, got, masked, edges, edge_extra, np.empty(masked.size),
+                                a, alpha, sd, p_in, p_out, idx2, idy2, parallel)
+        np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-9)
+    old = out.copy()
+    _sweeps.clenshaw_serial(v, u, old, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2)
+    np.testing.assert_allclose(old, expected, rtol=1e-13, atol=1e-9)
