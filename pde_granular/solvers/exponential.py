@@ -161,6 +161,7 @@ class ExponentialSolver(SolverBase):
             kernel="uniform-diffusion" if fast else "pde-rate-kernel",
             parallel=self.parallel,
             threads_frames={},  # thread count -> stepper calls that used it
+            threads_max=0,  # the most threads any interval ran on (storable)
             rate_evaluations=0,
             degree_max=0,
             estimated_error=0.0,
@@ -273,6 +274,7 @@ class ExponentialSolver(SolverBase):
             tau = interval / chunks
             n_threads = self._threads(P.size)
             info["threads_frames"][n_threads] = info["threads_frames"].get(n_threads, 0) + 1
+            info["threads_max"] = max(info["threads_max"], n_threads)
             propagator.threads = n_threads
             budget_before = int(threads.thread_budget[0])
             threads.thread_budget[0] = n_threads  # read by the PDE's compiled rate

@@ -166,3 +166,43 @@ def test_rate_kernel_reads_the_live_budget():
     for out in outs:
         np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12 * scale)
     assert nb.get_num_threads() >= 1
+
+
+def test_solver_reports_the_threads_it_used(monkeypatch):
+    """parallel=None follows the mocked load frame by frame; False and True are fixed."""
+    from trackers import ChannelMaskTracker
+
+    cell = HeleShawCell(length=0.3, width=0.16, spacing=2e-3)  # 150 x 80 = 12 000 cells
+    masks = np.zeros((3,) + cell.shape, dtype=bool)
+    for k in range(3):
+        masks[k, : 5 + 5 * k, 38:42] = True
+    # an idle 2-core machine: the solver may take both cores, but this grid is below
+    # the 20 000 cells where threads pay, so the choice is one thread
+    mock_machine(monkeypatch, affinity=2, pool=2, load=0.0)
+    results = {}
+    for parallel in (None, False):
+        eq = PorePressurePDE(cell, 1e5, 0.32)
+        state, info = eq.solve(eq.initial_state(), t_range=3e-3, solver="exponential",
+                               parallel=parallel, tracker=[ChannelMaskTracker(masks, 1e-3, pde=eq)],
+                               ret_info=True)
+        results[parallel] = state.data
+        assert info["solver"]["threads_frames"] == {1: 3}
+        assert info["solver"]["threads_max"] == 1
+    np.testing.assert_array_equal(results[None], results[False])
+
+
+@pytest.mark.parametrize("load, expected", [(0.0, 2), (7.0, 1)])
+def test_solver_follows_the_load_on_a_large_grid(monkeypatch, load, expected):
+    from trackers import ChannelMaskTracker
+
+    cell = HeleShawCell()  # the paper's 350 x 160 grid, above the 20 000 cells
+    masks = np.zeros((2,) + cell.shape, dtype=bool)
+    masks[:, :10, 78:82] = True
+    masks[1, 10:20, 78:82] = True
+    if nb.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba's pool has one thread")
+    mock_machine(monkeypatch, affinity=2, pool=2, load=load, running=(1 + int(load), 1))
+    eq = PorePressurePDE(cell, 1e5, 0.32)
+    _, info = eq.solve(eq.initial_state(), t_range=2e-3, solver="exponential", tolerance=1e-3,
+                       tracker=[ChannelMaskTracker(masks, 1e-3, pde=eq)], ret_info=True)
+    assert info["solver"]["threads_frames"] == {expected: 2}
