@@ -16,7 +16,7 @@ the state itself and the stencil needs no mask branches, only a select that free
 masked cells. The Chebyshev path (:func:`clenshaw_sparse`) drops the select too: its
 row loop treats every cell as free and reads three arrays only, and the masked and
 channel-edge cells (a few per cent of the grid, listed once per interval) are
-corrected afterwards; measured 1.15 times less CPU time per sweep on the paper's grid
+corrected afterwards; measured 1.15–1.19 times less CPU time per sweep on the paper's grid
 (``benchmarks/speed_ratios.py``, floor table).
 
 The channel edge of eq:channeledge (``p_in`` at the distance θ h, coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
