@@ -349,12 +349,13 @@ def _check_state(eq, state) -> None:
 class _DiffusionPropagator:
     """Fused sweeps for ``D∇²P`` with uniform D (the paper's model)."""
 
-    def __init__(self, eq):
+    def __init__(self, eq, parallel: bool = False):
         self.eq = eq
         self.shape = eq.cell.shape
         dx, dy = eq.cell.spacings
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
-        self.threads = 1  # set by the stepper before each interval
+        # the stepper sets the count before each interval; `parallel` is for direct use
+        self.threads = nb.get_num_threads() if parallel else 1
         self.mask = np.zeros(self.shape, dtype=np.bool_)
         self.extra = np.zeros(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
