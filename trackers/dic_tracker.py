@@ -111,7 +111,7 @@ class DICSequence:
         image = self.frames[k]
         if self._first is None:
             self._first = image
-        self._ref = SplineImage(image, self.correlate_kwargs.get("interpolation", "auto"))
+        self._ref = SplineImage(image, self.correlate_kwargs.get("interpolation", "bicubic"))
         self._ref_index = int(k)
         self._first_index = int(k)
 

@@ -36,8 +36,8 @@ _EXTRA = 24
 
 _ORDERS = {"bicubic": 3, "cubic": 3, "quintic": 5}
 
-#: interpolation of :func:`~trackers.dic.correlate` unless given: chosen per image
-DEFAULT_INTERPOLATION = "auto"
+#: interpolation of :func:`~trackers.dic.correlate` unless given ("auto" chooses per image)
+DEFAULT_INTERPOLATION = "bicubic"
 #: "auto" takes quintic splines for speckles of a measured radius below this [px]
 #: (``benchmarks/dic_interpolation.py``, shift (0.35, −0.25) px, radius-20 subsets:
 #: noise-free, bicubic errs by 4.3e-3 px RMS at σ = 1 px and 0.9e-3 at 1.5 px, quintic

@@ -213,13 +213,14 @@ def correlate(
         Shape function: 0 rigid translation, 1 affine (first order), 2 quadratic
         (second order; adds ``d2u_dx2 … d2v_dy2`` [1/px], resolves shorter
         wavelengths at about 2.5 times the cost).
-    interpolation : {"auto", "bicubic", "quintic"}
-        B-spline order for the deformed image. "auto" (default) measures the speckle
-        radius of the reference (:func:`~trackers.dic.bspline.speckle_radius`; a
-        :class:`SplineImage` reference keeps its order) and takes quintic splines
-        below 1.5 px, where bicubic ones leave a bias of up to 4e-3 px, and bicubic
-        ones otherwise, at a half to a fifth of the cost (table in the README,
-        *Image correlation*).
+    interpolation : {"bicubic", "auto", "quintic"}
+        B-spline order for the deformed image. "bicubic" (default); "auto" measures
+        the speckle radius of the reference (:func:`~trackers.dic.bspline.speckle_radius`;
+        a :class:`SplineImage` reference keeps its order) and takes quintic splines
+        below 1.5 px, where bicubic ones leave a bias of up to 4e-3 px on Gaussian
+        speckle. Bicubic stays the default because on the virtual experiment's
+        ideal-camera film quintic splines doubled the error at rest (table in the
+        README, *Image correlation*) at two to four times the cost.
     seeds : sequence of (x, y) [px], optional
         Seed positions (snapped to the nearest grid point); default: ``n_seeds``
         points spread over the ROI.

@@ -49,19 +49,21 @@ def test_auto_order_follows_the_speckle_size():
     assert choose_interpolation(coarse) == "bicubic"
     assert interpolation_order("auto", fine) == 5
     assert interpolation_order("auto", coarse) == 3
-    assert SplineImage(fine).order == 5 and SplineImage(coarse).order == 3
+    assert SplineImage(fine, "auto").order == 5 and SplineImage(coarse, "auto").order == 3
+    assert SplineImage(fine).order == 3  # the default is bicubic
     with pytest.raises(ValueError, match="image"):
         interpolation_order("auto")
     assert 1.0 < QUINTIC_BELOW_RADIUS < 2.5
 
 
-def test_default_on_fine_speckle_removes_the_bicubic_bias():
-    """σ = 1 px, noise-free: bicubic is biased by a few 1e-3 px, the default is not."""
+def test_auto_on_fine_speckle_removes_the_bicubic_bias():
+    """σ = 1 px, noise-free: bicubic (the default) is biased by a few 1e-3 px, "auto" is not."""
     ref = speckles(1.0, seed=7)
     moved = speckles(1.0, seed=7, displacement=SHIFT)
     kw = dict(subset_radius=20, step=8, initial_guess=SHIFT)
-    default = correlate(ref, moved, **kw)
-    cubic = correlate(ref, moved, interpolation="bicubic", **kw)
+    default = correlate(ref, moved, interpolation="auto", **kw)
+    cubic = correlate(ref, moved, **kw)
+    assert cubic.attrs["interpolation"] == "bicubic"
     assert default.attrs["interpolation"] == "quintic"
 
     def worst_bias(res):
