@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from .growth import grid_gradient, interface_cells
+from .truth_pressure import TruthPressure
 
-__all__ = ["measured_growth_law", "fit_growth_law"]
+__all__ = ["measured_growth_law", "fit_growth_law", "pressure_physics_budget"]
 
 
 def measured_growth_law(masks, pressure, spacing, p_in: float, frame_interval: float, *,
@@ -141,4 +142,93 @@ def fit_growth_law(measured: dict, threshold) -> dict:
         out["mobility_from_excess_time"] = float(np.median(est)) if est.size else float("nan")
         out["mobility_from_excess_time_iqr"] = (
             [float(q) for q in np.percentile(est, [25, 75])] if est.size else [])
+    return out
+
+
+def _block_mean(field, factor: int) -> np.ndarray:
+    f = np.array(field, dtype=float)  # a copy: the steppers' pressure is a live array
+    if factor == 1:
+        return f
+    nx, ny = f.shape[-2:]
+    return f.reshape(f.shape[:-2] + (nx // factor, factor, ny // factor, factor)).mean(axis=(-3, -1))
+
+
+def pressure_physics_budget(experiment, *, factor: int | None = None,
+                            keep_rigid: bool = False) -> dict:
+    r"""How far the truth pressure is from the physics a rigid-medium analysis solves.
+
+    The analysis of the paper (eq:C-N) solves plain diffusion with one porosity for
+    the whole packing and no bead motion. The truth pressure of the forward model has
+    two things more: the transport terms of eq:airevolution (advection and the
+    absolute-pressure compaction source ``−(p + P0)/φ ∇·v_g``) and a porosity *field*
+    ``φ = 1 − ρ_s`` in the conductance of eq:diffconst. This replays the truth's own
+    integrator (:class:`~.truth_pressure.TruthPressure`, same grid, channels and
+    sub-steps) twice:
+
+    - without the transport terms, with the truth's porosity field;
+    - without the transport terms, with the frame's mean porosity of the packing
+      (the analysis's physics, on the truth's finer grid and channels).
+
+    The differences are errors no analysis of the images without the bead motion can
+    avoid, whatever its grid or segmentation.
+
+    Parameters
+    ----------
+    experiment : VirtualExperiment
+        A finished forward run (in memory or reopened from its truth file).
+    factor : int, optional
+        Average ``factor × factor`` blocks of the forward grid before comparing (the
+        analysis grid); default the run's ``refinement``.
+    keep_rigid : bool
+        Also return the mean-porosity replay, block-averaged, as ``rigid_pressure``
+        [Pa] (n_frames, nx / factor, ny / factor); frame 0 is the truth's.
+
+    Returns
+    -------
+    dict
+        ``transport_rms``, ``transport_max``: truth against the replay without
+        transport; ``porosity_field_rms``, ``porosity_field_max``: that replay against
+        the one with the mean porosity; ``rigid_rms``, ``rigid_max``: truth against the
+        mean-porosity replay. All relative to ``p_in``, over every cell of every frame
+        after frame 0 (channel cells, at ``p_in`` in both, count as 0, as in the run
+        summary's error against the truth); ``*_per_frame`` hold each frame's RMS.
+    """
+    p_in = float(experiment.parameters["p_in"])
+    dt = float(experiment.parameters["frame_interval"])
+    substeps = int(experiment.parameters.get("pressure_substeps", 4))
+    factor = int(experiment.refinement if factor is None else factor)
+    cell = experiment.cell
+    masks = np.asarray(experiment.channel_masks, dtype=bool)
+    rho = np.asarray(experiment.solid_fraction, dtype=float)
+    truth = np.asarray(experiment.pressure, dtype=float)
+    field = TruthPressure(cell.shape, cell.spacings, p_in, substeps=substeps)
+    uniform = TruthPressure(cell.shape, cell.spacings, p_in, substeps=substeps)
+    n = masks.shape[0]
+    diffs = {"transport": [], "porosity_field": [], "rigid": []}
+    rigid = [_block_mean(truth[0], factor)] if keep_rigid else None
+    for k in range(1, n):
+        old = masks[k - 1]
+        # the frame from k − 1 to k runs with the channel and solid fraction of k − 1
+        phi = np.where(old, 1.0, 1.0 - rho[k - 1])
+        mean_phi = float(phi[~old].mean()) if (~old).any() else 1.0
+        field.advance(dt, phi)
+        # the channel keeps φ = 1 as in the truth: its conductance then puts p_in on
+        # the channel cells' faces (the harmonic mean is twice the packing's)
+        uniform.advance(dt, np.where(old, 1.0, mean_phi))
+        field.set_channel_mask(masks[k])
+        uniform.set_channel_mask(masks[k])
+        a, b, c = (_block_mean(x, factor) for x in (truth[k], field.pressure, uniform.pressure))
+        diffs["transport"].append(np.abs(a - b) / p_in)
+        diffs["porosity_field"].append(np.abs(b - c) / p_in)
+        diffs["rigid"].append(np.abs(a - c) / p_in)
+        if rigid is not None:
+            rigid.append(c)
+    out: dict = {"factor": factor}
+    if rigid is not None:
+        out["rigid_pressure"] = np.asarray(rigid)
+    for name, frames in diffs.items():
+        e = np.asarray(frames)
+        out[f"{name}_rms"] = float(np.sqrt(np.mean(e**2))) if e.size else 0.0
+        out[f"{name}_max"] = float(e.max()) if e.size else 0.0
+        out[f"{name}_rms_per_frame"] = np.sqrt(np.mean(e**2, axis=(1, 2))) if e.size else e
     return out
