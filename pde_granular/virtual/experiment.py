@@ -260,7 +260,7 @@ def run_virtual_experiment(
     threshold_min: float = _growth.DEFAULT_THRESHOLD_MIN,
     threshold_max: float = _growth.DEFAULT_THRESHOLD_MAX,
     packing_limit: float = RANDOM_CLOSE_PACKING,
-    fluidisation_time: float = 0.01,
+    fluidisation_time: float = _growth.DEFAULT_FLUIDISATION_TIME,
     flow_threshold_length: float = 2.5e-3,
     flow_threshold_factor: float = 0.2,
     solid_fraction0: float = INITIAL_SOLID_FRACTION,
@@ -274,7 +274,7 @@ def run_virtual_experiment(
     pressure_substeps: int = 4,
     coupling: bool = True,
     coupling_length: float = 5e-3,
-    open_fraction: float = 0.2,
+    open_fraction: float = 0.35,
     write_frames: bool = True,
     keep_frames: bool = False,
     progress: bool = True,
@@ -315,7 +315,10 @@ def run_virtual_experiment(
         Random close packing: the largest solid fraction (0.64).
     fluidisation_time : float
         The mobility ramps up linearly from 0 to ``mobility`` over this time [s]
-        (prescribed, after the paper's α ∝ t/t_c of eq:alphafit); 0 for none.
+        (prescribed, after the paper's α = 9.8e-7 t/t_c m²/(Pa s) of eq:alphafit and
+        eq:effvisc1; default 0.24 s, the median of its t_c); 0 for none. The ramp is
+        what keeps the early bead flow at the paper's speeds: with the full α_B
+        after 10 ms, ∇·v reached 70 s⁻¹ at the 14 mm DIC scale (paper: 2.5 s⁻¹).
     flow_threshold_length : float
         The bulk flow feels the threshold averaged over this length [m] (Gaussian
         width): beads in contact drag their neighbours, so the bulk velocity is not
@@ -355,7 +358,11 @@ def run_virtual_experiment(
         Cells whose solid fraction the flow has lowered below this value open as
         channel when they are connected to the channel through such cells (their
         remaining beads are pushed into the packing like those of grown cells); 0
-        disables it.
+        disables it. Default 0.35: below the spread of the poured packing
+        (ρ_s = 0.44 ± 0.04 in the paper) a cell has lost its contact network. With
+        0.2 the flow thinned the inlet side to ρ_s ≈ 0.2, whose Carman–Kozeny
+        diffusivity (φ = 0.8) carried the pressure past the interface, so its
+        gradient fell below every threshold and the channel stayed a strip.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool

@@ -39,6 +39,7 @@ import numpy as np
 from ..validation import check_bool_array, check_positive
 
 __all__ = [
+    "DEFAULT_FLUIDISATION_TIME",
     "DEFAULT_MOBILITY",
     "DEFAULT_THRESHOLD_MAX",
     "DEFAULT_THRESHOLD_MIN",
@@ -52,9 +53,13 @@ __all__ = [
     "threshold_field",
 ]
 
-#: α_B = h²/μ_B [m²/(Pa s)]; the paper's fit is 9.8 (t/t_c) cm²/(kPa s) = 9.8e-7 t/t_c
-#: before t_c and 41.68 e^{-1.61 t/t_c} cm²/(kPa s) after (eq:alphafit, Fig. frontC).
-DEFAULT_MOBILITY = 1e-6
+#: α_B = h²/μ_B [m²/(Pa s)] reached at the end of the mobility ramp: the paper's fit is
+#: 9.8 (t/t_c) cm²/(kPa s) = 9.8e-7 t/t_c before t_c and 41.68 e^{-1.61 t/t_c}
+#: cm²/(kPa s) after (eq:alphafit, eq:effvisc1, Fig. frontC).
+DEFAULT_MOBILITY = 9.8e-7
+#: Time [s] over which the mobility ramps linearly from 0 to α_B: the median of the
+#: paper's t_c (380, 240, 230, 250, 170 ms at 50–250 kPa), since its α grows as t/t_c.
+DEFAULT_FLUIDISATION_TIME = 0.24
 #: ∇P_min, ∇P_max [Pa/m] (1 kPa/cm = 1e5 Pa/m): the paper's fitted threshold reaches
 #: 1–2 kPa/cm at t_c (Fig. frontD), and the mean gradient p_in/L of 0.7–3.6 kPa/cm must
 #: fall inside the band for the disorder to select the growth (eq:DBM_4). A band up
