@@ -146,7 +146,8 @@ def test_experiment_truth_is_consistent(experiment):
     # the channel of frame k is at the injection pressure in frame k
     assert np.all(ex.pressure[masks] == 150e3)
     with ex.open_truth() as ds:
-        assert ds.attrs["overflow"] == 0.0
+        # bead area the projection could not place: round-off of the total at most
+        assert ds.attrs["overflow"] <= 1e-12 * ds.attrs["bead_area_initial"]
         assert ds["velocity_divergence"].attrs["units"] == "s-1"
 
 
@@ -264,7 +265,7 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
         tmp_path, p_in=150e3, n_frames=15, length=0.2, width=0.1, spacing=5e-3,
         image_shape=(64, 128), pixel_size=None, threshold_min=5e5, threshold_max=5e5,
         flow_threshold_length=0.0, flow_threshold_factor=1.0, fluidisation_time=0.0,
-        mobility=5e-7, noise=0.0, seed=4, progress=False,
+        mobility=5e-7, noise=0.0, seed=4, progress=False, open_fraction=0.2,
         write_frames=False,
     )
     k = 14
