@@ -33,7 +33,10 @@ def film(tmp_path, level, seed):
         tmp_path / f"{level}_{seed}", p_in=200e3, n_frames=25, length=0.2, width=0.1,
         spacing=5e-3, pixel_size=1e-3,
         camera=Camera().scaled(level), seed=seed, keep_frames=True, write_frames=False,
-        progress=False)
+        progress=False,
+        # the forward model's former defaults, on which the floors below were measured:
+        # a channel that fills much of this short cell within 25 frames
+        mobility=1e-6, fluidisation_time=0.01, open_fraction=0.2)
     return ex.frames, ex.channel_masks_image
 
 
