@@ -12,7 +12,10 @@ imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
 
 SMALL_VIRTUAL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
                  "cell__pixel_size": 0.0025, "time__n_frames": 6, "analyses__subset_radius": 6,
-                 "analyses__subset_step": 4, "analyses__figures": False}
+                 "analyses__subset_step": 4, "analyses__figures": False,
+                 # the forward model's former rheology (full α_B after 10 ms), on which
+                 # these few frames grow a channel
+                 "virtual__fluidisation_time": 0.01, "virtual__mobility": 1e-6}
 
 
 def test_movie_of_a_short_run(tmp_path, capsys):

@@ -14,7 +14,10 @@ from pde_granular.app.scenes import load_scene
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenes"
 SMALL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
          "cell__pixel_size": 0.0025, "time__n_frames": 12, "analyses__subset_radius": 8,
-         "analyses__subset_step": 3, "analyses__figures": False}
+         "analyses__subset_step": 3, "analyses__figures": False,
+         # the forward model's former rheology (full α_B after 10 ms), on which these
+         # few frames grow a channel
+         "virtual__fluidisation_time": 0.01, "virtual__mobility": 1e-6}
 
 
 def _stop_at_commit(monkeypatch, frame):

@@ -47,7 +47,10 @@ SMALL_VIRTUAL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005
                  "cell__pixel_size": 0.0025, "time__n_frames": 5, "analyses__subset_radius": 6,
                  "analyses__subset_step": 4, "analyses__figures": False,
                  # the ideal camera: these tests hold the stages to the exact truth
-                 "virtual__camera": "ideal", "virtual__noise": 0.005, "virtual__blur": 0.0}
+                 "virtual__camera": "ideal", "virtual__noise": 0.005, "virtual__blur": 0.0,
+                 # the forward model's former rheology (full α_B after 10 ms), on which
+                 # these few frames grow a channel
+                 "virtual__fluidisation_time": 0.01, "virtual__mobility": 1e-6}
 
 
 @pytest.mark.parametrize("name", ["pressure_synthetic", "pressure_from_masks"])

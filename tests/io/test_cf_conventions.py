@@ -24,7 +24,10 @@ from pde_granular.app.scenes import load_scene  # noqa: E402
 SMALL_VIRTUAL = {"cell__length": 0.2, "cell__width": 0.1, "cell__spacing": 0.005,
                  "cell__pixel_size": 0.0025, "time__n_frames": 5, "analyses__subset_radius": 6,
                  "analyses__subset_step": 4, "analyses__figures": False,
-                 "analyses__patterns": True}
+                 "analyses__patterns": True,
+                 # the forward model's former rheology (full α_B after 10 ms), on which
+                 # these few frames grow a channel
+                 "virtual__fluidisation_time": 0.01, "virtual__mobility": 1e-6}
 
 ACCEPTED = {
     "§5.1 Independent Latitude, Longitude, Vertical, and Time Axes":
