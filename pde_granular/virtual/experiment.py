@@ -34,9 +34,11 @@ displacement between frames k − 1 and k is the velocity of frame k times Δt.
 Frame 0 is the undisturbed packing (no channel, the reference of the 30 %
 segmentation rule and of the Lagrangian displacements).
 
-The rheology is prescribed, not emergent: ``α_B`` is one constant and the threshold
-field is frozen; the paper's fitted α and ∇P_c evolve in time (eq:alphafit,
-eq:thresh), which the model reproduces only through the mobilised area. The truth
+The rheology is prescribed, not emergent: the mobility ramps linearly as the paper's
+fit α = 9.8e-7 (t/t_c) m²/(Pa s) (eq:alphafit) up to ``α_B`` at
+``fluidisation_time`` (0.24 s, the median of the paper's t_c) and then stays constant,
+and the threshold field is frozen; the paper's fitted ∇P_c falls in time (eq:thresh),
+which the model reproduces only through the mobilised area. The truth
 file keeps the prescribed ``mobility`` and ``threshold_gradient`` for the comparison
 of the analysis with the truth; the analysis never reads them. The coupling is
 explicit: the pressure of a frame uses the bead velocity of the previous frame.
