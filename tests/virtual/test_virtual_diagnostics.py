@@ -72,7 +72,6 @@ def _peak_divergence_dic_scale(exp, scale=0.014):
     return max(peaks)
 
 
-@pytest.mark.slow
 def test_mobility_ramp_of_the_paper_slows_the_early_bead_flow(tmp_path):
     """The default mobility ramp of eq:alphafit (α_B t / 0.24 s) against the earlier
     10 ms ramp to 1e-6 m²/(Pa s): over the first 40 ms the peak ∇·v at the 14 mm DIC
