@@ -43,7 +43,10 @@ def film(level, seed):
         ex = run_virtual_experiment(
             Path(tmp) / "v", p_in=200e3, n_frames=30, length=0.2, width=0.32,
             spacing=5e-3, pixel_size=1e-3, camera=Camera().scaled(level), seed=seed,
-            keep_frames=True, write_frames=False, progress=False)
+            keep_frames=True, write_frames=False, progress=False,
+            # the forward model's former defaults, on which the goals below were
+            # measured: a channel that fills much of this short cell within 30 frames
+            mobility=1e-6, fluidisation_time=0.01, open_fraction=0.2)
     return ex
 
 

@@ -1,0 +1,86 @@
+"""The pressure physics budget of a forward run against independent replays."""
+
+import numpy as np
+import pytest
+
+from pde_granular.geometry import HeleShawCell
+from pde_granular.references.crank_nicolson import crank_nicolson_reference
+from pde_granular.material import diffusivity
+from pde_granular.virtual.diagnostics import pressure_physics_budget
+from pde_granular.virtual.experiment import run_virtual_experiment
+
+KW = dict(p_in=150e3, n_frames=16, length=0.2, width=0.1, spacing=10e-3, refinement=2,
+          pixel_size=2.5e-3, threshold_min=2e5, threshold_max=8e5, mobility=5e-7,
+          fluidisation_time=0.0, seed=3, progress=False, write_frames=False)
+
+
+@pytest.fixture(scope="module")
+def coupled(tmp_path_factory):
+    return run_virtual_experiment(tmp_path_factory.mktemp("coupled"), coupling=True, **KW)
+
+
+def test_without_coupling_the_transport_part_vanishes(tmp_path):
+    exp = run_virtual_experiment(tmp_path, coupling=False, **KW)
+    assert exp.channel_masks[-1].any() and np.ptp(exp.solid_fraction[-1][~exp.channel_masks[-1]]) > 0
+    out = pressure_physics_budget(exp, factor=1)
+    # the replay without transport is the truth's own computation when it had none
+    assert out["transport_max"] < 1e-12
+    # the beads moved, so the porosity field differs from its mean
+    assert out["porosity_field_rms"] > 1e-4
+    np.testing.assert_allclose(out["rigid_rms"], out["porosity_field_rms"], rtol=1e-9)
+
+
+def test_transport_part_of_a_coupled_run(coupled):
+    out = pressure_physics_budget(coupled)
+    assert out["transport_rms"] > 1e-4
+    assert out["transport_rms_per_frame"].shape == (coupled.n_frames - 1,)
+    # the three parts cannot add up to more than their sum (triangle inequality)
+    assert out["rigid_max"] <= out["transport_max"] + out["porosity_field_max"] + 1e-12
+
+
+def test_rigid_replay_is_the_papers_scheme(coupled):
+    """The mean-porosity replay against eq:C-N (the analysis's scheme, other code)."""
+    out = pressure_physics_budget(coupled, factor=1, keep_rigid=True)
+    masks = coupled.channel_masks
+    rho = coupled.solid_fraction
+    d = [float(diffusivity(1.0 - rho[k][~masks[k]].mean())) for k in range(coupled.n_frames)]
+    cell = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)
+    ends = crank_nicolson_reference(cell, KW["p_in"], d, masks, 1e-3, rannacher_steps=2)
+    expected = np.zeros_like(ends)
+    expected[1:] = ends[:-1]
+    expected[masks] = KW["p_in"]
+    err = np.abs(out["rigid_pressure"][1:] - expected[1:]) / KW["p_in"]
+    # two second-order integrators with their own time steps on the same grid (measured
+    # 6e-4 RMS, 6e-3 max); p_in at the channel cells' centres instead of their faces
+    # would give 9e-3 RMS
+    assert np.sqrt(np.mean(err**2)) < 2e-3
+    assert err.max() < 1.5e-2
+
+
+def _peak_divergence_dic_scale(exp, scale=0.014):
+    """Largest 99.9th percentile over frames of ∇·v averaged over ``scale`` [1/s]."""
+    from scipy import ndimage
+
+    dx = exp.cell.spacings[0]
+    win = max(1, int(round(scale / dx)))
+    peaks = []
+    for k in range(1, exp.n_frames):
+        v = np.nan_to_num(exp.velocity[k])
+        vs = [ndimage.uniform_filter(c, win, mode="nearest") for c in v]
+        div = np.gradient(vs[0], dx, axis=0) + np.gradient(vs[1], dx, axis=1)
+        peaks.append(np.percentile(np.abs(div[~exp.channel_masks[k]]), 99.9))
+    return max(peaks)
+
+
+def test_mobility_ramp_of_the_paper_slows_the_early_bead_flow(tmp_path):
+    """The default mobility ramp of eq:alphafit (α_B t / 0.24 s) against the earlier
+    10 ms ramp to 1e-6 m²/(Pa s): over the first 40 ms the peak ∇·v at the 14 mm DIC
+    scale falls more than four-fold (measured 39 against 248 1/s; the paper's typical
+    peak is 2.5 1/s, appendix A1), and the packing limit holds in both."""
+    kw = dict(p_in=200e3, n_frames=41, length=0.7, width=0.32, spacing=10e-3,
+              pixel_size=10e-3, seed=1, progress=False, write_frames=False)
+    ramped = run_virtual_experiment(tmp_path / "ramp", **kw)
+    fast = run_virtual_experiment(tmp_path / "fast", fluidisation_time=0.01, mobility=1e-6, **kw)
+    for exp in (ramped, fast):
+        assert exp.solid_fraction.max() <= 0.64 + 1e-12
+    assert _peak_divergence_dic_scale(ramped) < 0.25 * _peak_divergence_dic_scale(fast)
