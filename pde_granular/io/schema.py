@@ -259,7 +259,7 @@ TRUTH_VARIABLES = {
 }
 
 #: the fields of the truth that no check reads frame by frame
-TRUTH_SPARSE_FIELDS = ("velocity_x", "velocity_y", "velocity_divergence", "solid_fraction",
+TRUTH_SPARSE_FIELDS = ("velocity_x", "velocity_y", "velocity_divergence",
                        "total_displacement_x_image", "total_displacement_y_image",
                        "tracer_displacement_x", "tracer_displacement_y")
 #: the image-resolution increments of the truth, which the DIC check reads

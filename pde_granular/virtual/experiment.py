@@ -383,7 +383,7 @@ def run_virtual_experiment(
     truth_fields_every : int
         ``truth.nc`` keeps the fields that no check reads frame by frame
         (:data:`pde_granular.io.schema.TRUTH_SPARSE_FIELDS`: velocities, divergence,
-        solid fraction, total displacement images, tracer displacements) at every
+        total displacement images, tracer displacements) at every
         n-th frame and the last one; the other records hold the fill value (NaN).
         The returned :class:`VirtualExperiment` has all frames. 1 (default) keeps
         every frame.
@@ -594,12 +594,13 @@ def run_virtual_experiment(
         fields = {}
         if k % truth_fields_every == 0 or k == n_frames - 1:
             fields = dict(velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
-                          velocity_divergence=divergence[k], solid_fraction=rho,
+                          velocity_divergence=divergence[k],
                           total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
                           tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1])
         writer.append(
             times[k],
-            channel_mask=masks[k].astype(np.int8), pressure=pressure[k],
+            # the solid fraction every frame: the jamming limit is checked per frame
+            channel_mask=masks[k].astype(np.int8), pressure=pressure[k], solid_fraction=rho,
             total_displacement_x=displacement[k, 0], total_displacement_y=displacement[k, 1],
             mobility=lam,
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,

@@ -55,8 +55,13 @@ def test_sparse_fields_hold_every_nth_and_the_last_frame(truths):
             assert np.isnan(values[others]).all(), name
             assert "k % 3 == 0" in s[name].attrs["comment"]
         # the per-frame fields a check reads stay complete
-        for name in ("pressure", "total_displacement_x", "channel_mask", "mobility"):
+        for name in ("pressure", "total_displacement_x", "channel_mask", "mobility",
+                     "solid_fraction"):
             np.testing.assert_array_equal(s[name].values, f[name].values)
+        # the jamming limit holds in every stored frame, within the stored rounding
+        rho = s["solid_fraction"].values
+        assert not np.isnan(rho).any() and rho.max() <= 0.64 + 1e-4
+        np.testing.assert_allclose(rho, sparse.solid_fraction, atol=1e-4)
     # the returned experiment keeps every frame
     np.testing.assert_array_equal(sparse.velocity, full.velocity)
 

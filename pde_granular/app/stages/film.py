@@ -12,7 +12,7 @@ from ..scenes import Scene
 
 __all__ = ["Film", "open_film", "TRUTH_FIELDS_EVERY"]
 
-#: the truth's velocity, divergence, solid fraction, total displacement images and
+#: the truth's velocity, divergence, total displacement images and
 #: tracer positions are kept every n-th frame (20 ms at 1 ms frames) and at the last:
 #: no check reads them frame by frame (unless the pressure takes the true velocity)
 TRUTH_FIELDS_EVERY = 20
