@@ -90,7 +90,11 @@ def virtual_film(tmp_path_factory):
     out = tmp_path_factory.mktemp("film")
     ex = run_virtual_experiment(out, p_in=100e3, n_frames=8, length=0.06, width=0.03,
                                 spacing=3e-3, pixel_size=0.7e-3, camera=Camera(), seed=1,
-                                keep_frames=True, write_frames=False, progress=False)
+                                keep_frames=True, write_frames=False, progress=False,
+                                # the forward model's former mobility ramp: a channel
+                                # grows within these 8 frames
+                                mobility=1e-6, fluidisation_time=0.01, open_fraction=0.2)
+    assert ex.channel_masks[-1].any()
     return ex.frames
 
 
