@@ -529,8 +529,34 @@ def segment_channels(
             # connected to the inlet now, or part of the channel already accepted: a
             # stuck-bead cluster across a neck must not cut off what grew beyond it
             out[k] = _connected_to_inlet(out[k], bridge, out[k - 1])
+            out[k] = _close_inlet_face(out[k], bridge)
         if holes:
             out[k] = _clean(out[k], holes, 0, False, bead)
+    return out
+
+
+def _close_inlet_face(mask: np.ndarray, bridge: float) -> np.ndarray:
+    """``mask`` with the gaps of up to ``2 floor(bridge)`` px between channel pixels
+    of the inlet column (image column 0) closed.
+
+    The inlet column is the packing's initial interface with the air, pressed by the
+    injection pressure over its whole length: where the channel has opened on both
+    sides of a gap no longer than a bead spot, the gap is a bead stuck to the glass,
+    not packing still held against the inlet. Hole filling cannot see it, since the
+    image border at the inlet leaves such a spot open; in a strip along the inlet
+    a spot may also span the strip and open to the packing behind it.
+    """
+    # as for the bridge across the packing (_disk): r whole pixels on either side
+    r = int(math.floor(bridge))
+    face = mask[:, 0]
+    if r < 1 or not face.any():
+        return mask
+    # a closing by a segment of 2 r + 1 px closes the gaps of up to 2 r px
+    closed = ndimage.binary_closing(face, structure=np.ones(2 * r + 1, dtype=bool)) | face
+    if np.array_equal(closed, face):
+        return mask
+    out = mask.copy()
+    out[:, 0] = closed
     return out
 
 
