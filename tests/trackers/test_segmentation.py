@@ -111,3 +111,29 @@ def test_a_tracer_at_the_channel_edge_is_shared_along_the_edge():
     wrong = mask != truth
     assert np.count_nonzero(wrong[crossed]) <= 12  # at most a pixel per crossed tracer
     assert np.count_nonzero(wrong) == np.count_nonzero(wrong[crossed])
+
+
+def test_a_stuck_bead_across_a_strip_along_the_inlet():
+    from trackers.segmentation import segment_channels
+
+    # a packing that opens a two-pixel strip along the inlet face from frame 2 on; a
+    # bead stuck to the glass spans the strip over rows 10-12 (3 px, bright in the
+    # channel), while rows 30-37 (8 px, longer than a bead spot) stay packing
+    initial = np.full((60, 40), 200, np.uint8)
+    truth = np.zeros(initial.shape, bool)
+    truth[:, :2] = True
+    truth[30:38, :2] = False
+    frame = np.where(truth, 20, initial).astype(np.uint8)
+    frame[10:13, :2] = 200
+    film = np.stack([initial, initial, frame, frame, frame, frame])
+    masks = segment_channels(film)
+    # the stuck bead leaves the inlet column open, though it opens onto the packing
+    # behind the strip; the packing held against the inlet stays packing
+    assert masks[-1][:, 0].sum() == 60 - 8
+    strip = truth[:, 1].copy()
+    strip[10:13] = False
+    np.testing.assert_array_equal(masks[-1][:, 1], strip)
+    assert not masks[-1][:, 2:].any()
+    # without the inlet's handling the bead's pixels are packing
+    plain = segment_channels(film, inlet_connected=False)
+    assert not plain[-1][10:13, 0].any()

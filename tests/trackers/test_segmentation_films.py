@@ -83,14 +83,13 @@ def test_the_goal_with_black_tracers_and_half_the_artefacts(level, seed):
 
 
 def test_the_default_camera():
-    """Measured: 0.960 / 0.923, 0.951 / 0.899, 0.962 / 0.914 (mean / worst frame,
-    seeds 0-2). The mean meets the goal on every film, the worst frame on two of
-    three: that of seed 1 is the two-pixel strip along the inlet, crossed by stuck
-    beads and edged by tracers pushed out of it (README, "Channel segmentation")."""
+    """Measured: 0.968 / 0.928, 0.964 / 0.922, 0.966 / 0.916 (mean / worst frame,
+    seeds 0-2): the goal on every film. The worst frames are the first ones, the
+    two-pixel strip along the inlet crossed by stuck beads and edged by tracers
+    pushed out of it (README, "Channel segmentation")."""
     results = [film_scores(1.0, seed) for seed in SEEDS]
     for mean, worst in results:
-        assert mean >= 0.95 and worst >= 0.89, results
-    assert sum(worst >= 0.90 for _, worst in results) >= 2, results
+        assert mean >= 0.95 and worst >= 0.90, results
 
 
 def test_the_paper_rule_fails_on_black_tracers():
