@@ -33,7 +33,7 @@ real experiment the bare ratio fails in five places, which the defaults of
 channel only grows (a pixel seen open stays open unless it is seen filled again for
 ``refill_frames`` frames in a row), a single frame's noise is outvoted by its
 neighbours in time, and the channel is connected to the inlet face (image column 0,
-x = 0).
+x = 0), along which a gap of a bead spot between open pixels is a stuck bead.
 """
 
 from __future__ import annotations
@@ -445,7 +445,9 @@ def segment_channels(
     2. the channel only grows: a pixel once open stays open unless the vote finds it
        filled in ``refill_frames`` consecutive frames (refilling is rare but real);
     3. the channel reaches the inlet face (image column 0): pieces cut off from it
-       are dropped (``inlet_connected``).
+       are dropped, and gaps of up to ``2 bridge`` px between open pixels of the
+       inlet column are closed, beads stuck to the glass at the inlet
+       (``inlet_connected``).
 
     Frame 0 is the reference and has no channel.
 
@@ -462,7 +464,8 @@ def segment_channels(
     refill_frames : int
         Consecutive frames a pixel must be seen filled to close again (>= 1).
     inlet_connected : bool
-        Keep only channel connected to the inlet column.
+        Keep only channel connected to the inlet column, and close the gaps of up to
+        ``2 bridge`` px along it.
     normalise, tracers, hole_size, bead_size, edge_threshold
         As in :func:`segment_channel`.
     min_size : int, optional
