@@ -33,7 +33,7 @@ real experiment the bare ratio fails in five places, which the defaults of
 channel only grows (a pixel seen open stays open unless it is seen filled again for
 ``refill_frames`` frames in a row), a single frame's noise is outvoted by its
 neighbours in time, and the channel is connected to the inlet face (image column 0,
-x = 0).
+x = 0), along which a gap of a bead spot between open pixels is a stuck bead.
 """
 
 from __future__ import annotations
@@ -445,7 +445,9 @@ def segment_channels(
     2. the channel only grows: a pixel once open stays open unless the vote finds it
        filled in ``refill_frames`` consecutive frames (refilling is rare but real);
     3. the channel reaches the inlet face (image column 0): pieces cut off from it
-       are dropped (``inlet_connected``).
+       are dropped, and gaps of up to ``2 bridge`` px between open pixels of the
+       inlet column are closed, beads stuck to the glass at the inlet
+       (``inlet_connected``).
 
     Frame 0 is the reference and has no channel.
 
@@ -462,7 +464,8 @@ def segment_channels(
     refill_frames : int
         Consecutive frames a pixel must be seen filled to close again (>= 1).
     inlet_connected : bool
-        Keep only channel connected to the inlet column.
+        Keep only channel connected to the inlet column, and close the gaps of up to
+        ``2 bridge`` px along it.
     normalise, tracers, hole_size, bead_size, edge_threshold
         As in :func:`segment_channel`.
     min_size : int, optional
@@ -529,8 +532,34 @@ def segment_channels(
             # connected to the inlet now, or part of the channel already accepted: a
             # stuck-bead cluster across a neck must not cut off what grew beyond it
             out[k] = _connected_to_inlet(out[k], bridge, out[k - 1])
+            out[k] = _close_inlet_face(out[k], bridge)
         if holes:
             out[k] = _clean(out[k], holes, 0, False, bead)
+    return out
+
+
+def _close_inlet_face(mask: np.ndarray, bridge: float) -> np.ndarray:
+    """``mask`` with the gaps of up to ``2 floor(bridge)`` px between channel pixels
+    of the inlet column (image column 0) closed.
+
+    The inlet column is the packing's initial interface with the air, pressed by the
+    injection pressure over its whole length: where the channel has opened on both
+    sides of a gap no longer than a bead spot, the gap is a bead stuck to the glass,
+    not packing still held against the inlet. Hole filling cannot see it, since the
+    image border at the inlet leaves such a spot open; in a strip along the inlet
+    a spot may also span the strip and open to the packing behind it.
+    """
+    # as for the bridge across the packing (_disk): r whole pixels on either side
+    r = int(math.floor(bridge))
+    face = mask[:, 0]
+    if r < 1 or not face.any():
+        return mask
+    # a closing by a segment of 2 r + 1 px closes the gaps of up to 2 r px
+    closed = ndimage.binary_closing(face, structure=np.ones(2 * r + 1, dtype=bool)) | face
+    if np.array_equal(closed, face):
+        return mask
+    out = mask.copy()
+    out[:, 0] = closed
     return out
 
 
