@@ -1,7 +1,7 @@
 """Channel segmentation on realistic virtual films: IoU against the truth per artefact level.
 
 Every film is the default scene's virtual experiment (200 kPa, 0.70 x 0.32 m packing,
-1 mm/px, 5 mm grid, 120 frames) filmed by ``Camera().scaled(level)``: level 0 has
+1 mm/px, 5 mm grid, 150 frames) filmed by ``Camera().scaled(level)``: level 0 has
 black tracers but no other artefact, level 1 is the default camera (the default
 scene's), level 2 doubles every artefact. For each film the paper's bare rule, the
 single-frame ``segment_channel`` and the film-aware ``segment_channels`` are scored
@@ -53,7 +53,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.5, 1.0, 1.5, 2.0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--frames", type=int, default=150)
     args = parser.parse_args()
     out = Path(__file__).parent / "results" / "segmentation_iou.json"
     out.parent.mkdir(exist_ok=True)
