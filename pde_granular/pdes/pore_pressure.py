@@ -43,8 +43,8 @@ from ..validation import (
 )
 from ..geometry import HeleShawCell
 from ..material import ATMOSPHERIC_PRESSURE, diffusivity as carman_kozeny_diffusivity
-from ..operators import check_edge_fractions, masked_neighbours
-from . import _kernels
+from ..operators import THETA_MIN, check_edge_fractions, masked_neighbours
+from . import _edges, _kernels
 
 __all__ = ["PorePressurePDE"]
 
@@ -143,8 +143,16 @@ class PorePressurePDE(PDEBase):
         # Σ (1/θ − 1)/h² over its channel faces [1/m²] (its neighbour's p_in already
         # enters with 1/h² through the state)
         self._theta = np.full((4,) + shape, 0.5)
+        self._theta_is_default = True  # every θ is 1/2: a mask update leaves θ alone
         self._edge_extra = np.zeros(shape)
+        # per cell: Σ (1/θ − 2)/h² over its channel faces [1/m²], whose largest
+        # positive value is the Gershgorin excess of a close edge (see stiffness)
+        self._edge_excess_cells = np.zeros(shape)
         self._edge_excess = 0.0
+        # scratch for the flat indices of the cells a mask update changes
+        self._changed_cells = np.empty(int(np.prod(shape)), dtype=np.int64)
+        # increases with every mask or θ change (the solver's cue to refresh its copies)
+        self._mask_version = 0
         if porosity is None:
             porosity = 0.56
         self._porosity_is_field = np.ndim(porosity) != 0
@@ -302,26 +310,41 @@ class PorePressurePDE(PDEBase):
             channel cells' centres (the inlet then stays on its face).
         """
         mask = check_bool_array("mask", mask, self.cell.shape)
-        theta = check_edge_fractions(edge_fractions, self.cell.shape)
-        np.copyto(self._mask, mask)
-        np.copyto(self._theta, theta)
+        # validate everything before any live buffer changes
+        load = None
+        if edge_fractions is not None:
+            theta = np.asarray(edge_fractions, dtype=float)
+            if theta.shape == self._theta.shape and _edges.fractions_valid(theta):
+                load = theta  # the common case, an image's θ per frame: no temporaries
+            else:
+                load = check_edge_fractions(edge_fractions, self.cell.shape)  # or raises
         dx, dy = self.cell.spacings
-        h2 = np.array([dx**2, dx**2, dy**2, dy**2])[:, None, None]
-        touching = masked_neighbours(mask)
-        extra = np.where(touching, (1.0 / theta - 1.0) / h2, 0.0).sum(0)
-        # Gershgorin: a channel face adds 1/(θh²) to the row instead of the 2/h² of a
-        # free neighbour (diagonal and off-diagonal)
-        excess = np.where(touching, (1.0 / theta - 2.0) / h2, 0.0).sum(0)
-        # the inlet face: p_in at θ instead of the face's ghost 2 p_in − P, which the
-        # plain stencil already holds (zero for θ = 1/2)
-        inlet = np.where(mask[0], 0.0, (1.0 / theta[0, 0] - 2.0) / dx**2)
-        extra[0] += inlet
-        excess[0] += inlet
-        np.copyto(self._edge_extra, extra)
-        self._edge_excess = max(0.0, float(excess.max())) if excess.size else 0.0
+        hx2, hy2 = dx**2, dy**2
+        if load is None and self._theta_is_default:
+            # θ unchanged: only the changed cells and their neighbours are recomputed
+            n_changed, largest = _edges.update_edge_terms(
+                self._mask, mask, self._theta, hx2, hy2, self._edge_extra,
+                self._edge_excess_cells, self._edge_excess, self._changed_cells)
+        else:
+            if load is None:
+                self._theta.fill(0.5)
+            else:
+                _edges.load_fractions(load, self._theta, THETA_MIN)
+            self._theta_is_default = load is None
+            np.copyto(self._mask, mask)
+            largest = _edges.rebuild_edge_terms(self._mask, self._theta, hx2, hy2,
+                                                self._edge_extra, self._edge_excess_cells)
+            n_changed = -1
+        self._edge_excess = float(largest)
+        if n_changed:
+            self._mask_version += 1
         self.mask_updates = getattr(self, "mask_updates", 0) + 1
         if state is not None:
-            state.data[mask] = self.p_in
+            data = state.data
+            if isinstance(data, np.ndarray) and data.shape == mask.shape:
+                _edges.hold(data, self._mask, self.p_in)
+            else:
+                data[mask] = self.p_in
 
     def set_diffusivity(self, diffusivity) -> None:
         """Replace the diffusivity [m²/s] (a number, or a field if built with one)."""

@@ -33,6 +33,8 @@ import numba as nb
 import numpy as np
 
 __all__ = [
+    "load_state",
+    "sparse_cells_into",
     "sweep_serial",
     "sweep_parallel",
     "clenshaw_serial",
@@ -217,20 +219,13 @@ def _gather(out, masked, saved):
 
 
 @nb.njit(**_JIT)
-def _sparse_cells(mask, extra):
-    """Flat indices of the masked cells, and of the free cells with a channel edge."""
+def sparse_cells_into(mask, extra, masked, edges, edge_extra):
+    """Fill the lists of :func:`_sparse_cells` into buffers of ``mask.size`` entries.
+
+    One pass over the grid and no allocation; returns ``(n_masked, n_edges)``, the
+    lengths of the filled heads of ``masked`` and of ``edges``/``edge_extra``.
+    """
     nx, ny = mask.shape
-    n_mask = 0
-    n_edge = 0
-    for i in range(nx):
-        for j in range(ny):
-            if mask[i, j]:
-                n_mask += 1
-            elif extra[i, j] != 0.0:
-                n_edge += 1
-    masked = np.empty(n_mask, dtype=np.int64)
-    edges = np.empty(n_edge, dtype=np.int64)
-    edge_extra = np.empty(n_edge)
     n_mask = 0
     n_edge = 0
     for i in range(nx):
@@ -242,7 +237,44 @@ def _sparse_cells(mask, extra):
                 edges[n_edge] = i * ny + j
                 edge_extra[n_edge] = extra[i, j]
                 n_edge += 1
-    return masked, edges, edge_extra
+    return n_mask, n_edge
+
+
+@nb.njit(**_JIT)
+def _sparse_cells(mask, extra):
+    """Flat indices of the masked cells, and of the free cells with a channel edge."""
+    n = mask.size
+    masked = np.empty(n, dtype=np.int64)
+    edges = np.empty(n, dtype=np.int64)
+    edge_extra = np.empty(n)
+    n_mask, n_edge = sparse_cells_into(mask, extra, masked, edges, edge_extra)
+    return masked[:n_mask].copy(), edges[:n_edge].copy(), edge_extra[:n_edge].copy()
+
+
+@nb.njit(**_JIT)
+def load_state(src, P, mask, p_in):
+    """``P ← src`` with ``p_in`` in the mask; ``(all finite, min P, max P)``.
+
+    One pass instead of a copy, a finiteness test, the mask select and two
+    reductions; the finiteness is that of ``src`` (the state as given).
+    """
+    nx, ny = P.shape
+    finite = True
+    lo = np.inf
+    hi = -np.inf
+    for i in range(nx):
+        for j in range(ny):
+            v = src[i, j]
+            if not np.isfinite(v):
+                finite = False
+            if mask[i, j]:
+                v = p_in
+            P[i, j] = v
+            if v < lo:
+                lo = v
+            if v > hi:
+                hi = v
+    return finite, lo, hi
 
 
 @nb.njit(**_JIT)
@@ -285,8 +317,8 @@ def clenshaw_parallel(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, i
 
 
 @nb.njit(**_JIT)
-def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out, idx2, idy2,
-                        lo, hi, parallel):
+def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, coeffs, m, p_in,
+                        p_out, idx2, idy2, lo, hi, parallel):
     """Replace P by ``Σ_{k≤m} c_k T_k(X) P + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
 
     Clenshaw's backward recurrence ``b_k = c_k P + 2X b_{k+1} − b_{k+2}`` needs one
@@ -300,6 +332,10 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     Returns ``(0.0, clip)``: the first slot (iterate growth) is only measured by the
     forward recurrence of the generic path; here the rate is symmetric and the bound
     is a theorem. ``clip`` is the largest correction made by the clipping [Pa].
+
+    ``masked``, ``edges`` and ``edge_extra`` list the masked and the channel-edge
+    cells (:func:`sparse_cells_into`; the mask is fixed over the interval, so the
+    solver lists them once per mask), ``saved`` has room for one value per masked cell.
     """
     total = 0.0
     for k in range(m + 1):
@@ -314,9 +350,6 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     b2[:, :] = 0.0
     beta1 = 0.0
     beta2 = 0.0
-    # the mask and the channel edges are fixed over the interval: list them once
-    masked, edges, edge_extra = _sparse_cells(mask, extra)
-    saved = np.empty(masked.size)
     for k in range(m, 0, -1):
         clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[k], 2.0, sd,
                         beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)

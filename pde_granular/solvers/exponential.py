@@ -175,6 +175,7 @@ class ExponentialSolver(SolverBase):
         target = _SAFETY * self.tolerance * eq.p_in  # allowed accumulated error [Pa]
         cache: dict[tuple[str, float], Any] = {}
         max_interval = self.max_step
+        P = np.empty(eq.cell.shape)  # the state between the stepper's copies, reused
 
         def coefficients(kind: str, lam: float):
             key = (kind, lam)
@@ -189,15 +190,15 @@ class ExponentialSolver(SolverBase):
                     cache[key] = _poisson_weights(0.5 * lam)
             return cache[key]
 
-        def advance(P: np.ndarray, tau: float, rho: float) -> None:
-            p_hi = max(eq.p_in, float(P.max()))
-            p_lo = min(eq.p_out, float(P.min()))
+        def advance(P: np.ndarray, tau: float, rho: float, p_min: float, p_max: float) -> None:
+            p_hi = max(eq.p_in, p_max)
+            p_lo = min(eq.p_out, p_min)
             value_range = max(p_hi - p_lo, 1e-300)
             # the exact solution cannot leave [lo, hi] (the PDE knows its physics: the
             # compaction source with the absolute pressure allows P down to −P0)
             bounds = getattr(eq, "invariant_bounds", None)
             if bounds is not None:
-                lo, hi = bounds(float(P.min()), float(P.max()))
+                lo, hi = bounds(p_min, p_max)
             elif "compaction" in eq.terms:
                 lo, hi = -math.inf, math.inf
             else:
@@ -258,13 +259,11 @@ class ExponentialSolver(SolverBase):
             if interval <= 0:
                 return t_start
             # py-pde's data is a view into an array with ghost cells; the sweeps want a
-            # contiguous copy (two copies cost far less than one sweep)
-            P = np.ascontiguousarray(state.data, dtype=np.float64)
-            if P is state.data:
-                P = P.copy()
-            if not np.isfinite(P).all():
+            # contiguous copy, made in the same pass as the mask and the value range
+            finite, p_min, p_max = _sweeps.load_state(state.data, P, eq.channel_mask,
+                                                      float(eq.p_in))
+            if not finite:
                 raise ValueError(f"the state holds NaN or infinite pressure at t = {t_start} s")
-            eq.enforce_mask(P)
             propagator.refresh()
             rho = float(eq.stiffness())
             info["stiffness_max"] = max(info["stiffness_max"], rho)
@@ -280,8 +279,10 @@ class ExponentialSolver(SolverBase):
             threads.thread_budget[0] = n_threads  # read by the PDE's compiled rate
             try:
                 with threads.use_threads(n_threads):
-                    for _ in range(chunks):
-                        advance(P, tau, rho)
+                    for chunk in range(chunks):
+                        if chunk:
+                            p_min, p_max = float(P.min()), float(P.max())
+                        advance(P, tau, rho, p_min, p_max)
                         info["steps"] += 1
             finally:
                 threads.thread_budget[0] = budget_before
@@ -359,6 +360,16 @@ class _DiffusionPropagator:
         self.mask = np.zeros(self.shape, dtype=np.bool_)
         self.extra = np.zeros(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
+        # the masked and the channel-edge cells as flat indices, listed once per mask
+        # (heads of these buffers: n_masked and n_edges entries)
+        n = self.mask.size
+        self._masked = np.empty(n, dtype=np.int64)
+        self._edges = np.empty(n, dtype=np.int64)
+        self._edge_extra = np.empty(n)
+        self._saved = np.empty(n)
+        self.n_masked = 0
+        self.n_edges = 0
+        self._version: int | None = None
         # diagonal of the plain stencil per cell [1/m²]: 1/h² per face, 2/dx² on the
         # Dirichlet x faces, none on the sealed walls
         nx, ny = self.shape
@@ -378,9 +389,16 @@ class _DiffusionPropagator:
         _verify_stencil(eq, self)
 
     def refresh(self) -> None:
+        """Read the PDE's mask, edge terms and D (the copies only after a change)."""
+        self.d = self.eq.diffusivity_value
+        version = getattr(self.eq, "_mask_version", None)
+        if version is not None and version == self._version:
+            return
         np.copyto(self.mask, self.eq.channel_mask)
         np.copyto(self.extra, getattr(self.eq, "edge_extra", 0.0))
-        self.d = self.eq.diffusivity_value
+        self.n_masked, self.n_edges = _sweeps.sparse_cells_into(
+            self.mask, self.extra, self._masked, self._edges, self._edge_extra)
+        self._version = version
 
     def rate(self, P: np.ndarray) -> np.ndarray:
         """dP/dt of P through the fused sweep (P must hold p_in in the mask)."""
@@ -399,9 +417,11 @@ class _DiffusionPropagator:
 
     def chebyshev(self, P, rho, coeffs, m, lo, hi):
         a, b, acc = self.work
+        n_m, n_e = self.n_masked, self.n_edges
         return _sweeps.chebyshev_diffusion(
-            P, a, b, acc, self.mask, self.extra, 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
-            self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads > 1)
+            P, a, b, acc, self._masked[:n_m], self._edges[:n_e], self._edge_extra[:n_e],
+            self._saved[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in, self.eq.p_out,
+            self.idx2, self.idy2, lo, hi, self.threads > 1)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
