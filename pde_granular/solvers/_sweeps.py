@@ -198,24 +198,28 @@ def _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_i
     A masked cell is frozen (X is the identity there): ``out = a·v + α u − out_old``
     with ``out_old`` from ``saved``, gathered before the sweep, so the value is
     exactly that of the masked stencil. A free cell beside the channel adds the
-    edge coupling ``α sd · extra · (p_in − u)`` of eq:channeledge.
+    edge coupling ``α sd · extra · (p_in − u)`` of eq:channeledge. The arrays are
+    C-contiguous and read through flat views: the flat indices then need no integer
+    division, which cost more than the corrections themselves.
     """
-    ny = u.shape[1]
+    n = u.size
+    vf = v.reshape(n)
+    uf = u.reshape(n)
+    of = out.reshape(n)
     for k in range(masked.size):
-        i, j = divmod(masked[k], ny)
-        out[i, j] = a * v[i, j] + alpha * u[i, j] - saved[k]
+        c = masked[k]
+        of[c] = a * vf[c] + alpha * uf[c] - saved[k]
     asd = alpha * sd
     for k in range(edges.size):
-        i, j = divmod(edges[k], ny)
-        out[i, j] += asd * edge_extra[k] * (p_in - u[i, j])
+        c = edges[k]
+        of[c] += asd * edge_extra[k] * (p_in - uf[c])
 
 
 @nb.njit(**_JIT)
 def _gather(out, masked, saved):
-    ny = out.shape[1]
+    of = out.reshape(out.size)
     for k in range(masked.size):
-        i, j = divmod(masked[k], ny)
-        saved[k] = out[i, j]
+        saved[k] = of[masked[k]]
 
 
 @nb.njit(**_JIT)
@@ -360,8 +364,7 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
     # S = c_0 P + X b_1 − b_2
     clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[0], 1.0, sd,
                     beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
-    spread, clip = _finish(P, P, b2, 1.0 - total, lo, hi)
-    return 0.0, clip
+    return 0.0, _sum_clip(P, b2, 1.0 - total, lo, hi)
 
 
 @nb.njit(**_JIT)
@@ -385,6 +388,27 @@ def poisson_diffusion(P, wa, wb, acc, mask, extra, sd, weights, k0, m, p_in, p_o
         total += ck
         cur, nxt = nxt, cur
     return _finish(P, cur, acc, 1.0 - total, lo, hi)
+
+
+@nb.njit(**_JIT)
+def _sum_clip(P, acc, rest, lo, hi):
+    """P ← clip(acc + rest·P, lo, hi), the values of :func:`_finish`; returns the clip.
+
+    Without the iterate spread, which the Clenshaw path does not use.
+    """
+    nx, ny = P.shape
+    clipped = 0.0
+    for i in range(nx):
+        for j in range(ny):
+            val = acc[i, j] + rest * P[i, j]
+            if val < lo:
+                clipped = max(clipped, lo - val)
+                val = lo
+            elif val > hi:
+                clipped = max(clipped, val - hi)
+                val = hi
+            P[i, j] = val
+    return clipped
 
 
 @nb.njit(**_JIT)
