@@ -4,10 +4,11 @@
 
 Case of ``speed_ratios.py`` (issue 16): the paper's grid (350 × 160 cells of 2 mm),
 D = 0.32 m²/s, the branching finger ``growing_finger_masks(seed=16, branching=0.3,
-advance=4)``, one mask per 1 ms frame. Each stage of a frame is timed on its own, as
-the tracker and the stepper call it, on one thread, in process CPU time (mean over
-``--repeats`` calls between frames 19 and 20 of the film), beside the whole run's CPU
-time per frame; what is left is py-pde's controller and the trackers' bookkeeping.
+advance=4)``, one mask per 1 ms frame, one thread, process CPU time. The run's time
+is split inside the run itself, by timing the tracker's calls, the stepper's calls,
+and within them the propagator's refresh and its Chebyshev call; the parts of that
+call (one sweep, zeroing the iterates, the finish) are then timed on their own
+(mean over ``--repeats`` calls, frame 20's mask).
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ import os
 import time
 
 import numpy as np
+from pde import Controller
 
 from pde_granular import HeleShawCell, PorePressurePDE
 from pde_granular.solvers import _sweeps
-from pde_granular.solvers.exponential import _DiffusionPropagator
+from pde_granular.solvers.exponential import ExponentialSolver, _DiffusionPropagator
 from pde_granular.solvers.threads import use_threads
 from pde_granular.virtual.fingers import growing_finger_masks
 from trackers import ChannelMaskTracker
@@ -51,69 +53,93 @@ def main(argv=None) -> None:
           f"{np.mean(added):.0f} cells added per frame (mean), {int(masks[-1].sum())} in the "
           f"last mask; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
-    def run() -> tuple[float, dict]:
-        eq = PorePressurePDE(cell, P_IN, D)
-        with use_threads(1):
-            _, info = eq.solve(eq.initial_state(), t_range=args.frames * FRAME,
-                               solver="exponential", tolerance=args.tolerance, parallel=False,
-                               tracker=[ChannelMaskTracker(masks, FRAME, pde=eq)], ret_info=True)
-        return info["solver"]
+    clock: dict[str, float] = {}
 
-    run()
+    def timed(name, f):
+        def wrapper(*a, **k):
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                clock[name] = clock.get(name, 0.0) + time.process_time() - c0
+        return wrapper
+
+    def run(timing: bool) -> dict:
+        eq = PorePressurePDE(cell, P_IN, D)
+        tracker = ChannelMaskTracker(masks, FRAME, pde=eq)
+        solver = ExponentialSolver(eq, tolerance=args.tolerance, parallel=False)
+        if timing:  # attribute the run's CPU time to its parts, in the run itself
+            tracker.handle = timed("tracker", tracker.handle)
+            make = solver.make_stepper
+
+            def make_stepper(state, dt=None):
+                stepper = make(state, dt)
+                prop = _last_propagator[0]
+                prop.chebyshev = timed("chebyshev", prop.chebyshev)
+                prop.refresh = timed("refresh", prop.refresh)
+                return timed("stepper", stepper)
+
+            solver.make_stepper = make_stepper
+        with use_threads(1):
+            Controller(solver, t_range=args.frames * FRAME, tracker=[tracker]).run(
+                eq.initial_state())
+        return solver.info
+
+    _last_propagator: list = [None]
+    init = _DiffusionPropagator.__init__
+
+    def keep(self, *a, **k):
+        init(self, *a, **k)
+        _last_propagator[0] = self
+
+    _DiffusionPropagator.__init__ = keep
+    run(False)
     c0 = time.process_time()
-    info = run()
+    info = run(True)
     total = (time.process_time() - c0) / args.frames * 1e6
+    _DiffusionPropagator.__init__ = init
+    per = {name: v / args.frames * 1e6 for name, v in clock.items()}
     sweeps = info["rate_evaluations"] / args.frames
 
+    # the parts of one propagator call, timed on their own between frames 19 and 20
     eq = PorePressurePDE(cell, P_IN, D, channel_mask=before)
-    state = eq.initial_state()
+    eq.set_channel_mask(mask)
     prop = _DiffusionPropagator(eq)
-    P = np.empty(cell.shape)
     a, b, acc = prop.work
+    rng = np.random.default_rng(0)
+    P = rng.uniform(0.0, P_IN, cell.shape)
     # pressures of the right size in every buffer (uninitialised memory can hold
     # subnormal numbers, which slow a sweep several times)
-    rng = np.random.default_rng(0)
-    for buf in (state.data, a, b, acc):
+    for buf in (a, b, acc):
         buf[...] = rng.uniform(0.0, P_IN, cell.shape)
-    rho = eq.stiffness()
-    r = args.repeats
-    stages = {}
-
-    def mask_pair():  # one update forth and one back: both add or remove a frame's cells
-        eq.set_channel_mask(mask, state=state)
-        eq.set_channel_mask(before, state=state)
-
-    stages["tracker: set_channel_mask (mask, edge terms, state held at p_in)"] = cpu_us(mask_pair, r) / 2
-    eq.set_channel_mask(mask, state=state)
-
-    def refresh():
-        prop._version = None  # as after a mask change
-        prop.refresh()
-
-    stages["stepper: state copy, finiteness, mask, value range"] = cpu_us(
-        lambda: _sweeps.load_state(state.data, P, eq.channel_mask, P_IN), r)
-    stages["stepper: propagator refresh (copies, cell lists)"] = cpu_us(refresh, r)
-    stages["stepper: stiffness, bounds"] = cpu_us(
-        lambda: (eq.stiffness(), eq.invariant_bounds(0.0, P_IN)), r)
     n_m, n_e = prop.n_masked, prop.n_edges
-    args_sweep = (P, a, b, prop._masked[:n_m], prop._edges[:n_e], prop._edge_extra[:n_e],
-                  prop._saved[:n_m], 0.1, 2.0, 2.0 * D / rho, P_IN, 0.0, prop.idx2, prop.idy2,
-                  False)
+    rho = eq.stiffness()
     with use_threads(1):
-        one = cpu_us(lambda: _sweeps.clenshaw_sparse(*args_sweep), r)
-    stages[f"sweeps: {sweeps:.0f} × clenshaw_sparse ({one:.1f} µs each)"] = sweeps * one
-    stages["sweeps: zeroing the two iterates"] = cpu_us(lambda: (a.fill(0.0), b.fill(0.0)), r)
-    stages["finish: sum, clip"] = cpu_us(lambda: _sweeps._finish(P, P, acc, 0.0, -1.0, 2 * P_IN), r)
-    stages["stepper: state written back"] = cpu_us(lambda: state.data.__setitem__(Ellipsis, P), r)
-    listed = sum(stages.values())
-    print(f"\nCPU per frame, one thread, tolerance {args.tolerance:g}:\n")
-    print("| stage | µs per frame | share of the run |")
+        one = cpu_us(lambda: _sweeps.clenshaw_sparse(
+            P, a, b, prop._masked[:n_m], prop._edges[:n_e], prop._edge_extra[:n_e],
+            prop._saved[:n_m], 0.1, 2.0, 2.0 * D / rho, P_IN, 0.0, prop.idx2, prop.idy2,
+            False), args.repeats)
+    zero = cpu_us(lambda: (a.fill(0.0), b.fill(0.0)), args.repeats)
+    finish = cpu_us(lambda: _sweeps._sum_clip(P, acc, 0.0, -1.0, 2 * P_IN), args.repeats)
+
+    rows = [
+        ("tracker: `set_channel_mask` (mask, edge terms, state held at p_in) and its frame logic",
+         per["tracker"]),
+        ("stepper: copies in and out, finiteness, mask, value range, bounds, thread choice",
+         per["stepper"] - per["chebyshev"] - per["refresh"]),
+        ("stepper: propagator refresh (mask and edge copies, cell lists)", per["refresh"]),
+        (f"propagator: {sweeps:.0f} sweeps, zeroing, finish (separately: {sweeps:.0f} × "
+         f"{one:.1f} µs, {zero:.1f} µs, {finish:.1f} µs)", per["chebyshev"]),
+        ("py-pde controller and the rest", total - per["tracker"] - per["stepper"]),
+    ]
+    print(f"\nCPU per frame, one thread, tolerance {args.tolerance:g}, timed inside one run:\n")
+    print("| stage | µs per frame | share |")
     print("|---|---:|---:|")
-    for name, us in stages.items():
+    for name, us in rows:
         print(f"| {name} | {us:.1f} | {us / total * 100:.1f} % |")
-    print(f"| rest (py-pde controller, trackers, Python) | {total - listed:.1f} | "
-          f"{(total - listed) / total * 100:.1f} % |")
     print(f"| **whole run, per frame** | {total:.1f} | 100 % |")
+    print(f"\noutside the propagator's call: {total - per['chebyshev']:.1f} µs per frame "
+          f"({(total - per['chebyshev']) / one:.1f} sweeps' worth)")
     print(f"\nload average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

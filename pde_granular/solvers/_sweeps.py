@@ -295,9 +295,54 @@ def clenshaw_sparse(v, u, out, masked, edges, edge_extra, saved, a, alpha, sd, p
     if parallel:
         _clenshaw_free_parallel(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
     else:
-        for i in range(u.shape[0]):
-            _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
+        _clenshaw_free_serial(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
     _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_in)
+
+
+@nb.njit(**_JIT)
+def _clenshaw_free_serial(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """All rows of :func:`_clenshaw_free_row` in one loop nest, the same arithmetic.
+
+    Written out rather than calling the row function: each call pays the reference
+    counting of its arrays, and on the paper's grid that was a fifth of the sweep.
+    The interior rows (neither x face) drop the ghost factors, which are 1 and 0 there
+    (the same values; at most the sign of a zero can differ).
+    """
+    nx, ny = u.shape
+    asd = alpha * sd
+    for i in range(nx):
+        im = i - 1 if i > 0 else 0
+        ip = i + 1 if i < nx - 1 else nx - 1
+        al = 1.0 if i > 0 else -1.0
+        bl = 0.0 if i > 0 else 2.0 * p_in
+        ar = 1.0 if i < nx - 1 else -1.0
+        br = 0.0 if i < nx - 1 else 2.0 * p_out
+        if ny == 1:
+            c = u[i, 0]
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2
+            out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
+            continue
+        c = u[i, 0]
+        lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2 + (u[i, 1] - c) * idy2
+        out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
+        if 0 < i < nx - 1:
+            for j in range(1, ny - 1):
+                c = u[i, j]
+                lap = (u[im, j] + u[ip, j] - 2.0 * c) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                ) * idy2
+                out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
+        else:
+            for j in range(1, ny - 1):
+                c = u[i, j]
+                lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                ) * idy2
+                out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
+        j = ny - 1
+        c = u[i, j]
+        lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (u[i, j - 1] - c) * idy2
+        out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
 
 
 @nb.njit(parallel=True, **_JIT)
