@@ -130,7 +130,7 @@ def main(argv=None) -> None:
         ("stepper: propagator refresh (mask and edge copies, cell lists)", per["refresh"]),
         (f"propagator: {sweeps:.0f} sweeps, zeroing, finish (separately: {sweeps:.0f} × "
          f"{one:.1f} µs, {zero:.1f} µs, {finish:.1f} µs)", per["chebyshev"]),
-        ("py-pde controller and the rest", total - per["tracker"] - per["stepper"]),
+        ("setup of the run, py-pde controller and the rest", total - per["tracker"] - per["stepper"]),
     ]
     print(f"\nCPU per frame, one thread, tolerance {args.tolerance:g}, timed inside one run:\n")
     print("| stage | µs per frame | share |")

@@ -15,9 +15,10 @@ The uniform-diffusion sweeps assume the state holds ``p_in`` inside the channel 
 the state itself and the stencil needs no mask branches, only a select that freezes
 masked cells. The Chebyshev path (:func:`clenshaw_sparse`) drops the select too: its
 row loop treats every cell as free and reads three arrays only, and the masked and
-channel-edge cells (a few per cent of the grid, listed once per interval) are
-corrected afterwards; measured 1.15–1.19 times less CPU time per sweep on the paper's grid
-(``benchmarks/speed_ratios.py``, floor table).
+channel-edge cells (a few per cent of the grid, listed by the solver once per mask)
+are corrected afterwards through flat indices; measured 1.72 times less CPU time per
+sweep than the masked row loop on the paper's grid, 1.74 times a plain 5-point
+stencil (``benchmarks/speed_ratios.py``, floor table).
 
 The channel edge of eq:channeledge (``p_in`` at the distance θ h, coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
 ``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
