@@ -15,9 +15,10 @@ The uniform-diffusion sweeps assume the state holds ``p_in`` inside the channel 
 the state itself and the stencil needs no mask branches, only a select that freezes
 masked cells. The Chebyshev path (:func:`clenshaw_sparse`) drops the select too: its
 row loop treats every cell as free and reads three arrays only, and the masked and
-channel-edge cells (a few per cent of the grid, listed once per interval) are
-corrected afterwards; measured 1.15–1.19 times less CPU time per sweep on the paper's grid
-(``benchmarks/speed_ratios.py``, floor table).
+channel-edge cells (a few per cent of the grid, listed by the solver once per mask)
+are corrected afterwards through flat indices; measured 1.72 times less CPU time per
+sweep than the masked row loop on the paper's grid, 1.74 times a plain 5-point
+stencil (``benchmarks/speed_ratios.py``, floor table).
 
 The channel edge of eq:channeledge (``p_in`` at the distance θ h, coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
 ``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
@@ -33,6 +34,8 @@ import numba as nb
 import numpy as np
 
 __all__ = [
+    "load_state",
+    "sparse_cells_into",
     "sweep_serial",
     "sweep_parallel",
     "clenshaw_serial",
@@ -196,41 +199,38 @@ def _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_i
     A masked cell is frozen (X is the identity there): ``out = a·v + α u − out_old``
     with ``out_old`` from ``saved``, gathered before the sweep, so the value is
     exactly that of the masked stencil. A free cell beside the channel adds the
-    edge coupling ``α sd · extra · (p_in − u)`` of eq:channeledge.
+    edge coupling ``α sd · extra · (p_in − u)`` of eq:channeledge. The arrays are
+    C-contiguous and read through flat views: the flat indices then need no integer
+    division, which cost more than the corrections themselves.
     """
-    ny = u.shape[1]
+    n = u.size
+    vf = v.reshape(n)
+    uf = u.reshape(n)
+    of = out.reshape(n)
     for k in range(masked.size):
-        i, j = divmod(masked[k], ny)
-        out[i, j] = a * v[i, j] + alpha * u[i, j] - saved[k]
+        c = masked[k]
+        of[c] = a * vf[c] + alpha * uf[c] - saved[k]
     asd = alpha * sd
     for k in range(edges.size):
-        i, j = divmod(edges[k], ny)
-        out[i, j] += asd * edge_extra[k] * (p_in - u[i, j])
+        c = edges[k]
+        of[c] += asd * edge_extra[k] * (p_in - uf[c])
 
 
 @nb.njit(**_JIT)
 def _gather(out, masked, saved):
-    ny = out.shape[1]
+    of = out.reshape(out.size)
     for k in range(masked.size):
-        i, j = divmod(masked[k], ny)
-        saved[k] = out[i, j]
+        saved[k] = of[masked[k]]
 
 
 @nb.njit(**_JIT)
-def _sparse_cells(mask, extra):
-    """Flat indices of the masked cells, and of the free cells with a channel edge."""
+def sparse_cells_into(mask, extra, masked, edges, edge_extra):
+    """Fill the lists of :func:`_sparse_cells` into buffers of ``mask.size`` entries.
+
+    One pass over the grid and no allocation; returns ``(n_masked, n_edges)``, the
+    lengths of the filled heads of ``masked`` and of ``edges``/``edge_extra``.
+    """
     nx, ny = mask.shape
-    n_mask = 0
-    n_edge = 0
-    for i in range(nx):
-        for j in range(ny):
-            if mask[i, j]:
-                n_mask += 1
-            elif extra[i, j] != 0.0:
-                n_edge += 1
-    masked = np.empty(n_mask, dtype=np.int64)
-    edges = np.empty(n_edge, dtype=np.int64)
-    edge_extra = np.empty(n_edge)
     n_mask = 0
     n_edge = 0
     for i in range(nx):
@@ -242,7 +242,44 @@ def _sparse_cells(mask, extra):
                 edges[n_edge] = i * ny + j
                 edge_extra[n_edge] = extra[i, j]
                 n_edge += 1
-    return masked, edges, edge_extra
+    return n_mask, n_edge
+
+
+@nb.njit(**_JIT)
+def _sparse_cells(mask, extra):
+    """Flat indices of the masked cells, and of the free cells with a channel edge."""
+    n = mask.size
+    masked = np.empty(n, dtype=np.int64)
+    edges = np.empty(n, dtype=np.int64)
+    edge_extra = np.empty(n)
+    n_mask, n_edge = sparse_cells_into(mask, extra, masked, edges, edge_extra)
+    return masked[:n_mask].copy(), edges[:n_edge].copy(), edge_extra[:n_edge].copy()
+
+
+@nb.njit(**_JIT)
+def load_state(src, P, mask, p_in):
+    """``P ← src`` with ``p_in`` in the mask; ``(all finite, min P, max P)``.
+
+    One pass instead of a copy, a finiteness test, the mask select and two
+    reductions; the finiteness is that of ``src`` (the state as given).
+    """
+    nx, ny = P.shape
+    finite = True
+    lo = np.inf
+    hi = -np.inf
+    for i in range(nx):
+        for j in range(ny):
+            v = src[i, j]
+            if not np.isfinite(v):
+                finite = False
+            if mask[i, j]:
+                v = p_in
+            P[i, j] = v
+            if v < lo:
+                lo = v
+            if v > hi:
+                hi = v
+    return finite, lo, hi
 
 
 @nb.njit(**_JIT)
@@ -259,9 +296,54 @@ def clenshaw_sparse(v, u, out, masked, edges, edge_extra, saved, a, alpha, sd, p
     if parallel:
         _clenshaw_free_parallel(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
     else:
-        for i in range(u.shape[0]):
-            _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
+        _clenshaw_free_serial(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2)
     _clenshaw_fix(v, u, out, saved, masked, edges, edge_extra, a, alpha, sd, p_in)
+
+
+@nb.njit(**_JIT)
+def _clenshaw_free_serial(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
+    """All rows of :func:`_clenshaw_free_row` in one loop nest, the same arithmetic.
+
+    Written out rather than calling the row function: each call pays the reference
+    counting of its arrays, and on the paper's grid that was a fifth of the sweep.
+    The interior rows (neither x face) drop the ghost factors, which are 1 and 0 there
+    (the same values; at most the sign of a zero can differ).
+    """
+    nx, ny = u.shape
+    asd = alpha * sd
+    for i in range(nx):
+        im = i - 1 if i > 0 else 0
+        ip = i + 1 if i < nx - 1 else nx - 1
+        al = 1.0 if i > 0 else -1.0
+        bl = 0.0 if i > 0 else 2.0 * p_in
+        ar = 1.0 if i < nx - 1 else -1.0
+        br = 0.0 if i < nx - 1 else 2.0 * p_out
+        if ny == 1:
+            c = u[i, 0]
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2
+            out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
+            continue
+        c = u[i, 0]
+        lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2 + (u[i, 1] - c) * idy2
+        out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
+        if 0 < i < nx - 1:
+            for j in range(1, ny - 1):
+                c = u[i, j]
+                lap = (u[im, j] + u[ip, j] - 2.0 * c) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                ) * idy2
+                out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
+        else:
+            for j in range(1, ny - 1):
+                c = u[i, j]
+                lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                ) * idy2
+                out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
+        j = ny - 1
+        c = u[i, j]
+        lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (u[i, j - 1] - c) * idy2
+        out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
 
 
 @nb.njit(parallel=True, **_JIT)
@@ -285,8 +367,8 @@ def clenshaw_parallel(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, i
 
 
 @nb.njit(**_JIT)
-def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out, idx2, idy2,
-                        lo, hi, parallel):
+def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, coeffs, m, p_in,
+                        p_out, idx2, idy2, lo, hi, parallel):
     """Replace P by ``Σ_{k≤m} c_k T_k(X) P + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
 
     Clenshaw's backward recurrence ``b_k = c_k P + 2X b_{k+1} − b_{k+2}`` needs one
@@ -300,6 +382,10 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     Returns ``(0.0, clip)``: the first slot (iterate growth) is only measured by the
     forward recurrence of the generic path; here the rate is symmetric and the bound
     is a theorem. ``clip`` is the largest correction made by the clipping [Pa].
+
+    ``masked``, ``edges`` and ``edge_extra`` list the masked and the channel-edge
+    cells (:func:`sparse_cells_into`; the mask is fixed over the interval, so the
+    solver lists them once per mask), ``saved`` has room for one value per masked cell.
     """
     total = 0.0
     for k in range(m + 1):
@@ -314,9 +400,6 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     b2[:, :] = 0.0
     beta1 = 0.0
     beta2 = 0.0
-    # the mask and the channel edges are fixed over the interval: list them once
-    masked, edges, edge_extra = _sparse_cells(mask, extra)
-    saved = np.empty(masked.size)
     for k in range(m, 0, -1):
         clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[k], 2.0, sd,
                         beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
@@ -327,8 +410,7 @@ def chebyshev_diffusion(P, wa, wb, acc, mask, extra, sd, coeffs, m, p_in, p_out,
     # S = c_0 P + X b_1 − b_2
     clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[0], 1.0, sd,
                     beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
-    spread, clip = _finish(P, P, b2, 1.0 - total, lo, hi)
-    return 0.0, clip
+    return 0.0, _sum_clip(P, b2, 1.0 - total, lo, hi)
 
 
 @nb.njit(**_JIT)
@@ -352,6 +434,27 @@ def poisson_diffusion(P, wa, wb, acc, mask, extra, sd, weights, k0, m, p_in, p_o
         total += ck
         cur, nxt = nxt, cur
     return _finish(P, cur, acc, 1.0 - total, lo, hi)
+
+
+@nb.njit(**_JIT)
+def _sum_clip(P, acc, rest, lo, hi):
+    """P ← clip(acc + rest·P, lo, hi), the values of :func:`_finish`; returns the clip.
+
+    Without the iterate spread, which the Clenshaw path does not use.
+    """
+    nx, ny = P.shape
+    clipped = 0.0
+    for i in range(nx):
+        for j in range(ny):
+            val = acc[i, j] + rest * P[i, j]
+            if val < lo:
+                clipped = max(clipped, lo - val)
+                val = lo
+            elif val > hi:
+                clipped = max(clipped, val - hi)
+                val = hi
+            P[i, j] = val
+    return clipped
 
 
 @nb.njit(**_JIT)
