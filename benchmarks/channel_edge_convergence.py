@@ -358,15 +358,15 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
     reference, pixel_cell = image_reference(geometry, images, d, p_in, frame, dt)
     print(f"reference {pixel_cell.shape} (Crank–Nicolson, steps ≈ {dt * 1e6:g} µs) in "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
-    check_frames = min(5, n_frames)
-    half, _ = image_reference(geometry, images[:check_frames], d[:check_frames], p_in, frame,
+    time_frames = min(5, n_frames)
+    half, _ = image_reference(geometry, images[:time_frames], d[:time_frames], p_in, frame,
                               dt / 2)
-    time_error = float(np.abs(half - reference[:check_frames]).max() / p_in)
+    time_error = float(np.abs(half - reference[:time_frames]).max() / p_in)
     print(f"  halving its step changes it by at most {time_error:.1e} p_in over "
-          f"{check_frames} frames", flush=True)
+          f"{time_frames} frames", flush=True)
     result: dict = {"run": str(folder), "frames": n_frames, "reference_spacing": pixel_cell.spacings,
                     "reference_dt": dt, "reference_time_error": time_error,
-                    "reference_time_error_frames": check_frames, "cases": []}
+                    "reference_time_error_frames": time_frames, "cases": []}
     for spacing in spacings:
         for rule in RUN_RULES:
             t0 = time.perf_counter()
