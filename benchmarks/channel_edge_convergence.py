@@ -48,7 +48,9 @@ Errors at ``t_k`` before frame k's mask acts, over the packing of frames 1 … n
 beyond one cell from the re-entrant corners, maximum at the corners, maximum next to
 the cells invaded at the last frame). ``--check-reference N`` solves the first N
 frames once more on a grid twice as fine as the pixels and reports how far the
-reference is from it at the coarse centres. Writes
+reference is from it at the coarse centres; with N equal to ``--frames`` the
+package's rule is measured against that finer reference as well (the README's last
+column: ``--run RUN --check-reference 20``). Writes
 ``benchmarks/results/channel_edge_default_run.json``.
 """
 
@@ -346,7 +348,7 @@ def reference_check(geometry, images, d, p_in, frame, dt, reference, spacings=(5
         diff = np.concatenate([np.abs(a[k - 1] - b[k - 1])[~grid[k]] / p_in
                                for k in range(1, len(images))])
         out[f"{spacing:g}"] = {"max": float(diff.max()), "rms": float(np.sqrt(np.mean(diff**2)))}
-    return out
+    return out, fine, half
 
 
 def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
@@ -381,13 +383,23 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
     if check_frames:
         t0 = time.perf_counter()
         n = min(check_frames, n_frames)
-        result["reference_check"] = reference_check(geometry, images[:n], d[:n], p_in, frame,
-                                                    dt, reference, spacings)
+        result["reference_check"], fine, half = reference_check(
+            geometry, images[:n], d[:n], p_in, frame, dt, reference, spacings)
         result["reference_check_frames"] = n
         for key, c in result["reference_check"].items():
             print(f"  the reference against the grid twice as fine at the {float(key) * 1e3:g} mm "
                   f"centres, frames 1-{n - 1}: max {c['max']:.2e}, rms {c['rms']:.2e} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        if n == n_frames:
+            # every frame on the finer grid: the package's rule against it as well
+            for spacing in spacings:
+                fields, masks, cell = run_rule(geometry, spacing, "sub-cell", images, d, p_in, frame)
+                e = rule_errors(fields, masks, at_centres(fine, half, cell), p_in)
+                result["cases"].append({"spacing": spacing, "rule": "sub-cell",
+                                        "reference": "half-pixel grid", **e})
+                print(f"  dx = {spacing * 1e3:g} mm sub-cell against the half-pixel grid: rms "
+                      f"{e['rms']:.2e}  max beyond corners {e['max_beyond_corners']:.2e}  at "
+                      f"corners {e['max_corners']:.2e}", flush=True)
     t0 = time.perf_counter()
     fields, masks, cell = cut_prototype(geometry, 5e-3, images, d, p_in, frame)
     e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
@@ -409,7 +421,8 @@ if __name__ == "__main__":
                         help="Crank–Nicolson step of the pixel-grid reference [s]")
     parser.add_argument("--check-reference", type=int, default=0, metavar="N",
                         help="also solve the first N frames on a grid twice as fine as the "
-                             "pixels (0.9 M cells; about 30 minutes for 10 frames)")
+                             "pixels (0.9 M cells; 7 minutes for 20 frames on a quiet core); "
+                             "with N = --frames the package's rule is measured against it too")
     args = parser.parse_args()
     if args.run is None:
         out, name = main(), "channel_edge_convergence.json"
