@@ -106,3 +106,37 @@ def test_implicit_compaction_conductance_adds_to_the_diffusivity():
     with pytest.raises(ValueError, match="non-negative"):
         pressure_operator(np.zeros(shape, bool), phi, H, P_IN,
                           compaction_conductance=-np.ones(shape))
+
+
+def test_reordered_factorisation_matches_a_dense_solve_of_the_same_steps():
+    # the frame's steps written out with the grid's own C-order numbering and solved
+    # densely: the elimination order of the whole grid, reused as the channel grows,
+    # must not change the answer beyond round-off
+    rng = np.random.default_rng(3)
+    shape = (24, 12)
+    phi = 0.5 + 0.05 * rng.random(shape)
+    vel = 0.5 * rng.standard_normal((2,) + shape)
+    cond = 0.05 * rng.random(shape)
+    tp = TruthPressure(shape, H, P_IN, substeps=3)
+    ref = np.zeros(shape)
+    mask = np.zeros(shape, bool)
+    stepped = True
+    for frame in range(4):
+        mask[: 3 + 2 * frame, 5:7] = True
+        tp.set_channel_mask(mask)
+        ref[mask] = P_IN
+        tp.advance(1e-3, phi, velocity=vel, compaction_conductance=cond)
+        a, b, index = pressure_operator(mask, phi, H, P_IN, velocity=vel,
+                                        compaction_conductance=cond)
+        a = a.toarray()
+        k = 1e-3 / 3
+        implicit = np.eye(len(b)) - 0.5 * k * a
+        p = ref[index >= 0]
+        start = 2 if stepped else 0
+        stepped = True  # the channel grows every frame
+        for _ in range(2 * start):
+            p = np.linalg.solve(implicit, p + 0.5 * k * b)
+        for _ in range(3 - start):
+            p = np.linalg.solve(implicit, (np.eye(len(b)) + 0.5 * k * a) @ p + k * b)
+        ref[index >= 0] = p
+        assert np.abs(tp.pressure - ref).max() / P_IN < 1e-12
