@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numba import njit
 from scipy import ndimage
 
 from ..geometry import HeleShawCell
@@ -260,6 +261,16 @@ def _apply(rho, fx, fy, area):
     return rho + change / area
 
 
+def _dilate(mask) -> np.ndarray:
+    """The mask and its face neighbours (``ndimage.binary_dilation`` with the cross)."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
+
+
 def jamming_projection(solid_fraction, channel_mask, spacing, *,
                        packing_limit: float = RANDOM_CLOSE_PACKING,
                        max_iterations: int = 100):
@@ -317,8 +328,8 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
             break
         labels, n_comp = ndimage.label(jammed)
         # a jammed component needs an unjammed packing neighbour to shed its excess
-        edge = ndimage.binary_dilation(jammed) & free & ~jammed
-        sheds = np.unique(labels[ndimage.binary_dilation(edge) & jammed])
+        edge = _dilate(jammed) & free & ~jammed
+        sheds = np.unique(labels[_dilate(edge) & jammed])
         trapped = jammed & ~np.isin(labels, sheds[sheds > 0])
         active = jammed & ~trapped
         if not active.any():
@@ -340,7 +351,9 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
         matrix = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                shape=(n, n))
         rhs = (rho[active] - packing_limit) * area
-        psi_active = spla.spsolve(matrix.tocsc(), rhs)
+        # the graph Laplacian is symmetric: a minimum-degree ordering of A + Aᵀ fills
+        # less than spsolve's default COLAMD
+        psi_active = spla.splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(rhs)
         solves += 1
         psi = np.zeros(rho.shape)
         psi[active] = psi_active
@@ -538,6 +551,26 @@ def extend_into_channel(field, channel_mask, depth: float = 2.0) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _bilinear(fields, fi, fj, out):
+    # map_coordinates(order=1, mode="nearest") of every field at the same points:
+    # the weights are computed once per point, not once per field
+    nf, nx, ny = fields.shape
+    for p in range(fi.size):
+        x = min(max(fi[p], 0.0), nx - 1.0)
+        y = min(max(fj[p], 0.0), ny - 1.0)
+        i0 = min(int(np.floor(x)), nx - 1)
+        j0 = min(int(np.floor(y)), ny - 1)
+        i1 = min(i0 + 1, nx - 1)
+        j1 = min(j0 + 1, ny - 1)
+        tx = x - i0
+        ty = y - j0
+        for f in range(nf):
+            g = fields[f]
+            out[f, p] = ((1.0 - tx) * ((1.0 - ty) * g[i0, j0] + ty * g[i0, j1])
+                         + tx * ((1.0 - ty) * g[i1, j0] + ty * g[i1, j1]))
+
+
 def interpolate_field(field, cell: HeleShawCell, x, y) -> np.ndarray:
     """Bilinear interpolation of a cell-centred ``[x, y]`` field at points ``(x, y)`` [m].
 
@@ -545,15 +578,13 @@ def interpolate_field(field, cell: HeleShawCell, x, y) -> np.ndarray:
     """
     f = np.asarray(field, dtype=float)
     dx, dy = cell.spacings
-    fi = np.asarray(x, dtype=float) / dx - 0.5
-    fj = np.asarray(y, dtype=float) / dy - 0.5
-    coords = np.stack([np.ravel(fi), np.ravel(fj)])
+    fi = np.ravel(np.asarray(x, dtype=float) / dx - 0.5)
+    fj = np.ravel(np.asarray(y, dtype=float) / dy - 0.5)
     lead = f.shape[:-2]
-    flat = f.reshape((-1,) + f.shape[-2:])
-    out = np.stack([
-        ndimage.map_coordinates(g, coords, order=1, mode="nearest") for g in flat
-    ])
-    return out.reshape(lead + np.shape(fi))
+    flat = np.ascontiguousarray(f.reshape((-1,) + f.shape[-2:]))
+    out = np.empty((flat.shape[0], fi.size))
+    _bilinear(flat, np.ascontiguousarray(fi), np.ascontiguousarray(fj), out)
+    return out.reshape(lead + np.shape(np.asarray(x)))
 
 
 def advect_points(x, y, velocity, cell: HeleShawCell, dt: float) -> tuple[np.ndarray, np.ndarray]:

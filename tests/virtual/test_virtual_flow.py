@@ -145,3 +145,28 @@ def test_extend_into_channel_copies_nearest_packing_value():
     assert out[5, 0] == f[6, 0]  # one cell from the packing across x
     assert out[1, 0] == 0.0  # three cells deep: beyond `depth`
     np.testing.assert_array_equal(out[~mask], f[~mask])
+
+
+def test_interpolation_matches_map_coordinates_inside_and_beyond_the_grid():
+    cell = HeleShawCell(length=0.05, width=0.03, spacing=2.5e-3, gap=1e-3, pixel_size=1e-3)
+    rng = np.random.default_rng(5)
+    f = rng.standard_normal((2,) + cell.shape)
+    # points beyond the outer cell centres and on the walls too
+    x = rng.uniform(-0.002, 0.052, (40, 30))
+    y = rng.uniform(-0.002, 0.032, (40, 30))
+    dx, dy = cell.spacings
+    coords = np.stack([np.ravel(x) / dx - 0.5, np.ravel(y) / dy - 0.5])
+    ref = np.stack([ndimage.map_coordinates(g, coords, order=1, mode="nearest")
+                    for g in f]).reshape((2,) + x.shape)
+    out = interpolate_field(f, cell, x, y)
+    assert out.shape == (2, 40, 30)
+    assert np.abs(out - ref).max() < 1e-12 * np.abs(f).max()
+
+
+def test_face_dilation_is_binary_dilation_with_the_cross():
+    from pde_granular.virtual.granular_flow import _dilate
+
+    rng = np.random.default_rng(6)
+    for level in (0.02, 0.3, 0.9):
+        m = rng.random((17, 11)) < level
+        assert np.array_equal(_dilate(m), ndimage.binary_dilation(m))
