@@ -351,9 +351,7 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
         matrix = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                                shape=(n, n))
         rhs = (rho[active] - packing_limit) * area
-        # the graph Laplacian is symmetric: a minimum-degree ordering of A + Aᵀ fills
-        # less than spsolve's default COLAMD
-        psi_active = spla.splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(rhs)
+        psi_active = spla.spsolve(matrix.tocsc(), rhs)
         solves += 1
         psi = np.zeros(rho.shape)
         psi[active] = psi_active
