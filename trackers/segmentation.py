@@ -432,6 +432,7 @@ def segment_channels(
     bead_size: float = 2.0,
     bridge: float | None = None,
     edge_threshold: float | None = 0.55,
+    onset: bool = True,
     progress: bool = False,
 ) -> np.ndarray:
     """The channel of every frame of a film, ``[frame, row, col]`` booleans.
@@ -444,7 +445,12 @@ def segment_channels(
        still open from frame k on);
     2. the channel only grows: a pixel once open stays open unless the vote finds it
        filled in ``refill_frames`` consecutive frames (refilling is rare but real);
-    3. the channel reaches the inlet face (image column 0): pieces cut off from it
+    3. a pixel opens abruptly, a moved tracer darkens it gradually: a pixel that
+       turns channel but was not white packing shortly before (``window // 2 + 1``
+       frames before it turned, below 80 % of the local white level) tells nothing
+       by its onset and takes the side of the nearest pixel that does (open with a
+       white past, or packing) (``onset``);
+    4. the channel reaches the inlet face (image column 0): pieces cut off from it
        are dropped, and gaps of up to ``2 bridge`` px between open pixels of the
        inlet column are closed, beads stuck to the glass at the inlet
        (``inlet_connected``).
@@ -468,6 +474,11 @@ def segment_channels(
         ``2 bridge`` px along it.
     normalise, tracers, hole_size, bead_size, edge_threshold
         As in :func:`segment_channel`.
+    onset : bool
+        Judge each newly open pixel by its grey value shortly before it turned
+        (step 3): frame 0 is an old reference near the channel, where the packing
+        has been pushed aside and its tracers have moved onto pixels that were
+        white in frame 0.
     min_size : int, optional
         As in :func:`segment_channel`; default twice the single frame's.
     bridge : float, optional
@@ -525,9 +536,12 @@ def segment_channels(
     # a pixel closes at frame k when the vote in frames k .. k + refill - 1 is open
     # nowhere
     out = np.zeros_like(votes)
+    onsets = _Onsets(reference, half + 1) if onset else None
     for k in range(1, n):
         open_ahead = np.logical_or.reduce(votes[k:min(k + refill, n)], axis=0)
         out[k] = votes[k] | (out[k - 1] & open_ahead)
+        if onsets is not None:
+            out[k] = onsets.judge(k, reference.check(get(k)), out[k])
         if inlet_connected:
             # connected to the inlet now, or part of the channel already accepted: a
             # stuck-bead cluster across a neck must not cut off what grew beyond it
@@ -536,6 +550,49 @@ def segment_channels(
         if holes:
             out[k] = _clean(out[k], holes, 0, False, bead)
     return out
+
+
+class _Onsets:
+    """The grey value of every pixel shortly before it turned channel, and the
+    judgement of the pixels that did so without a white past.
+
+    Frame 0 is the rule's reference, but near the channel the packing has been
+    pushed aside: a tracer moved onto a pixel that was white in frame 0 darkens it
+    as much as the channel does. The two differ in time: the forward cell of the
+    channel empties within a frame, so its pixels fall from the white packing to
+    the channel's grey level at once, while a tracer creeps in and the pixel was
+    already dark before it crossed the line. A pixel's onset tells only where the
+    pixel was white packing ``lag`` frames before it turned (at least
+    ``_WHITE_LEVEL`` of the local white level, the light level divided out); one
+    that was not (a moved tracer, a tracer of frame 0, a pixel already darkened by
+    something else) takes the side of the nearest pixel that tells, as the tracers
+    of frame 0 do in :meth:`_Reference.evidence`.
+    """
+
+    def __init__(self, reference: _Reference, lag: int):
+        self.reference = reference
+        self.lag = lag
+        # the last lag + 1 frames over their white level (the light level divided out)
+        self.recent: dict[int, np.ndarray] = {0: (reference.safe / reference.light).astype(np.float32)}
+        self.start = np.full(reference.shape, -1, dtype=np.int64)
+        self.before = np.ones(reference.shape, dtype=np.float32)
+
+    def judge(self, k: int, cur: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        ref = self.reference
+        gain = ref._gain(cur / ref.safe)
+        self.recent[k] = (cur / (gain * ref.light)).astype(np.float32)
+        self.recent.pop(k - self.lag - 1, None)
+        turned = mask & (self.start < 0)
+        self.start[turned] = k
+        self.start[~mask] = -1
+        if turned.any():
+            # frames before the film's start are frame 0
+            self.before[turned] = self.recent[max(k - self.lag, 0)][turned]
+        silent = mask & (self.before < _WHITE_LEVEL)
+        if not silent.any() or silent.all():
+            return mask
+        _, (ri, ci) = ndimage.distance_transform_edt(silent, return_indices=True)
+        return np.where(silent, mask[ri, ci], mask)
 
 
 def _close_inlet_face(mask: np.ndarray, bridge: float) -> np.ndarray:
