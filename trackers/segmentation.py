@@ -588,7 +588,11 @@ class _Onsets:
         if turned.any():
             # frames before the film's start are frame 0
             self.before[turned] = self.recent[max(k - self.lag, 0)][turned]
-        silent = mask & (self.before < _WHITE_LEVEL)
+        # a pixel darkened beforehand (blur beside the channel, a tracer partly
+        # over it) still tells when it has fallen by the rule since then
+        dark = ref.channel_level or 0.0
+        fell = self.recent[k] - dark < ref.threshold * (self.before - dark)
+        silent = mask & (self.before < _WHITE_LEVEL) & ~fell
         if not silent.any() or silent.all():
             return mask
         _, (ri, ci) = ndimage.distance_transform_edt(silent, return_indices=True)
