@@ -32,8 +32,10 @@ real experiment the bare ratio fails in five places, which the defaults of
 :func:`segment_channels` segments a whole film and also uses what a film tells: the
 channel only grows (a pixel seen open stays open unless it is seen filled again for
 ``refill_frames`` frames in a row), a single frame's noise is outvoted by its
-neighbours in time, and the channel is connected to the inlet face (image column 0,
-x = 0), along which a gap of a bead spot between open pixels is a stuck bead.
+neighbours in time, a pixel opens abruptly while a tracer pushed onto a pixel white
+in frame 0 darkens it gradually (``onset``), and the channel is connected to the
+inlet face (image column 0, x = 0), along which a gap of a bead spot between open
+pixels is a stuck bead.
 """
 
 from __future__ import annotations
@@ -447,9 +449,9 @@ def segment_channels(
        filled in ``refill_frames`` consecutive frames (refilling is rare but real);
     3. a pixel opens abruptly, a moved tracer darkens it gradually: a pixel that
        turns channel but was not white packing shortly before (``window // 2 + 1``
-       frames before it turned, below 80 % of the local white level) tells nothing
-       by its onset and takes the side of the nearest pixel that does (open with a
-       white past, or packing) (``onset``);
+       frames before it turned, below 80 % of the local white level) and has not
+       fallen by the rule since tells nothing by its onset and takes the side of the
+       nearest pixel that does (open, or packing) (``onset``);
     4. the channel reaches the inlet face (image column 0): pieces cut off from it
        are dropped, and gaps of up to ``2 bridge`` px between open pixels of the
        inlet column are closed, beads stuck to the glass at the inlet
@@ -558,26 +560,41 @@ class _Onsets:
 
     Frame 0 is the rule's reference, but near the channel the packing has been
     pushed aside: a tracer moved onto a pixel that was white in frame 0 darkens it
-    as much as the channel does. The two differ in time: the forward cell of the
-    channel empties within a frame, so its pixels fall from the white packing to
-    the channel's grey level at once, while a tracer creeps in and the pixel was
-    already dark before it crossed the line. A pixel's onset tells only where the
-    pixel was white packing ``lag`` frames before it turned (at least
-    ``_WHITE_LEVEL`` of the local white level, the light level divided out); one
-    that was not (a moved tracer, a tracer of frame 0, a pixel already darkened by
-    something else) takes the side of the nearest pixel that tells, as the tracers
-    of frame 0 do in :meth:`_Reference.evidence`.
+    as much as the channel does. The two differ in time: the air empties a patch of
+    the packing within a frame interval, so its pixels fall from the white packing
+    to the channel's grey level at once, while a pushed tracer creeps in and the
+    pixel was already dark before it crossed the line. A pixel's onset tells where the pixel
+    was white packing ``lag`` frames before it turned (at least ``_WHITE_LEVEL`` of
+    the local white level, the light level divided out), or where it has fallen
+    since by the rule itself, measured from that earlier grey value instead of
+    frame 0's (a pixel beside the channel that the blur had darkened, a tracer
+    partly over it). One that tells neither way (a moved tracer, a tracer of
+    frame 0 still there) takes the side of the nearest pixel that tells, open or
+    packing, as the tracers of frame 0 do in :meth:`_Reference.evidence`.
+
+    Parameters
+    ----------
+    reference : _Reference
+        Frame 0, its white level and the channel's grey level as measured so far.
+    lag : int
+        Frames between a pixel's earlier grey value and the frame it turned in;
+        ``window // 2 + 1``, since the vote may switch a pixel on up to
+        ``window // 2`` frames after it darkened.
     """
 
     def __init__(self, reference: _Reference, lag: int):
         self.reference = reference
         self.lag = lag
         # the last lag + 1 frames over their white level (the light level divided out)
-        self.recent: dict[int, np.ndarray] = {0: (reference.safe / reference.light).astype(np.float32)}
+        first = (reference.safe / reference.light).astype(np.float32)
+        self.recent: dict[int, np.ndarray] = {0: first}
         self.start = np.full(reference.shape, -1, dtype=np.int64)
         self.before = np.ones(reference.shape, dtype=np.float32)
 
     def judge(self, k: int, cur: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``mask``, the channel of frame ``k`` (grey values ``cur``), with the pixels
+        whose onset tells nothing given the side of the nearest pixel that tells;
+        frames must come in order."""
         ref = self.reference
         gain = ref._gain(cur / ref.safe)
         self.recent[k] = (cur / (gain * ref.light)).astype(np.float32)
