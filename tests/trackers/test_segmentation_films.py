@@ -84,7 +84,7 @@ def test_the_goal_with_black_tracers_and_half_the_artefacts(level, seed):
 
 
 def test_the_default_camera():
-    """Measured: 0.968 / 0.928, 0.964 / 0.922, 0.966 / 0.916 (mean / worst frame,
+    """Measured: 0.970 / 0.936, 0.970 / 0.936, 0.963 / 0.921 (mean / worst frame,
     seeds 0-2): the goal on every film. The worst frames are the first ones, the
     two-pixel strip along the inlet crossed by stuck beads and edged by tracers
     pushed out of it (README, "Channel segmentation")."""
