@@ -137,3 +137,48 @@ def test_a_stuck_bead_across_a_strip_along_the_inlet():
     # without the inlet's handling the bead's pixels are packing
     plain = segment_channels(film, inlet_connected=False)
     assert not plain[-1][10:13, 0].any()
+
+
+def creeping_tracer_film(n=24, rows=40, cols=60):
+    """A channel along the inlet (columns 0-9, open from frame 1), a finger that
+    opens abruptly in frame 8 (rows 5-8, columns 10-17), and a black tracer (a
+    Gaussian spot of radius 1.5 px, as dark as the channel) pushed towards the
+    channel by 1/4 px a frame from column 17 until it touches it at column 12."""
+    white, dark = 200.0, 10.0
+    yy, xx = np.mgrid[:rows, :cols]
+    frames, truth = [], []
+    for k in range(n):
+        t = np.zeros((rows, cols), bool)
+        if k >= 1:
+            t[:, :10] = True
+        if k >= 8:
+            t[5:9, 10:18] = True
+        x = max(17.0 - 0.25 * k, 12.0)
+        spot = np.exp(-((xx - x) ** 2 + (yy - 25.0) ** 2) / (2 * 1.5**2))
+        image = white - (white - dark) * np.minimum(1.3 * spot, 1.0)
+        frames.append(np.where(t, dark, image).round().astype(np.uint8))
+        truth.append(t)
+    return np.stack(frames), np.stack(truth)
+
+
+def test_a_tracer_pushed_onto_the_channel_is_no_channel():
+    from trackers.segmentation import segment_channels
+
+    frames, truth = creeping_tracer_film()
+    spot = frames[-1] < 105  # the tracer's dark pixels in the last frame
+    spot[:, :10] = spot[:15] = False
+    assert spot.sum() >= 9 and not truth[-1][spot].any()
+    # frame 0 says channel where the tracer now is: without the onset judgement the
+    # tracer joins the channel it touches (measured: 12 of its 13 dark pixels)
+    plain = segment_channels(frames, onset=False)
+    assert plain[-1][spot].sum() >= 0.9 * spot.sum()
+    # with it the pixels that were dark before they turned take the side of their
+    # nearest neighbour that tells; the tracer's core, which fell from a quarter of
+    # the white to the channel's level in the last two frames, still tells channel
+    # (measured: 7 of 13)
+    masks = segment_channels(frames)
+    assert masks[-1][spot].sum() <= 0.6 * spot.sum()
+    # the finger that opened at once is kept whole, and nothing else is wrong
+    for mask, true in zip(masks, truth):
+        np.testing.assert_array_equal(mask[~spot], true[~spot])
+    np.testing.assert_array_equal(masks[8:20], truth[8:20])

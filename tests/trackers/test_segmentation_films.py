@@ -108,7 +108,8 @@ def test_each_artefact_handling_is_needed():
     frames, truth = ex.frames, ex.channel_masks_image
     full, _ = film_scores(1.0, 0)
     for option in ({"normalise": False}, {"tracers": False}, {"hole_size": 0},
-                   {"edge_threshold": None}, {"inlet_connected": False, "min_size": 0}):
+                   {"edge_threshold": None}, {"inlet_connected": False, "min_size": 0},
+                   {"onset": False}):
         without, _ = scores(segment_channels(frames, **option), truth)
         assert without < full, option
 
