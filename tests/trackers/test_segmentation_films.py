@@ -16,6 +16,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from pde_granular.virtual.camera import Camera
 from pde_granular.virtual.experiment import run_virtual_experiment
@@ -83,7 +84,7 @@ def test_the_goal_with_black_tracers_and_half_the_artefacts(level, seed):
 
 
 def test_the_default_camera():
-    """Measured: 0.968 / 0.928, 0.964 / 0.922, 0.966 / 0.916 (mean / worst frame,
+    """Measured: 0.970 / 0.936, 0.970 / 0.936, 0.963 / 0.921 (mean / worst frame,
     seeds 0-2): the goal on every film. The worst frames are the first ones, the
     two-pixel strip along the inlet crossed by stuck beads and edged by tracers
     pushed out of it (README, "Channel segmentation")."""
@@ -107,7 +108,8 @@ def test_each_artefact_handling_is_needed():
     frames, truth = ex.frames, ex.channel_masks_image
     full, _ = film_scores(1.0, 0)
     for option in ({"normalise": False}, {"tracers": False}, {"hole_size": 0},
-                   {"edge_threshold": None}, {"inlet_connected": False, "min_size": 0}):
+                   {"edge_threshold": None}, {"inlet_connected": False, "min_size": 0},
+                   {"onset": False}):
         without, _ = scores(segment_channels(frames, **option), truth)
         assert without < full, option
 
@@ -123,3 +125,37 @@ def test_segment_channels_options_are_checked():
         segment_channels(frames, n_frames=4)
     with pytest.raises(ValueError, match="3-D"):
         segment_channels(frames[0])
+
+
+@cache
+def thin_film(seed):
+    """The forward model's current defaults (a rough band of thin fingers, one 2.5 mm
+    forward cell = 2.5 px wide) on a 0.15 x 0.10 m packing, 150 frames, default camera."""
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ex = run_virtual_experiment(
+            Path(tmp) / "v", p_in=200e3, n_frames=150, length=0.15, width=0.1,
+            spacing=5e-3, pixel_size=1e-3, camera=Camera(), seed=seed,
+            keep_frames=True, write_frames=False, progress=False)
+    return ex.frames, ex.channel_masks_image
+
+
+def test_thin_fingers_at_the_default_camera():
+    """Measured (mean / worst frame, seeds 0-2): 0.947 / 0.924, 0.952 / 0.924,
+    0.953 / 0.921; without the onset judgement 0.941 / 0.906, 0.946 / 0.906,
+    0.943 / 0.905. The worst frame meets the goal on every film, the mean on two of
+    three; the floor below is the measured one, rounded down."""
+    for seed in SEEDS:
+        frames, truth = thin_film(seed)
+        # the film's channel is thin fingers: a quarter of its pixels lie on its edge
+        # (measured 0.24-0.25), three times the share of a disk of the same area
+        last = truth[-1]
+        edge = np.count_nonzero(last & ~ndimage.binary_erosion(last))
+        area = np.count_nonzero(last)
+        assert edge > 3 * 2 * np.sqrt(np.pi * area), (edge, area)  # disk: 2 sqrt(pi A)
+        mean, worst = scores(segment_channels(frames), truth)
+        assert mean >= 0.945 and worst >= 0.90, (seed, mean, worst)
+        plain, _ = scores(segment_channels(frames, onset=False), truth)
+        assert plain < mean, (seed, plain, mean)
