@@ -213,7 +213,8 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
         frames); ``max_difference``: the plain ``max |P_h − I P_{h/2}|/p_in``; ``frames``,
         ``fine_spacing`` [m], ``factor``, ``order``, ``source`` (``"image"`` or
         ``"grid masks"``); ``analytic_max`` and ``analytic_frames`` when some frames
-        have no channel yet (the error against eq:analytic over them, else absent).
+        have no channel yet, on the grid nor on the image (the error against
+        eq:analytic over them, else absent).
     """
     p_in = check_positive("p_in", p_in)
     frame_interval = check_positive("frame_interval", frame_interval)
@@ -256,7 +257,13 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
         "order": float(order),
         "source": "grid masks" if image_masks is None else "image",
     }
-    empty = [k for k in range(1, n) if not masks[k].any() and not masks[:k].any()]
+    # a channel thinner than half a cell (the inlet's lining) leaves the grid mask empty
+    # but reaches the stencil through its edge distances: the frames of eq:analytic are
+    # those without a channel on the image as well
+    shown = (masks.reshape(n, -1).any(axis=1) if image_masks is None else
+             masks.reshape(n, -1).any(axis=1)
+             | np.asarray(image_masks, dtype=bool).reshape(n, -1).any(axis=1))
+    empty = [k for k in range(1, n) if not shown[:k + 1].any()]
     if empty:
         x = cell.x[:, None]
         errs = [np.abs(pressure[k] - analytic_pressure_1d(x, k * frame_interval, cell.length,

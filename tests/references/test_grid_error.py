@@ -101,3 +101,18 @@ def test_error_regions_split_what_they_say():
     assert out["max"] == pytest.approx(0.3)
     assert out["rms"] == pytest.approx(np.sqrt(np.mean(diff[free] ** 2)))
     assert out["corner_cells"] == int(near.sum()) == 6
+
+
+def test_frames_of_the_analytic_check_have_no_channel_on_the_image_either():
+    """A lining of the inlet thinner than half a cell leaves the grid mask empty but
+    acts through the edge distances: those frames are no longer 1-D."""
+    cell = HeleShawCell(length=0.1, width=0.02, spacing=5e-3, pixel_size=1e-3)
+    masks = np.zeros((4,) + cell.shape, bool)
+    image = np.zeros((4,) + cell.image_shape(), bool)
+    image[2:, :, :2] = True  # 2 px of 5 per cell: the vote keeps the cells free
+    assert not np.stack([cell.mask_from_image(m) for m in image]).any()
+    pressure = _run(cell, masks)
+    d = np.full(4, D)
+    assert grid_error_estimate(cell, P_IN, pressure, masks, d, FRAME)["analytic_frames"] == 3
+    lined = grid_error_estimate(cell, P_IN, pressure, masks, d, FRAME, image_masks=image)
+    assert lined["analytic_frames"] == 1 and lined["source"] == "image"
