@@ -159,3 +159,21 @@ def test_thin_fingers_at_the_default_camera():
         assert mean >= 0.945 and worst >= 0.90, (seed, mean, worst)
         plain, _ = scores(segment_channels(frames, onset=False), truth)
         assert plain < mean, (seed, plain, mean)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_goal_on_the_default_scenes_film(seed):
+    """The default scene's own film (200 kPa, 0.70 x 0.32 m at 1 mm/px, 150 frames, the
+    default camera; `benchmarks/segmentation_iou.py --levels 1`): measured 0.958 / 0.941,
+    0.954 / 0.923, 0.957 / 0.932 (seeds 0-2). About 1.5 minutes per film."""
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ex = run_virtual_experiment(
+            Path(tmp) / "v", p_in=200e3, n_frames=150, spacing=5e-3, pixel_size=1e-3,
+            camera=Camera(), seed=seed, keep_frames=True, write_frames=False,
+            progress=False)
+    mean, worst = scores(segment_channels(ex.frames), ex.channel_masks_image)
+    assert mean >= 0.95 and worst >= 0.90, (seed, mean, worst)
