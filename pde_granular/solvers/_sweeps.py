@@ -367,8 +367,161 @@ def clenshaw_parallel(v, u, out, mask, extra, a, alpha, sd, p_in, p_out, idx2, i
 
 
 @nb.njit(**_JIT)
+def row_pointers(flat, nx, ny, ptr):
+    """``ptr[i] … ptr[i+1]`` are the entries of ``flat`` (sorted flat indices) in row i.
+
+    The lists of :func:`sparse_cells_into` are in row-major order, so one pass fills
+    the ``nx + 1`` pointers; the fused sweeps then fix a row's cells right after the row.
+    """
+    k = 0
+    for i in range(nx):
+        ptr[i] = k
+        end = (i + 1) * ny
+        while k < flat.size and flat[k] < end:
+            k += 1
+    ptr[nx] = k
+
+
+@nb.njit(**_JIT)
+def _step_rows(r0, r1, g0, v, u, out, nx, a, alpha, asd, p_in, p_out, idx2, idy2, masked, mptr,
+               edges, eptr, edge_extra, rsaved):
+    """Rows ``r0 … r1−1`` of :func:`clenshaw_sparse`, in rows ``r − g0`` of ``u`` and ``out``.
+
+    The arithmetic of :func:`_clenshaw_free_serial` and :func:`_clenshaw_fix` cell by
+    cell, so the values are the same bits; the fix of a row reads ``v`` and ``u`` of
+    that row only, hence it can follow the row instead of the whole sweep. ``rsaved``
+    has room for a row's masked cells.
+    """
+    ny = u.shape[1]
+    for gi in range(r0, r1):
+        li = gi - g0
+        base = gi * ny
+        k0 = mptr[gi]
+        k1 = mptr[gi + 1]
+        for k in range(k0, k1):
+            rsaved[k - k0] = out[li, masked[k] - base]
+        im = li - 1 if gi > 0 else li
+        ip = li + 1 if gi < nx - 1 else li
+        al = 1.0 if gi > 0 else -1.0
+        bl = 0.0 if gi > 0 else 2.0 * p_in
+        ar = 1.0 if gi < nx - 1 else -1.0
+        br = 0.0 if gi < nx - 1 else 2.0 * p_out
+        if ny == 1:
+            c = u[li, 0]
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2
+            out[li, 0] = a * v[gi, 0] + alpha * c + asd * lap - out[li, 0]
+        else:
+            c = u[li, 0]
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2 + (
+                u[li, 1] - c) * idy2
+            out[li, 0] = a * v[gi, 0] + alpha * c + asd * lap - out[li, 0]
+            if 0 < gi < nx - 1:
+                for j in range(1, ny - 1):
+                    c = u[li, j]
+                    lap = (u[im, j] + u[ip, j] - 2.0 * c) * idx2 + (
+                        u[li, j - 1] + u[li, j + 1] - 2.0 * c
+                    ) * idy2
+                    out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
+            else:
+                for j in range(1, ny - 1):
+                    c = u[li, j]
+                    lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
+                        u[li, j - 1] + u[li, j + 1] - 2.0 * c
+                    ) * idy2
+                    out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
+            j = ny - 1
+            c = u[li, j]
+            lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
+                u[li, j - 1] - c) * idy2
+            out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
+        for k in range(k0, k1):
+            j = masked[k] - base
+            out[li, j] = a * v[gi, j] + alpha * u[li, j] - rsaved[k - k0]
+        for k in range(eptr[gi], eptr[gi + 1]):
+            j = edges[k] - base
+            out[li, j] += asd * edge_extra[k] * (p_in - u[li, j])
+
+
+@nb.njit(**_JIT)
+def _wavefront(v, pa, pb, g0, g1, nx, j0, n, chunk, st_a, st_alpha, st_asd, st_pin, st_pout,
+               idx2, idy2, masked, mptr, edges, eptr, edge_extra, rsaved):
+    """Steps ``j0 … j0+n−1`` of the recurrence in one pass over the rows ``g0 … g1−1``.
+
+    ``pa``, ``pb`` hold those rows (local row = grid row − g0); step j reads ``pa`` and
+    overwrites ``pb`` if j is even, the reverse if odd. The rows go in chunks of
+    ``chunk``, and step l of the pass runs l chunks behind step 0: on a row it needs
+    step l−1 on that row and its two neighbours (made in this or an earlier
+    iteration) and step l−2 on that row, which only step l overwrites, and no later
+    chunk of step l−1 reads rows below the chunk of step l, so all steps work in
+    place. Away from the grid's x faces a step loses one row at each end of the band
+    (its neighbour there is unknown): after n steps the rows ``g0+n … g1−n−1`` are exact.
+    """
+    n_chunks = (g1 - g0 + chunk - 1) // chunk
+    for q in range(n_chunks + n - 1):
+        for l in range(n):
+            lo = g0 + l + 1 if g0 > 0 else 0
+            hi = g1 - l - 1 if g1 < nx else nx
+            r0 = max(g0 + (q - l) * chunk, lo)
+            r1 = min(g0 + (q - l + 1) * chunk, hi)
+            if g0 + (q - l + 1) * chunk <= lo:
+                break  # the chunk falls and lo rises with l
+            if r0 >= r1:
+                continue
+            j = j0 + l
+            if j % 2 == 0:
+                _step_rows(r0, r1, g0, v, pa, pb, nx, st_a[j], st_alpha[j], st_asd[j], st_pin[j],
+                           st_pout[j], idx2, idy2, masked, mptr, edges, eptr, edge_extra, rsaved)
+            else:
+                _step_rows(r0, r1, g0, v, pb, pa, nx, st_a[j], st_alpha[j], st_asd[j], st_pin[j],
+                           st_pout[j], idx2, idy2, masked, mptr, edges, eptr, edge_extra, rsaved)
+
+
+@nb.njit(parallel=True, **_JIT)
+def _blocks_parallel(v, pa_all, pb_all, exch, rs_all, result, bounds, depth, chunk, j0, n,
+                     parity, st_a, st_alpha, st_asd, st_pin, st_pout, idx2, idy2, masked, mptr,
+                     edges, eptr, edge_extra):
+    """Steps ``j0 … j0+n−1`` (``n ≤ depth``) on fixed row blocks, one parallel region.
+
+    Block b owns the grid rows ``bounds[b] … bounds[b+1]−1`` and keeps them with
+    ``depth`` rows of halo on each side in its own ``pa_all[b]``, ``pb_all[b]`` for the
+    whole recurrence. A region takes the halo from the neighbours' border rows of the
+    previous region (``exch[1 − parity]``), makes its n steps on the band (the halo
+    rows are made too, redundantly, as far as they stay exact: :func:`_wavefront`) and
+    publishes its own border rows to ``exch[parity]``; the two copies of ``exch``
+    keep a block from overwriting rows its neighbour is still reading. With
+    ``result`` of non-zero size, the block's rows of the last step are copied there.
+    """
+    nx = v.shape[0]
+    n_blocks = bounds.size - 1
+    for b in nb.prange(n_blocks):
+        s = bounds[b]
+        e = bounds[b + 1]
+        g0 = max(0, s - depth)
+        g1 = min(nx, e + depth)
+        pa = pa_all[b]
+        pb = pb_all[b]
+        if j0 > 0:
+            q = 1 - parity
+            if b > 0:
+                pa[: s - g0] = exch[q, b - 1, 1, 0]
+                pb[: s - g0] = exch[q, b - 1, 1, 1]
+            if b < n_blocks - 1:
+                pa[e - g0 : g1 - g0] = exch[q, b + 1, 0, 0]
+                pb[e - g0 : g1 - g0] = exch[q, b + 1, 0, 1]
+        _wavefront(v, pa, pb, g0, g1, nx, j0, n, chunk, st_a, st_alpha, st_asd, st_pin, st_pout,
+                   idx2, idy2, masked, mptr, edges, eptr, edge_extra, rs_all[b])
+        exch[parity, b, 0, 0] = pa[s - g0 : s - g0 + depth]
+        exch[parity, b, 0, 1] = pb[s - g0 : s - g0 + depth]
+        exch[parity, b, 1, 0] = pa[e - g0 - depth : e - g0]
+        exch[parity, b, 1, 1] = pb[e - g0 - depth : e - g0]
+        if result.size > 0:
+            last = pb if (j0 + n - 1) % 2 == 0 else pa
+            result[s:e] = last[s - g0 : e - g0]
+
+
+@nb.njit(**_JIT)
 def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, coeffs, m, p_in,
-                        p_out, idx2, idy2, lo, hi, parallel):
+                        p_out, idx2, idy2, lo, hi, threads, depth=8, chunk=16):
     """Replace P by ``Σ_{k≤m} c_k T_k(X) P + (1 − Σ_{k≤m} c_k) P``, clipped to [lo, hi].
 
     Clenshaw's backward recurrence ``b_k = c_k P + 2X b_{k+1} − b_{k+2}`` needs one
@@ -386,6 +539,14 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
     ``masked``, ``edges`` and ``edge_extra`` list the masked and the channel-edge
     cells (:func:`sparse_cells_into`; the mask is fixed over the interval, so the
     solver lists them once per mask), ``saved`` has room for one value per masked cell.
+
+    ``threads`` (int): the number of row blocks, one per thread (1: serial, one
+    :func:`clenshaw_sparse` pass per step). On several, each block keeps its rows
+    for the whole recurrence and the blocks meet once per ``depth`` steps, one
+    parallel region each (:func:`_blocks_parallel`), instead of once per step; each
+    region makes its ``depth`` steps in one pass over the block, in chunks of
+    ``chunk`` rows (:func:`_wavefront`). The values are those of the serial path,
+    bit for bit.
     """
     total = 0.0
     for k in range(m + 1):
@@ -393,24 +554,73 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
     if m == 0:
         acc[:, :] = coeffs[0] * P
         return _finish(P, P, acc, 1.0 - total, lo, hi)
-    # b_{m+1} = b_{m+2} = 0
-    b1 = wa  # b_{k+1}
-    b2 = wb  # b_{k+2}, overwritten by b_k
-    b1[:, :] = 0.0
-    b2[:, :] = 0.0
+    # step j = 0 … m of the recurrence: b_k for k = m … 1, then the sum S with
+    # α = 1 (S = c_0 P + X b_1 − b_2); X of step j scales the faces by β_{k+1}
+    n_steps = m + 1
+    st_a = np.empty(n_steps)
+    st_alpha = np.empty(n_steps)
+    st_beta = np.empty(n_steps)
     beta1 = 0.0
     beta2 = 0.0
-    for k in range(m, 0, -1):
-        clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[k], 2.0, sd,
-                        beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
+    for j in range(m):
+        k = m - j
+        st_a[j] = coeffs[k]
+        st_alpha[j] = 2.0
+        st_beta[j] = beta1
         beta0 = coeffs[k] + 2.0 * beta1 - beta2
-        b1, b2 = b2, b1
         beta2 = beta1
         beta1 = beta0
-    # S = c_0 P + X b_1 − b_2
-    clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, coeffs[0], 1.0, sd,
-                    beta1 * p_in, beta1 * p_out, idx2, idy2, parallel)
-    return 0.0, _sum_clip(P, b2, 1.0 - total, lo, hi)
+    st_a[m] = coeffs[0]
+    st_alpha[m] = 1.0
+    st_beta[m] = beta1
+    st_asd = st_alpha * sd
+    st_pin = st_beta * p_in
+    st_pout = st_beta * p_out
+    nx, ny = P.shape
+    mptr = np.empty(nx + 1, dtype=np.int64)
+    eptr = np.empty(nx + 1, dtype=np.int64)
+    row_pointers(masked, nx, ny, mptr)
+    row_pointers(edges, nx, ny, eptr)
+    # (the count is an argument: numba.get_num_threads here would stop the disk cache);
+    # a block needs at least depth rows, the halo it lends its neighbours
+    depth = max(1, min(depth, n_steps))
+    n_blocks = max(1, min(threads, nx // depth))
+    # b_{m+1} = b_{m+2} = 0 (also the parallel path's zeroed buffers)
+    if n_blocks == 1:
+        # on one thread a pass per step is the fastest (measured against the
+        # wavefront of _wavefront, which spends on its per-row calls what it saves
+        # in passes over the grid)
+        b1 = wa  # b_{k+1}
+        b2 = wb  # b_{k+2}, overwritten by b_k
+        b1[:, :] = 0.0
+        b2[:, :] = 0.0
+        for j in range(n_steps):
+            clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, st_a[j], st_alpha[j],
+                            sd, st_pin[j], st_pout[j], idx2, idy2, False)
+            if j < m:
+                b1, b2 = b2, b1
+        return 0.0, _sum_clip(P, b2, 1.0 - total, lo, hi)
+    bounds = np.empty(n_blocks + 1, dtype=np.int64)
+    for b in range(n_blocks + 1):
+        bounds[b] = (b * nx) // n_blocks
+    rows = 0
+    for b in range(n_blocks):
+        rows = max(rows, bounds[b + 1] - bounds[b] + 2 * depth)
+    pa_all = np.zeros((n_blocks, rows, ny))
+    pb_all = np.zeros((n_blocks, rows, ny))
+    exch = np.empty((2, n_blocks, 2, 2, depth, ny))
+    rs_all = np.empty((n_blocks, ny))
+    none = wa[:0]
+    j0 = 0
+    parity = 0
+    while j0 < n_steps:
+        n = min(depth, n_steps - j0)
+        _blocks_parallel(P, pa_all, pb_all, exch, rs_all, wa if j0 + n == n_steps else none,
+                         bounds, depth, chunk, j0, n, parity, st_a, st_alpha, st_asd, st_pin,
+                         st_pout, idx2, idy2, masked, mptr, edges, eptr, edge_extra)
+        j0 += n
+        parity = 1 - parity
+    return 0.0, _sum_clip(P, wa, 1.0 - total, lo, hi)
 
 
 @nb.njit(**_JIT)

@@ -421,7 +421,7 @@ class _DiffusionPropagator:
         return _sweeps.chebyshev_diffusion(
             P, a, b, acc, self._masked[:n_m], self._edges[:n_e], self._edge_extra[:n_e],
             self._saved[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in, self.eq.p_out,
-            self.idx2, self.idy2, lo, hi, self.threads > 1)
+            self.idx2, self.idy2, lo, hi, self.threads)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work

@@ -319,3 +319,60 @@ def test_sparse_clenshaw_step_matches_the_masked_stencil():
     old = out.copy()
     _sweeps.clenshaw_serial(v, u, old, mask, extra, a, alpha, sd, p_in, p_out, idx2, idy2)
     np.testing.assert_allclose(old, expected, rtol=1e-13, atol=1e-9)
+
+
+def test_chebyshev_row_blocks_match_the_forward_recurrence():
+    """The row-block path (halo exchange every ``depth`` steps) gives the serial values.
+
+    Reference: ``Σ c_k T_k(X) P + (1 − Σ c_k) P`` by the forward three-term recurrence
+    in numpy on the augmented vector (w, β), X from an explicit stencil (x ghosts
+    2·β·face − w, sealed y walls, the edge term, the identity in the mask). Several
+    block counts, depths and chunk sizes, some blocks only ``depth`` rows high; all of
+    them equal the serial Clenshaw sum bit for bit.
+    """
+    from pde_granular.solvers import _sweeps
+
+    rng = np.random.default_rng(5)
+    nx, ny = 41, 13
+    mask = np.zeros((nx, ny), dtype=bool)
+    mask[:15, 5:7] = True
+    mask[20, 1:12] = True
+    extra = np.zeros((nx, ny))
+    extra[15, 5:7] = 2e5
+    extra[:15, 4] = 1e5
+    extra[mask] = 0.0
+    p_in, p_out, sd, idx2, idy2 = 3e4, 5e3, 1e-6, 2.5e5, 1.6e5
+    P = rng.uniform(0.0, p_in, (nx, ny))
+    P[mask] = p_in
+    m = 23
+    coeffs = rng.uniform(-1.0, 1.0, m + 1) / (1.0 + np.arange(m + 1)) ** 2
+
+    def X(w, beta):
+        padded = np.pad(w, 1, mode="edge")
+        padded[0, 1:-1] = 2 * beta * p_in - w[0]
+        padded[-1, 1:-1] = 2 * beta * p_out - w[-1]
+        lap = ((padded[:-2, 1:-1] + padded[2:, 1:-1] - 2 * w) * idx2
+               + (padded[1:-1, :-2] + padded[1:-1, 2:] - 2 * w) * idy2)
+        return np.where(mask, w, w + sd * (lap + extra * (beta * p_in - w)))
+
+    t_prev, t_cur = P.copy(), X(P, 1.0)  # β stays 1: X maps the constant to itself
+    expected = coeffs[0] * t_prev + coeffs[1] * t_cur
+    for k in range(2, m + 1):
+        t_prev, t_cur = t_cur, 2 * X(t_cur, 1.0) - t_prev
+        expected += coeffs[k] * t_cur
+    expected += (1.0 - coeffs.sum()) * P
+
+    masked, edges, edge_extra = _sweeps._sparse_cells(mask, extra)
+    results = {}
+    for threads, depth, chunk in ((1, 8, 16), (2, 8, 16), (2, 3, 1), (3, 5, 2), (4, 10, 4),
+                                  (5, 8, 100)):
+        got = P.copy()
+        wa, wb, acc = (np.full((nx, ny), np.nan) for _ in range(3))
+        _sweeps.chebyshev_diffusion(got, wa, wb, acc, masked, edges, edge_extra,
+                                    np.empty(masked.size), sd, coeffs, m, p_in, p_out, idx2,
+                                    idy2, -1e12, 1e12, threads, depth, chunk)
+        results[threads, depth, chunk] = got
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-7)
+    serial = results[1, 8, 16]
+    for key, got in results.items():
+        assert np.array_equal(got, serial), key
