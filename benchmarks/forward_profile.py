@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib
 import json
 import os
 import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
+
+from profile_run import PartTimer  # the same exclusive-time wrapper, per frame here
 
 #: (module, attribute path, part)
 TIMED = [
@@ -49,30 +50,18 @@ TIMED = [
 ]
 
 
-class PartTimer:
+class FrameTimer(PartTimer):
     """Wall time per part and per frame, exclusive of the timed parts nested inside."""
 
     def __init__(self):
+        super().__init__(TIMED)
         self.frames: list[dict[str, float]] = []
         self.current: dict[str, float] = defaultdict(float)
-        self.calls: dict[str, int] = defaultdict(int)
-        self._stack: list[list] = []
         self._frame_start = None
 
-    def wrap(self, func, part: str):
-        @functools.wraps(func)
-        def timed(*args, **kwargs):
-            self._stack.append([part, time.perf_counter(), 0.0])
-            try:
-                return func(*args, **kwargs)
-            finally:
-                name, start, nested = self._stack.pop()
-                total = time.perf_counter() - start
-                self.current[name] += total - nested
-                self.calls[name] += 1
-                if self._stack:
-                    self._stack[-1][2] += total
-        return timed
+    def add(self, part: str, seconds: float) -> None:
+        super().add(part, seconds)
+        self.current[part] += seconds
 
     def frame_done(self) -> None:
         now = time.perf_counter()
@@ -85,15 +74,7 @@ class PartTimer:
         self._frame_start = now
 
     def install(self) -> None:
-        seen = set()
-        for module_name, path, part in TIMED:
-            module = importlib.import_module(module_name)
-            owner, _, attr = path.rpartition(".")
-            target = getattr(module, owner) if owner else module
-            if not hasattr(target, attr) or (id(target), attr) in seen:
-                continue
-            seen.add((id(target), attr))
-            setattr(target, attr, self.wrap(getattr(target, attr), part))
+        super().install()
         # a frame ends when its camera image is made (the last step of `record`)
         from pde_granular.virtual import camera
 
@@ -127,7 +108,7 @@ def main(argv=None) -> None:
 
     scene = load_scene(args.scene, time__n_frames=args.frames)
     cell = cell_from_scene(scene)
-    timer = PartTimer()
+    timer = FrameTimer()
     timer.install()
     v, tm = scene.virtual, scene.time
     load = os.getloadavg()

@@ -54,10 +54,16 @@ PER_FRAME = {"forward model (growth, flow, truth pressure)", "rendering",
 class PartTimer:
     """Wall time per part, exclusive of the timed parts nested inside it."""
 
-    def __init__(self):
+    def __init__(self, timed=None):
+        #: (module, function or Class.method, part) of every function to time
+        self.timed = TIMED if timed is None else timed
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
         self._stack: list[list] = []  # [part, start, time of nested parts]
+
+    def add(self, part: str, seconds: float) -> None:
+        """Count ``seconds`` of exclusive time to ``part``."""
+        self.seconds[part] += seconds
 
     def wrap(self, func, part: str):
         @functools.wraps(func)
@@ -68,7 +74,7 @@ class PartTimer:
             finally:
                 name, start, nested = self._stack.pop()
                 total = time.perf_counter() - start
-                self.seconds[name] += total - nested
+                self.add(name, total - nested)
                 self.calls[name] += 1
                 if self._stack:
                     self._stack[-1][2] += total
@@ -76,7 +82,7 @@ class PartTimer:
 
     def install(self) -> None:
         seen = set()
-        for module_name, path, part in TIMED:
+        for module_name, path, part in self.timed:
             module = importlib.import_module(module_name)
             owner, _, attr = path.rpartition(".")
             target = getattr(module, owner) if owner else module
