@@ -46,8 +46,9 @@ def test_realistic_camera_errors_include_the_segmentation(tmp_path):
     assert scene.virtual.camera == "realistic"
     result = run_scene(scene, tmp_path, progress=False)
     truth = result.measurements["truth"]
-    # measured 0.86 mean, 0.80 worst frame (README, "Channel segmentation")
-    assert 0.8 <= truth["mask_iou_mean"] < 1.0 and 0.75 <= truth["mask_iou_min"] < 1.0
+    # the pipeline meets the segmentation goal through the whole run: measured 0.974
+    # mean, 0.965 worst frame (README, "Channel segmentation")
+    assert 0.95 <= truth["mask_iou_mean"] < 1.0 and 0.90 <= truth["mask_iou_min"] < 1.0
     summary = (tmp_path / "summary.md").read_text()
     assert "channel mask IoU (mean over frames, pixels)" in summary
 
