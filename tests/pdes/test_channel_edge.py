@@ -46,23 +46,32 @@ def _slab_with_edge(theta: float, n_channel: int = 3):
     return cell, mask, edges, linear
 
 
+def _stencil_rates(cell, mask, edges, field):
+    """The rate of ``field`` [Pa/s] by every stencil that carries the channel edges:
+    the compiled and numpy rates, the fused sweep, the operator, the sparse system and
+    the flux form (compiled and numpy)."""
+    eq = PorePressurePDE(cell, P_IN, D, channel_mask=mask, edge_fractions=edges)
+    state = ScalarField(cell.grid, field)
+    rates = {
+        "compiled": eq.make_pde_rhs(state, backend="numba")(state.data, 0.0),
+        "numpy": eq.evolution_rate(state).data,
+        "fused sweep": _DiffusionPropagator(eq, parallel=False).rate(field.copy()),
+        "operator": D * apply_laplacian(field, cell, mask, 1.0, P_IN, edge_fractions=edges),
+    }
+    a_mat, b_vec = laplacian_system(cell, mask, D, P_IN, edge_fractions=edges)
+    rates["sparse"] = (a_mat @ field.ravel() + b_vec).reshape(cell.shape)
+    flux = PorePressurePDE(cell, P_IN, np.full(cell.shape, D), porosity=np.full(cell.shape, 0.5),
+                           channel_mask=mask, edge_fractions=edges)
+    rates["flux form"] = flux.make_pde_rhs(state, backend="numba")(state.data, 0.0)
+    rates["flux form, numpy"] = flux.evolution_rate(state).data
+    return rates
+
+
 @pytest.mark.parametrize("theta", [0.05, 0.3, 0.5, 0.8, 1.0])
 def test_linear_profile_from_the_edge_is_steady_in_every_stencil(theta):
     cell, mask, edges, linear = _slab_with_edge(theta)
     scale = P_IN * D / cell.spacings[0] ** 2
-    eq = PorePressurePDE(cell, P_IN, D, channel_mask=mask, edge_fractions=edges)
-    state = ScalarField(cell.grid, linear)
-    rates = {
-        "compiled": eq.make_pde_rhs(state, backend="numba")(state.data, 0.0),
-        "numpy": eq.evolution_rate(state).data,
-        "fused sweep": _DiffusionPropagator(eq, parallel=False).rate(linear.copy()),
-        "operator": D * apply_laplacian(linear, cell, mask, 1.0, P_IN, edge_fractions=edges),
-    }
-    a_mat, b_vec = laplacian_system(cell, mask, D, P_IN, edge_fractions=edges)
-    rates["sparse"] = (a_mat @ linear.ravel() + b_vec).reshape(cell.shape)
-    flux = PorePressurePDE(cell, P_IN, np.full(cell.shape, D), porosity=np.full(cell.shape, 0.5),
-                           channel_mask=mask, edge_fractions=edges)
-    rates["flux form"] = flux.make_pde_rhs(state, backend="numba")(state.data, 0.0)
+    rates = _stencil_rates(cell, mask, edges, linear)
     for name, rate in rates.items():
         assert np.abs(rate).max() <= 1e-10 * scale, name
     # the fv reference (independent assembly) agrees
@@ -96,22 +105,10 @@ def test_linear_profile_from_a_channel_lining_the_inlet_is_steady(theta):
     linear = P_IN * (cell.length - cell.x[:, None]) / (cell.length - x_edge) * np.ones((1, ny))
     slope = -P_IN / (cell.length - x_edge)
     scale = P_IN * D / dx**2
-    eq = PorePressurePDE(cell, P_IN, D, channel_mask=mask, edge_fractions=edges)
-    state = ScalarField(cell.grid, linear)
-    rates = {
-        "compiled": eq.make_pde_rhs(state, backend="numba")(state.data, 0.0),
-        "numpy": eq.evolution_rate(state).data,
-        "fused sweep": _DiffusionPropagator(eq, parallel=False).rate(linear.copy()),
-        "operator": D * apply_laplacian(linear, cell, mask, 1.0, P_IN, edge_fractions=edges),
-    }
-    a_mat, b_vec = laplacian_system(cell, mask, D, P_IN, edge_fractions=edges)
-    rates["sparse"] = (a_mat @ linear.ravel() + b_vec).reshape(cell.shape)
-    flux = PorePressurePDE(cell, P_IN, np.full(cell.shape, D), porosity=np.full(cell.shape, 0.5),
-                           channel_mask=mask, edge_fractions=edges)
-    rates["flux form"] = flux.make_pde_rhs(state, backend="numba")(state.data, 0.0)
-    rates["flux form, numpy"] = flux.evolution_rate(state).data
+    rates = _stencil_rates(cell, mask, edges, linear)
     for name, rate in rates.items():
         assert np.abs(rate).max() <= 1e-10 * scale, (name, theta)
+    state = ScalarField(cell.grid, linear)
     # upwind advection from the inlet sees the gradient over θ: −v ∂p/∂x exactly
     v = np.zeros((2,) + cell.shape)
     v[0] = 0.3
