@@ -36,12 +36,10 @@ import time
 
 import numba as nb
 import numpy as np
-import scipy.sparse as sp
 from pde.trackers.base import TrackerBase
-from scipy.sparse.linalg import expm_multiply
 
 from pde_granular import HeleShawCell, PorePressurePDE, crank_nicolson_reference
-from pde_granular.operators import laplacian_system
+from pde_granular.references.exact import exact_frames
 from pde_granular.solvers import _sweeps
 from pde_granular.solvers.threads import use_threads
 from pde_granular.virtual.fingers import growing_finger_masks
@@ -95,20 +93,6 @@ def run_cn(cell, masks, keep=False):
     frames = crank_nicolson_reference(cell, P_IN, D, masks, FRAME, alpha=0.5)
     n = len(masks)
     return frames, (time.perf_counter() - t0) / n, (time.process_time() - c0) / n, {}
-
-
-def expm_frames(cell, masks) -> np.ndarray:
-    P = np.zeros(cell.shape)
-    out = []
-    for mask in masks:
-        P[mask] = P_IN
-        A, b = laplacian_system(cell, mask, D, P_IN, 0.0)
-        n = A.shape[0]
-        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, n)), None]])
-        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
-        P[mask] = P_IN
-        out.append(P.copy())
-    return np.array(out)
 
 
 def methods(cell, masks, cn_frames: int) -> dict:
@@ -264,7 +248,7 @@ def main(argv=None) -> None:
     reference, *_ = run_pypde(cell, masks, keep=True, threads=1, solver="exponential",
                               tolerance=1e-11, parallel=False)
     if args.check_frames:
-        exact = expm_frames(cell, masks[: args.check_frames])
+        exact = exact_frames(cell, P_IN, D, masks[: args.check_frames], FRAME)
         gap = np.abs(reference[: args.check_frames] - exact).max() / P_IN
         print(f"reference (exponential, tol 1e-11) against expm_multiply over the first "
               f"{args.check_frames} frames: {gap:.1e} p_in")

@@ -47,15 +47,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import expm_multiply
 
 import pde
 from pde.trackers.base import TrackerBase
 from pde_granular import HeleShawCell, analytic_pressure_1d
-from pde_granular.operators import laplacian_system
 from pde_granular.pdes import PorePressurePDE
 from pde_granular.references.crank_nicolson import crank_nicolson_reference
+from pde_granular.references.exact import exact_frames
 import pde_granular.solvers  # noqa: F401 - registers solver='exponential'
 from trackers import ChannelMaskTracker
 
@@ -89,22 +87,6 @@ def growing_fingers(shape, n_frames: int, seed: int = 1) -> np.ndarray:
         tips = grown
         masks[k] = current
     return masks
-
-
-def expm_reference(cell, masks, initial=None) -> np.ndarray:
-    """Exact semi-discrete pressure at the end of each frame (expm_multiply)."""
-    P = np.zeros(cell.shape) if initial is None else initial.copy()
-    out = np.empty((len(masks),) + cell.shape)
-    for k, mask in enumerate(masks):
-        P[mask] = P_IN
-        A, b = laplacian_system(cell, mask, D, P_IN, 0.0)
-        n = A.shape[0]
-        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, n)), None]])
-        vec = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))
-        P = vec[:-1].reshape(cell.shape)
-        P[mask] = P_IN
-        out[k] = P
-    return out
 
 
 def rigid_reference(cell, n_frames: int) -> np.ndarray:
@@ -657,7 +639,7 @@ def main_integrators(args):
     print("(b) growing fingers, a new mask every frame", flush=True)
     masks_b = growing_fingers(cell.shape, args.frames)
     t0 = time.perf_counter()
-    ref_b = expm_reference(cell, masks_b)
+    ref_b = exact_frames(cell, P_IN, D, masks_b, FRAME)
     checks["expm_reference_seconds"] = time.perf_counter() - t0
     tight = run_pypde(cell, masks_b, "exponential", None, tolerance=1e-12)[0]
     checks["expm_vs_exponential_1e-12"] = float(np.abs(tight - ref_b).max() / P_IN)

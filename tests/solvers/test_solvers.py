@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 from numpy.polynomial import chebyshev as npcheb
 from pde.solvers.base import SolverBase
 from pde.trackers.base import TrackerBase
-from scipy.sparse.linalg import expm_multiply
 
 from pde_granular import HeleShawCell, analytic_pressure_1d
-from pde_granular.operators import laplacian_system
 from pde_granular.pdes import PorePressurePDE
+from pde_granular.references.exact import exact_frames
 from pde_granular.solvers import (
     ExponentialSolver,
     accumulation_bounds,
@@ -59,21 +57,6 @@ def finger_masks(shape, n):
             masks[k, 3:6, 2:4] = True
     masks[n - 2] = False  # the channel closes for one frame
     return masks
-
-
-def expm_frames(cell, masks, diffusivity):
-    """Semi-discrete exact pressure at each frame end, by expm_multiply."""
-    P = np.zeros(cell.shape)
-    out = []
-    for mask in masks:
-        P[mask] = P_IN
-        A, b = laplacian_system(cell, mask, diffusivity, P_IN, 0.0)
-        n = A.shape[0]
-        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, n)), None]])
-        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
-        P[mask] = P_IN
-        out.append(P.copy())
-    return np.array(out)
 
 
 def run(eq, masks, **solver_args):
@@ -149,7 +132,7 @@ def test_changing_masks_match_expm_reference(tolerance):
     masks = finger_masks(cell.shape, 8)
     eq = PorePressurePDE(cell, P_IN, 0.32)
     frames, times, info = run(eq, masks, tolerance=tolerance)
-    ref = expm_frames(cell, masks, 0.32)
+    ref = exact_frames(cell, P_IN, 0.32, masks, FRAME)
     np.testing.assert_allclose(times, FRAME * np.arange(1, 9), rtol=0, atol=1e-15)
     err = np.abs(frames - ref).max() / P_IN
     assert err <= tolerance
@@ -200,7 +183,7 @@ def test_diffusivity_field_uses_pde_kernel():
     masks = finger_masks(cell.shape, 3)
     frames, _, info = run(PorePressurePDE(cell, P_IN, field), masks, tolerance=1e-8)
     assert info["kernel"] == "pde-rate-kernel"
-    ref = expm_frames(cell, masks, field)
+    ref = exact_frames(cell, P_IN, field, masks, FRAME)
     assert np.abs(frames - ref).max() < 1e-8 * P_IN
 
 
@@ -219,12 +202,8 @@ def test_diffusivity_change_between_frames():
              tracker=[rec, ChannelMaskTracker(masks, FRAME, pde=eq), Switch(interrupts=FRAME)])
     P = np.zeros(cell.shape)
     for k, mask in enumerate(masks):
-        P[mask] = P_IN
         d = 0.32 if k % 2 == 0 else 0.05
-        A, b = laplacian_system(cell, mask, d, P_IN, 0.0)
-        aug = sp.bmat([[A, sp.csr_matrix(b.reshape(-1, 1))], [sp.csr_matrix((1, A.shape[0])), None]])
-        P = expm_multiply(aug.tocsr() * FRAME, np.append(P.ravel(), 1.0))[:-1].reshape(cell.shape)
-        P[mask] = P_IN
+        P = exact_frames(cell, P_IN, d, mask[None], FRAME, initial=P)[-1]
     assert np.abs(rec.frames[-1] - P).max() < 1e-9 * P_IN
 
 
