@@ -260,9 +260,9 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
     # a channel thinner than half a cell (the inlet's lining) leaves the grid mask empty
     # but reaches the stencil through its edge distances: the frames of eq:analytic are
     # those without a channel on the image as well
-    shown = (masks.reshape(n, -1).any(axis=1) if image_masks is None else
-             masks.reshape(n, -1).any(axis=1)
-             | np.asarray(image_masks, dtype=bool).reshape(n, -1).any(axis=1))
+    shown = masks.reshape(n, -1).any(axis=1)
+    if image_masks is not None:
+        shown |= np.asarray(image_masks, dtype=bool).reshape(n, -1).any(axis=1)
     empty = [k for k in range(1, n) if not shown[:k + 1].any()]
     if empty:
         x = cell.x[:, None]
