@@ -220,20 +220,35 @@ def run_rule(geometry, spacing, rule, images, d, p_in, frame, tolerance=1e-3):
     return np.array(fields), masks, cell
 
 
-def at_centres(fields, fine_cell, cell):
-    """Fine fields at the centres of ``cell``: the fine cell there, or the mean of the four
-    around a fine vertex (a whole number of fine cells per coarse cell)."""
+def at_centres(fields, fine_cell, cell, fine_masks=None, p_in=None):
+    """Fine fields at the centres of ``cell``: the fine cell there, or, at a fine vertex
+    (an even number of fine cells per coarse cell), the mean of the four around it.
+
+    With ``fine_masks`` (the channel of each fine field) a vertex that touches a channel
+    cell reads ``p_in``: the fine grid's channel is the union of its closed channel
+    cells with ``p_in`` on their faces, so such a vertex lies on the channel's edge,
+    where the solution is ``p_in`` exactly. The mean of the four would put a channel
+    cell's ``p_in`` beside a free cell's value half a fine cell from the edge, an error
+    of first order in the fine spacing.
+    """
     factor = int(round(cell.spacings[0] / fine_cell.spacings[0]))
     nx, ny = cell.shape
     blocks = fields.reshape(len(fields), nx, factor, ny, factor)
     h = factor // 2
     if factor % 2:
         return blocks[:, :, h, :, h]
-    return blocks[:, :, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(2, 4))
+    out = blocks[:, :, h - 1:h + 1, :, h - 1:h + 1].mean(axis=(2, 4))
+    if fine_masks is not None:
+        m = np.asarray(fine_masks, bool).reshape(len(fields), nx, factor, ny, factor)
+        on_edge = m[:, :, h - 1:h + 1, :, h - 1:h + 1].any(axis=(2, 4))
+        out[on_edge] = p_in
+    return out
 
 
-def rule_errors(fields, masks, reference_at_centres, p_in):
-    """Regions of the error at t_k (k = 1 … n−1) before frame k's mask acts."""
+def rule_errors(fields, masks, reference_at_centres, p_in, images=None):
+    """Regions of the error at t_k (k = 1 … n−1) before frame k's mask acts; with
+    ``images`` (the channel the reference solved, per frame) the corners of the image's
+    channel count as corners too."""
     from pde_granular.operators import masked_neighbours
     from pde_granular.references.grid_error import error_regions
 
@@ -242,7 +257,9 @@ def rule_errors(fields, masks, reference_at_centres, p_in):
         diff.append((fields[k - 1] - reference_at_centres[k - 1]) / p_in)
         new = masks[k - 1] & ~(masks[k - 2] if k >= 2 else np.zeros_like(masks[0]))
         invaded.append(masked_neighbours(new).any(axis=0))
-    return error_regions(diff, masks[1:], invaded=invaded)
+    # the field at t_k ran with frame k−1's channel: its corners are that image's
+    return error_regions(diff, masks[1:], invaded=invaded,
+                         image_masks=None if images is None else images[:len(masks) - 1])
 
 
 def _segment_cut(image, xc, yc, di, dj, h, px, py):
@@ -335,20 +352,23 @@ def reference_check(geometry, images, d, p_in, frame, dt, reference, spacings=(5
     half = HeleShawCell(length=geometry["length"], width=geometry["width"],
                         spacing=(pitch[0] / 2, pitch[1] / 2), gap=geometry["gap"],
                         pixel_size=geometry["pixel_size"])
-    masks = np.ascontiguousarray(images.transpose(0, 2, 1).repeat(2, axis=1).repeat(2, axis=2))
+    pixel_masks = images.transpose(0, 2, 1)
+    masks = np.ascontiguousarray(pixel_masks.repeat(2, axis=1).repeat(2, axis=2))
     alpha = float(np.max(d)) * dt / min(half.spacings) ** 2
     fine = crank_nicolson_reference(half, p_in, d, masks, frame, alpha, rannacher_steps=1)
     out = {}
     for spacing in spacings:
         cell = HeleShawCell(length=geometry["length"], width=geometry["width"], spacing=spacing,
                             gap=geometry["gap"], pixel_size=geometry["pixel_size"])
-        a = at_centres(reference[:len(images)], pixel, cell)
-        b = at_centres(fine, half, cell)
         grid = np.stack([cell.mask_from_image(m) for m in images])
-        diff = np.concatenate([np.abs(a[k - 1] - b[k - 1])[~grid[k]] / p_in
-                               for k in range(1, len(images))])
-        out[f"{spacing:g}"] = {"max": float(diff.max()), "rms": float(np.sqrt(np.mean(diff**2)))}
-    return out, fine, half
+        for read, (ma, mb) in {"edge": (pixel_masks, masks), "mean of four": (None, None)}.items():
+            a = at_centres(reference[:len(images)], pixel, cell, ma, p_in)
+            b = at_centres(fine, half, cell, mb, p_in)
+            diff = np.concatenate([np.abs(a[k - 1] - b[k - 1])[~grid[k]] / p_in
+                                   for k in range(1, len(images))])
+            key = f"{spacing:g}" if read == "edge" else f"{spacing:g}, mean of four"
+            out[key] = {"max": float(diff.max()), "rms": float(np.sqrt(np.mean(diff**2)))}
+    return out, fine, half, masks
 
 
 def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
@@ -358,6 +378,7 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
     print(f"{n_frames} frames segmented in {time.perf_counter() - t0:.0f} s", flush=True)
     t0 = time.perf_counter()
     reference, pixel_cell = image_reference(geometry, images, d, p_in, frame, dt)
+    pixel_masks = images.transpose(0, 2, 1)
     print(f"reference {pixel_cell.shape} (Crank–Nicolson, steps ≈ {dt * 1e6:g} µs) in "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     time_frames = min(5, n_frames)
@@ -373,7 +394,9 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
         for rule in RUN_RULES:
             t0 = time.perf_counter()
             fields, masks, cell = run_rule(geometry, spacing, rule, images, d, p_in, frame)
-            e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
+            e = rule_errors(fields, masks,
+                            at_centres(reference, pixel_cell, cell, pixel_masks, p_in), p_in,
+                            images)
             result["cases"].append({"spacing": spacing, "rule": rule, **e})
             print(f"  dx = {spacing * 1e3:g} mm {rule:28s}: rms {e['rms']:.2e}  max beyond corners "
                   f"{e['max_beyond_corners']:.2e}  at corners {e['max_corners']:.2e}  next to "
@@ -383,18 +406,20 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
     if check_frames:
         t0 = time.perf_counter()
         n = min(check_frames, n_frames)
-        result["reference_check"], fine, half = reference_check(
+        result["reference_check"], fine, half, half_masks = reference_check(
             geometry, images[:n], d[:n], p_in, frame, dt, reference, spacings)
         result["reference_check_frames"] = n
         for key, c in result["reference_check"].items():
-            print(f"  the reference against the grid twice as fine at the {float(key) * 1e3:g} mm "
-                  f"centres, frames 1-{n - 1}: max {c['max']:.2e}, rms {c['rms']:.2e} "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            spacing, _, read = key.partition(", ")
+            print(f"  the reference against the grid twice as fine at the {float(spacing) * 1e3:g} "
+                  f"mm centres ({read or 'edge read'}), frames 1-{n - 1}: max {c['max']:.2e}, "
+                  f"rms {c['rms']:.2e} ({time.perf_counter() - t0:.0f} s)", flush=True)
         if n == n_frames:
             # every frame on the finer grid: the package's rule against it as well
             for spacing in spacings:
                 fields, masks, cell = run_rule(geometry, spacing, "sub-cell", images, d, p_in, frame)
-                e = rule_errors(fields, masks, at_centres(fine, half, cell), p_in)
+                e = rule_errors(fields, masks, at_centres(fine, half, cell, half_masks, p_in),
+                                p_in, images)
                 result["cases"].append({"spacing": spacing, "rule": "sub-cell",
                                         "reference": "half-pixel grid", **e})
                 print(f"  dx = {spacing * 1e3:g} mm sub-cell against the half-pixel grid: rms "
@@ -402,7 +427,8 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
                       f"corners {e['max_corners']:.2e}", flush=True)
     t0 = time.perf_counter()
     fields, masks, cell = cut_prototype(geometry, 5e-3, images, d, p_in, frame)
-    e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell), p_in)
+    e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell, pixel_masks, p_in),
+                    p_in, images)
     result["cases"].append({"spacing": 5e-3, "rule": "prototype: free segments cut too", **e})
     print(f"  dx = 5 mm prototype, free segments cut too: rms {e['rms']:.2e}  max beyond "
           f"corners {e['max_beyond_corners']:.2e}  at corners {e['max_corners']:.2e}  next to "

@@ -89,7 +89,24 @@ def refined_masks(cell: HeleShawCell, masks, image_masks=None, factor: int = 2):
     return fine, fine_masks, edges
 
 
-def corner_cells(mask) -> np.ndarray:
+def _reentrant_vertices(mask: np.ndarray) -> np.ndarray:
+    """Vertices ``(nx + 1, ny + 1)`` of a grid that are re-entrant corners of the packing.
+
+    A vertex with exactly one channel cell among its four, or two on a diagonal. The
+    inlet face counts as channel (it carries ``p_in`` too: a channel reaching the inlet
+    has no corner there), the sealed walls as mirrors and the outlet as packing.
+    """
+    pad = np.pad(mask, ((1, 0), (0, 0)), constant_values=True)        # inlet
+    pad = np.pad(pad, ((0, 1), (0, 0)), constant_values=False)        # outlet
+    pad = np.pad(pad, ((0, 0), (1, 1)), mode="edge")                  # sealed walls
+    # the four cells around each vertex (vertex (a, b) between pad cells a, a+1, b, b+1)
+    q00, q10 = pad[:-1, :-1], pad[1:, :-1]
+    q01, q11 = pad[:-1, 1:], pad[1:, 1:]
+    count = q00.astype(int) + q10 + q01 + q11
+    return (count == 1) | ((count == 2) & (q00 == q11))
+
+
+def corner_cells(mask, image_mask=None) -> np.ndarray:
     """Free cells within one cell of a re-entrant corner of the packing.
 
     A re-entrant corner of the packing (a convex corner of the channel, where the
@@ -100,32 +117,48 @@ def corner_cells(mask) -> np.ndarray:
     returned are the free cells sharing such a vertex: their centres are 0.71 cells
     from it, the next ones at least 1.58.
 
+    With ``image_mask`` the corners of the channel the image draws count as well: a
+    channel one pixel wider than the grid sees, or a pixel standing out of its edge,
+    has corners between the grid's vertices. The free cells whose closed area holds
+    such a corner are returned too (their centres are at most 0.71 cells from it, as
+    above). Where the grid holds an even number of pixels per cell a pixel corner can
+    be a cell centre: the exact pressure there is ``p_in`` with an unbounded gradient
+    beside it.
+
     Parameters
     ----------
     mask : array_like of bool, shape (nx, ny)
         Channel mask.
+    image_mask : array_like of bool, shape (rows, cols), optional
+        The channel in the image (``[row, col] = [y, x]``, spanning the packing).
 
     Returns
     -------
     numpy.ndarray of bool, shape (nx, ny)
     """
     mask = np.asarray(mask, dtype=bool)
-    pad = np.pad(mask, ((1, 0), (0, 0)), constant_values=True)        # inlet
-    pad = np.pad(pad, ((0, 1), (0, 0)), constant_values=False)        # outlet
-    pad = np.pad(pad, ((0, 0), (1, 1)), mode="edge")                  # sealed walls
-    # the four cells around each vertex (vertex (a, b) between pad cells a, a+1, b, b+1)
-    q00, q10 = pad[:-1, :-1], pad[1:, :-1]
-    q01, q11 = pad[:-1, 1:], pad[1:, 1:]
-    count = q00.astype(int) + q10 + q01 + q11
-    diagonal = (count == 2) & (q00 == q11)
-    corner = (count == 1) | diagonal
+    corner = _reentrant_vertices(mask)
     # a cell (i, j) has the vertices (i..i+1, j..j+1) of that array
     near = corner[:-1, :-1] | corner[1:, :-1] | corner[:-1, 1:] | corner[1:, 1:]
+    if image_mask is not None:
+        image = np.asarray(image_mask, dtype=bool).T
+        nx, ny = mask.shape
+        cols, rows = image.shape
+        a, b = np.nonzero(_reentrant_vertices(image))
+        # pixel vertex a is at grid coordinate X = a nx / cols: in cell floor(X), and
+        # also in X - 1 when it lies on a face; integer arithmetic keeps that exact
+        ia_lo = np.clip((a * nx - 1) // cols, 0, nx - 1)
+        ia_hi = np.clip((a * nx) // cols, 0, nx - 1)
+        jb_lo = np.clip((b * ny - 1) // rows, 0, ny - 1)
+        jb_hi = np.clip((b * ny) // rows, 0, ny - 1)
+        for ii in (ia_lo, ia_hi):
+            for jj in (jb_lo, jb_hi):
+                near[ii, jj] = True
     return near & ~mask
 
 
-def error_regions(diff: list[np.ndarray], masks, *, invaded: list[np.ndarray] | None = None
-                  ) -> dict:
+def error_regions(diff: list[np.ndarray], masks, *, invaded: list[np.ndarray] | None = None,
+                  image_masks=None) -> dict:
     """Max and RMS of a pressure error over the regions the channel defines.
 
     Parameters
@@ -137,6 +170,9 @@ def error_regions(diff: list[np.ndarray], masks, *, invaded: list[np.ndarray] | 
     invaded : list of numpy.ndarray of bool, optional
         Per frame, the free cells next to a channel cell added at the frame's start:
         their field has evolved for one frame only since ``p_in`` reached them.
+    image_masks : sequence of numpy.ndarray of bool, shape (rows, cols), optional
+        Per frame, the channel in the image that the reference solved: its corners
+        count as corners too (``image_mask`` of :func:`corner_cells`).
 
     Returns
     -------
@@ -151,7 +187,7 @@ def error_regions(diff: list[np.ndarray], masks, *, invaded: list[np.ndarray] | 
     n_corner = 0
     for k, (e, m) in enumerate(zip(diff, masks)):
         m = np.asarray(m, bool)
-        near = corner_cells(m)
+        near = corner_cells(m, None if image_masks is None else image_masks[k])
         n_corner += int(near.sum())
         free_vals.append(e[~m])
         far_vals.append(e[~m & ~near])

@@ -79,6 +79,32 @@ def test_corner_cells_of_a_finger_from_the_inlet():
     assert corner_cells(diag)[4, 3] and corner_cells(diag)[5, 2]
 
 
+def test_corner_cells_see_the_corners_of_the_image_channel():
+    """A pixel standing out of the channel's edge has corners the grid does not see.
+
+    Grid of 2 × 2 pixels per cell, inlet strip two pixels deep (one grid column, no
+    corner on the grid), and one pixel at x = 2, y = 12 standing out of it: its two
+    free corners, (3, 13) and (3, 12) in pixels, are the centre of cell (1, 6) and a
+    point on the face between cells (1, 5) and (1, 6). Those two cells are returned;
+    the pixel's corners on the strip are not corners of the packing.
+    """
+    from pde_granular.references.grid_error import corner_cells
+
+    image = np.zeros((20, 16), bool)            # [row = y, col = x]
+    image[:, :2] = True
+    image[12, 2] = True
+    mask = np.zeros((8, 10), bool)              # [x, y]
+    mask[0] = True
+    assert not corner_cells(mask).any()
+    near = corner_cells(mask, image)
+    assert set(zip(*np.nonzero(near))) == {(1, 5), (1, 6)}
+    # a pixel corner on a cell face between two free cells marks both; inside one, one
+    image_mid = np.zeros((20, 16), bool)
+    image_mid[:, :2] = True
+    image_mid[9, 2] = True                      # corners (3, 9) and (3, 10)
+    assert set(zip(*np.nonzero(corner_cells(mask, image_mid)))) == {(1, 4), (1, 5)}
+
+
 def test_error_regions_split_what_they_say():
     from pde_granular.references.grid_error import corner_cells, error_regions
 
