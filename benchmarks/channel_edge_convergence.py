@@ -46,11 +46,17 @@ from each frame on with the run's diffusivity of that frame, is solved
 Errors at ``t_k`` before frame k's mask acts, over the packing of frames 1 … n−1
 (regions of :func:`pde_granular.references.grid_error.error_regions`: RMS, maximum
 beyond one cell from the re-entrant corners, maximum at the corners, maximum next to
-the cells invaded at the last frame). ``--check-reference N`` solves the first N
-frames once more on a grid twice as fine as the pixels and reports how far the
-reference is from it at the coarse centres; with N equal to ``--frames`` the
-package's rule is measured against that finer reference as well (the README's last
-column: ``--run RUN --check-reference 20``). Writes
+the cells invaded at the last frame). The corners are those of the grid's mask and
+those of the image's channel (a pixel standing out of the edge has two: where a cell
+holds an even number of pixels they can be cell centres). The reference is read at
+the coarse centres exactly (:func:`at_centres`): a centre on a reference vertex that
+touches a reference channel cell lies on the reference's channel edge and reads
+``p_in``; elsewhere the mean of the cells around it. ``--check-reference N`` solves
+the first N frames once more on a grid twice as fine as the pixels and reports how
+far the reference is from it at the coarse centres (read both ways); with N equal to
+``--frames`` the package's rule is measured against that finer reference, and against
+the two references extrapolated to zero spacing, as well (the README's last columns:
+``--run RUN --check-reference 20``). Writes
 ``benchmarks/results/channel_edge_default_run.json``.
 """
 
@@ -418,13 +424,19 @@ def main_run(folder: Path, n_frames: int = 20, dt: float = 10e-6,
             # every frame on the finer grid: the package's rule against it as well
             for spacing in spacings:
                 fields, masks, cell = run_rule(geometry, spacing, "sub-cell", images, d, p_in, frame)
-                e = rule_errors(fields, masks, at_centres(fine, half, cell, half_masks, p_in),
-                                p_in, images)
-                result["cases"].append({"spacing": spacing, "rule": "sub-cell",
-                                        "reference": "half-pixel grid", **e})
-                print(f"  dx = {spacing * 1e3:g} mm sub-cell against the half-pixel grid: rms "
-                      f"{e['rms']:.2e}  max beyond corners {e['max_beyond_corners']:.2e}  at "
-                      f"corners {e['max_corners']:.2e}", flush=True)
+                fine_at = at_centres(fine, half, cell, half_masks, p_in)
+                pixel_at = at_centres(reference, pixel_cell, cell, pixel_masks, p_in)
+                # the two references extrapolated to zero spacing at second order (the
+                # order of the face rule away from the corners; the edge read is exact)
+                references = {"half-pixel grid": fine_at,
+                              "extrapolated": fine_at + (fine_at - pixel_at) / 3}
+                for name, ref_at in references.items():
+                    e = rule_errors(fields, masks, ref_at, p_in, images)
+                    result["cases"].append({"spacing": spacing, "rule": "sub-cell",
+                                            "reference": name, **e})
+                    print(f"  dx = {spacing * 1e3:g} mm sub-cell against the {name} reference: "
+                          f"rms {e['rms']:.2e}  max beyond corners {e['max_beyond_corners']:.2e}"
+                          f"  at corners {e['max_corners']:.2e}", flush=True)
     t0 = time.perf_counter()
     fields, masks, cell = cut_prototype(geometry, 5e-3, images, d, p_in, frame)
     e = rule_errors(fields, masks, at_centres(reference, pixel_cell, cell, pixel_masks, p_in),

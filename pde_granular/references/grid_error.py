@@ -282,7 +282,9 @@ def grid_error_estimate(cell: HeleShawCell, p_in: float, pressure, masks, diffus
         new = masks[k - 1] & ~(masks[k - 2] if k >= 2 else np.zeros_like(masks[0]))
         invaded.append(masked_neighbours(new).any(axis=0))
     scale = float(factor) ** order / (float(factor) ** order - 1.0)
-    regions = error_regions(diff, masks[1:], invaded=invaded)
+    # the fine field at t_k ran with frame k − 1's image: its corners count as well
+    regions = error_regions(diff, masks[1:], invaded=invaded,
+                            image_masks=None if image_masks is None else image_masks[: n - 1])
     out = {
         **{key: (scale * v if key.startswith(("max", "rms")) else v)
            for key, v in regions.items()},
