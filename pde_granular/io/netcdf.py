@@ -293,7 +293,9 @@ class FrameWriter:
                 name,
                 spec.dtype,
                 spec.dims,
-                zlib=compress and chunks is not None,
+                # static fields too (written once, so never rewritten): the truth's two
+                # threshold maps are 0.1 MB smaller
+                zlib=compress and bool(spec.dims),
                 complevel=complevel,
                 shuffle=True,
                 chunksizes=chunks,
