@@ -251,11 +251,12 @@ TRUTH_VARIABLES = {
     # frame (segmentation IoU); the increments every frame (the DIC check) on 2**-14 px
     # = 6e-5 px, far below the DIC error they are compared with, and with the run's
     # DIC at its subset centres only (truth_file_schema); the totals at every pixel on
-    # 2**-10 px = 1e-3 px (the DIC's totals drift by 1e-2 px and more)
+    # 2**-7 px = 7.8e-3 px (max error 3.9e-3 px: no check reads them, and the DIC's
+    # totals they would be set against drift by 1e-2 px and more)
     "displacement_x_image": _f4(_IMAGE, "px", _INCREMENT.format("x (u)"), 4),
     "displacement_y_image": _f4(_IMAGE, "px", _INCREMENT.format("y (v)"), 4),
-    "total_displacement_x_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), 3),
-    "total_displacement_y_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), 3),
+    "total_displacement_x_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("x", "pixel centre"), 2),
+    "total_displacement_y_image": _f4(_IMAGE, "px", _LAGRANGIAN.format("y", "pixel centre"), 2),
 }
 
 #: the fields of the truth that no check reads frame by frame
