@@ -1,6 +1,8 @@
 """Reading speed of the stored files for the figures: one run folder against another.
 
-Reads, with plain ``xarray.open_dataset``, what the paper's figures read (the
+Reads, as the figures do (``pde_granular.io.derived.open_stored``: plain
+``xarray.open_dataset`` plus the velocities and strain rates derived from the stored
+increments where a file does not store them), what the paper's figures read (the
 pressure and channel of ``results.nc``; ``u``, ``v``, ``vx``, ``vy``, ``u_total``,
 ``v_total`` of ``dic.nc``; the figures' strains of ``strain.nc``), alternately from
 the two folders, and prints the median time of each and their ratio. Run it on two
@@ -19,7 +21,7 @@ import statistics
 import time
 from pathlib import Path
 
-import xarray as xr
+from pde_granular.io.derived import open_stored
 
 #: file -> variables the figures read from it
 READ = {
@@ -33,7 +35,7 @@ def read_for_figures(folder: Path) -> float:
     """Seconds to open and load the figures' variables of a run folder."""
     t0 = time.perf_counter()
     for name, variables in READ.items():
-        with xr.open_dataset(folder / name) as ds:
+        with open_stored(folder / name) as ds:
             for var in variables:
                 ds[var].load()
     return time.perf_counter() - t0

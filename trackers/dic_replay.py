@@ -16,6 +16,7 @@ import numpy as np
 import xarray as xr
 from pde.trackers.base import InfoDict, TrackerBase
 
+from pde_granular.io.derived import open_stored
 from pde_granular.io.schema import subset_dims
 from pde_granular.validation import check_positive
 
@@ -49,7 +50,7 @@ class DICReplayTracker(TrackerBase):
             self._open()
 
     def _open(self) -> None:
-        self._ds = xr.open_dataset(self.path)
+        self._ds = open_stored(self.path)
         times = np.asarray(self._ds["time"], dtype=float)
         self._frames = {int(round(t / self.frame_interval)): i for i, t in enumerate(times)}
         ydim, xdim = subset_dims(self._ds)

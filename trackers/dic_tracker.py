@@ -22,7 +22,9 @@ from pde.trackers.base import TrackerBase
 from pde_granular.validation import check_positive
 from pde_granular.geometry import HeleShawCell
 from pde_granular.io.netcdf import FrameWriter
-from pde_granular.io.schema import (DIC_VARIABLES, STRAIN_RATE_VARIABLES, STRAIN_VARIABLES,
+from pde_granular.io.derived import open_stored
+from pde_granular.io.schema import (DIC_FILE_VARIABLES, DIC_VARIABLES, INTERVAL,
+                                    STRAIN_RATE_VARIABLES, STRAIN_VARIABLES, file_variables,
                                     SUBSET_COORDS, SUBSET_X, SUBSET_Y, select, subset_coords)
 
 from ._base import check_frame_interval_fits, frame_index
@@ -241,7 +243,7 @@ class DICSequence:
     def writer(self, path: str | os.PathLike, **attrs: Any) -> FrameWriter:
         """A :class:`FrameWriter` with this sequence's grid and DIC variables."""
         coords = subset_coords(self.y, self.x)
-        variables = dict(DIC_VARIABLES)
+        variables = dict(DIC_FILE_VARIABLES)
         base = {
             "title": "subset DIC of the packing: displacements, velocities, correlation",
             "subset_radius_px": self.subset_radius,
@@ -259,6 +261,24 @@ def _record(ds: xr.Dataset, names) -> dict[str, np.ndarray]:
     return {name: ds[name].values for name in names}
 
 
+def file_record(data, interval: float, names) -> dict[str, Any]:
+    """The record a file with variables ``names`` takes from one result ``data``.
+
+    ``data`` maps names to arrays (a result dataset or :meth:`DICSequence.si_fields`);
+    ``interval`` [s] is the time between its two frames, stored as ``interval`` where
+    the file has it (the velocities and strain rates derive from it on reading). A
+    file written before they were derived stores them and gets them.
+    """
+    out: dict[str, Any] = {}
+    for name in names:
+        if name == INTERVAL:
+            out[name] = float(interval)
+        else:
+            values = data[name]
+            out[name] = getattr(values, "values", values)
+    return out
+
+
 class DICTracker(TrackerBase):
     """Correlate the film frame by frame during a py-pde run and store the fields.
 
@@ -271,8 +291,11 @@ class DICTracker(TrackerBase):
     cell : HeleShawCell, optional
         Source of ``pixel_size`` [m/px].
     output : str or Path, optional
-        NetCDF file receiving ``u, v, u_total, v_total, vx, vy, correlation,
-        converged`` on ``(time, y, x)``; nothing is stored when omitted.
+        NetCDF file receiving ``u, v, u_total, v_total, correlation, converged`` on
+        ``(time, y_subset, x_subset)`` and the pair's ``interval`` [s] on ``time``; the
+        velocities ``vx, vy`` are ``u, v / interval``, which
+        :func:`pde_granular.io.derived.open_stored` adds on reading. Nothing is stored
+        when omitted.
     interrupts : optional
         py-pde interrupt specification; default ``frame_interval``.
     **kwargs
@@ -362,7 +385,8 @@ class DICTracker(TrackerBase):
             return
         result = self.sequence.advance(k, t)
         if self._writer is not None:
-            self._writer.append(t, **_record(result, DIC_VARIABLES))
+            self._writer.append(t, **file_record(result, result.attrs["frame_interval"],
+                                                 self._writer.variables))
 
     def finalize(self, info=None) -> None:
         if self._writer is not None:
@@ -396,7 +420,10 @@ class StrainTracker(TrackerBase):
     include : sequence of str, optional
         The variables ``output`` stores (all of them by default); a run keeps the
         ones its figures draw (:data:`pde_granular.io.schema.STRAIN_FIGURE_VARIABLES`),
-        the rest follows from ``dic.nc``. :attr:`last_result` always has all.
+        the rest follows from ``dic.nc``. A rate is stored as its increment and the
+        pair's ``interval`` (:func:`pde_granular.io.schema.file_variables`; readers get
+        it back with :func:`pde_granular.io.derived.open_stored`). :attr:`last_result`
+        always has all.
     """
 
 
@@ -439,7 +466,7 @@ class StrainTracker(TrackerBase):
             seq = self.dic_tracker.sequence
             coords = subset_coords(seq.y, seq.x)
             self._writer = FrameWriter(
-                self.output, coords, self.variables,
+                self.output, coords, file_variables(self.variables),
                 {"title": "strains of the total displacement and strain rates of the increments",
                  "window_radius": self.window_radius, "equation": "eq:strain"},
             )
@@ -470,7 +497,9 @@ class StrainTracker(TrackerBase):
         self._last_time = result.attrs.get("time")
         self.last_result = self.compute(result)
         if self._writer is not None:
-            self._writer.append(t, **_record(self.last_result, list(self._writer.variables)))
+            self._writer.append(t, **file_record(self.last_result,
+                                                 self.last_result.attrs["frame_interval"],
+                                                 self._writer.variables))
 
     def finalize(self, info=None) -> None:
         if self._writer is not None:
@@ -505,8 +534,9 @@ def run_dic(
     Returns
     -------
     xarray.Dataset
-        The DIC variables on ``(time, y, x)`` in SI units, one record per frame
-        ``k ≥ 1`` at ``t = k · frame_interval``.
+        The DIC variables (with ``vx``, ``vy``) on ``(time, y_subset, x_subset)`` in SI
+        units, one record per frame ``k ≥ 1`` at ``t = k · frame_interval``; read back
+        from ``output`` (with its ``interval``) where one is given.
     """
     from tqdm.auto import tqdm
 
@@ -521,14 +551,15 @@ def run_dic(
         for k in tqdm(range(1, n), disable=not progress, desc="DIC", unit="frame"):
             res = seq.advance(k)
             if writer is not None:
-                writer.append(k * frame_interval, **_record(res, DIC_VARIABLES))
+                writer.append(k * frame_interval,
+                              **file_record(res, res.attrs["frame_interval"], writer.variables))
             else:
                 records.append(res[list(DIC_VARIABLES)].expand_dims(time=[k * frame_interval]))
     finally:
         if writer is not None:
             writer.close()
     if output is not None:
-        with xr.open_dataset(output) as ds:
+        with open_stored(output) as ds:
             return ds.load()
     ds = xr.concat(records, dim="time")
     ds["time"].attrs.update(units="s", long_name="time since the start of injection")

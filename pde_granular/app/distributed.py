@@ -274,7 +274,10 @@ def _commit_pair(seq, res, k: int, writer, output: Path, manifest: dict) -> dict
     """Add pair ``k−1 → k`` to the totals, append it to ``dic.nc`` and commit it."""
     seq.accumulator.add_result(res)
     t = k * seq.frame_interval
-    writer.append(t, **seq.si_fields(res, seq.frame_interval))
+    from trackers.dic_tracker import file_record
+
+    writer.append(t, **file_record(seq.si_fields(res, seq.frame_interval), seq.frame_interval,
+                                   writer.variables))
     return commit_frame(
         output, k, t, np.stack([seq.accumulator.u, seq.accumulator.v]),
         records={DIC_FILE: writer}, manifest=manifest, allow_nonfinite=True,

@@ -14,7 +14,8 @@ Inputs (SI, names as written by the trackers):
   ``u_total``, ``v_total`` [m], ``vx``, ``vy`` [m s⁻¹], strain rates
   ``volumetric_rate``, ``shear_rate`` [s⁻¹] and, for Fig. J, the incremental strains
   ``volumetric_increment``, ``gamma_xy_increment`` (computed from ``u``, ``v`` when
-  absent). Figs. CD, frontA and frontB show the velocity averaged over the paper's
+  absent); the stored files leave the velocities and rates to the reader
+  (:func:`pde_granular.io.derived.open_stored` adds them). Figs. CD, frontA and frontB show the velocity averaged over the paper's
   10 ms windows (:func:`trackers.coupling.windowed_velocity`; a dataset already
   averaged, attribute ``velocity_window_frames``, is used as it is), the strain and
   ``C_dir`` maps the 1 ms increments, as in the paper.

@@ -14,13 +14,14 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..io.derived import open_stored
 from ..io.schema import subset_dims
 
 __all__ = ["write_movie"]
 
 
 def _open(path: Path):
-    return xr.open_dataset(path) if path.is_file() else None
+    return open_stored(path) if path.is_file() else None
 
 
 def _record_at(ds: xr.Dataset | None, t: float):

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..io.checkpoint import MANIFEST_NAME, read_manifest
+from ..io.derived import open_stored
 from .sweep import SWEEP_FILE
 
 __all__ = ["open_results"]
@@ -70,7 +71,7 @@ def open_results(
     path = directory / name
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist")
-    ds = xr.open_dataset(path, chunks=chunks)
+    ds = open_stored(path, chunks=chunks)
     if manifest is not None:
         ds.attrs["run_status"] = manifest.get("status", "unknown")
         if manifest.get("status") != "complete":

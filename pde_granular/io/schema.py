@@ -16,7 +16,10 @@ from .netcdf import VariableSpec
 
 __all__ = [
     "COMPACTION_VARIABLES",
+    "DERIVED_VARIABLES",
+    "DIC_FILE_VARIABLES",
     "DIC_VARIABLES",
+    "INTERVAL",
     "PRESSURE_VARIABLES",
     "PROFILE_VARIABLES",
     "STRAIN_FIGURE_VARIABLES",
@@ -32,6 +35,7 @@ __all__ = [
     "TRUTH_VARIABLES",
     "PRESSURE_ROUNDING",
     "digits_for",
+    "file_variables",
     "select",
     "subset_coords",
     "subset_dims",
@@ -137,23 +141,70 @@ PROFILE_VARIABLES = {
     "depth_difference": VariableSpec(("time",), "m", "s_L - s_D"),
 }
 
+#: the per-record variable of ``dic.nc`` and ``strain.nc`` that the velocities and
+#: strain rates are derived from: the time between the two correlated frames
+INTERVAL = "interval"
+_INTERVAL_SPEC = VariableSpec(("time",), "s", "time between the two correlated frames "
+                              "(the pair's reference frame and this one)")
+
 #: ``dic.nc`` (:class:`trackers.dic_tracker.DICSequence`): float32 on a quantum of
-#: about the DIC's best error (~1e-3 px on DIC Challenge Sample 14), i.e. an eighth
-#: of its noise in a run (0.008 px at rest in the default run): displacements on
-#: 2**-20 m = 9.5e-7 m (max error 4.8e-7 m = 7e-4 px at 0.7 mm/px), correlation on
-#: 2**-10; velocities finer, on 2**-14 m/s = 6e-5 m/s, because the rheology fit sets
-#: its speed threshold from the median absolute velocity at rest, which a quantum
-#: of 1e-3 m/s (an eighth of the noise) shifts by 0.7 % in the fitted alpha
+#: about the DIC's best error (~1e-3 px on DIC Challenge Sample 14). The increments
+#: ``u``, ``v`` on 2**-24 m = 6e-8 m (max error 3e-8 m = 3e-5 px at 1 mm/px), fine
+#: enough that the velocities derived from them on reading (``vx = u / interval``,
+#: :data:`DERIVED_VARIABLES`) keep the 2**-14 m/s = 6e-5 m/s they had when stored
+#: apart: the rheology fit sets its speed threshold from the median absolute
+#: velocity at rest, which a quantum of 1e-3 m/s (an eighth of the noise) shifts by
+#: 0.7 % in the fitted alpha. The totals on 2**-20 m = 9.5e-7 m (max error 4.8e-7 m =
+#: 5e-4 px), correlation on 2**-10. These are the variables of one DIC result in
+#: memory (:attr:`trackers.dic_tracker.DICSequence.last_result`); the file stores
+#: :data:`DIC_FILE_VARIABLES`
 DIC_VARIABLES = {
-    "u": _f4(_DIC, "m", "incremental displacement along x since the previous frame", 6),
-    "v": _f4(_DIC, "m", "incremental displacement along y since the previous frame", 6),
+    "u": _f4(_DIC, "m", "incremental displacement along x since the previous frame", 7),
+    "v": _f4(_DIC, "m", "incremental displacement along y since the previous frame", 7),
     "u_total": _f4(_DIC, "m", "total Lagrangian displacement along x since the first frame", 6),
     "v_total": _f4(_DIC, "m", "total Lagrangian displacement along y since the first frame", 6),
+    # derived on reading; the digits are those of u / interval at 1 ms frames
     "vx": _f4(_DIC, "m s-1", "granular velocity along x (increment / frame interval)", 4),
     "vy": _f4(_DIC, "m s-1", "granular velocity along y (increment / frame interval)", 4),
     "correlation": _f4(_DIC, "1", "zero-normalised cross-correlation of the subset", 3),
     "converged": VariableSpec(_DIC, "1", "1 where the subset was correlated", "i1"),
 }
+
+#: variables a reader gets without the file storing them: ``name -> source``, the
+#: value being ``source / interval`` (:func:`pde_granular.io.derived.add_derived`);
+#: storing them would repeat their source at the same precision (3.7 and 6.1 MB of
+#: the default run's strain and DIC files)
+DERIVED_VARIABLES = {
+    "vx": "u",
+    "vy": "v",
+    "volumetric_rate": "volumetric_increment",
+    "shear_rate": "gamma_xy_increment",
+}
+
+#: what ``dic.nc`` stores: :data:`DIC_VARIABLES` without the derived velocities, with
+#: the interval of each record
+DIC_FILE_VARIABLES = {**{name: spec for name, spec in DIC_VARIABLES.items()
+                         if name not in DERIVED_VARIABLES},
+                      INTERVAL: _INTERVAL_SPEC}
+
+
+def file_variables(specs: dict[str, VariableSpec]) -> dict[str, VariableSpec]:
+    """The variables a file stores for readers to see ``specs``: the derived ones
+    (:data:`DERIVED_VARIABLES`) replaced by their sources and the record interval."""
+    out: dict[str, VariableSpec] = {}
+    derived = False
+    for name, spec in specs.items():
+        if name in DERIVED_VARIABLES:
+            derived = True
+            source = DERIVED_VARIABLES[name]
+            if source not in out:
+                out[source] = {**DIC_VARIABLES, **STRAIN_VARIABLES}[source]
+        else:
+            out[name] = spec
+    if derived:
+        out[INTERVAL] = _INTERVAL_SPEC
+    return out
+
 
 #: the strains of eq:strain that ``strain.nc`` stores, each of the incremental and of
 #: the total displacement (names of :func:`trackers.strain.green_lagrange_strain`)
@@ -184,8 +235,10 @@ STRAIN_TOTAL_VARIABLES = {
 }
 #: ... both together ...
 STRAIN_VARIABLES = {**STRAIN_INCREMENT_VARIABLES, **STRAIN_TOTAL_VARIABLES}
-#: ... and the strain rates of the latest increment (increment / frame interval), on
-#: 2**-4 = 0.0625 s-1 (max error 0.031 s-1; noise 0.8 s-1 at rest over 1 ms frames)
+#: ... and the strain rates of the latest increment (increment / frame interval),
+#: derived on reading from the stored increments (:data:`DERIVED_VARIABLES`): at 1 ms
+#: frames on 2**-14 / 1e-3 = 0.061 s-1 (max error 0.031 s-1, the digits below; noise
+#: 0.8 s-1 at rest)
 STRAIN_RATE_VARIABLES = {
     "volumetric_rate": _f4(_DIC, "s-1", "volumetric strain rate of the latest increment", 1),
     "shear_rate": _f4(_DIC, "s-1", "shear strain rate of the latest increment", 1),

@@ -8,6 +8,7 @@ import pytest
 import xarray as xr
 
 from pde_granular.io.checkpoint import ResumeError, read_manifest
+from pde_granular.io.derived import open_stored
 from pde_granular.app.pipeline import checkpoint_blockers, plan_components, run_scene
 from pde_granular.app.scenes import load_scene
 
@@ -61,12 +62,14 @@ def test_stopped_virtual_dic_run_resumes_to_the_uninterrupted_files(tmp_path, mo
         resumed = run_scene(scene, cut, progress=False, resume=True)
 
     for name, variables in (("results.nc", ("pressure", "channel_mask", "porosity")),
-                            ("dic.nc", ("u", "v", "u_total", "v_total", "vx", "correlation")),
+                            ("dic.nc", ("u", "v", "u_total", "v_total", "vx", "interval", "correlation")),
                             ("strain.nc", ("exx_total", "eyy_total", "exy_increment",
                                            "volumetric_increment", "volumetric_rate")),
                             ("compaction.nc", ("front_depth", "zone_area", "front_speed",
                                                "compacted_zone"))):
-        with xr.open_dataset(ref.output / name) as a, xr.open_dataset(cut / name) as b:
+        # the velocities and strain rates as readers get them (derived from the stored
+        # increments), so that a resumed run's interval is checked too
+        with open_stored(ref.output / name) as a, open_stored(cut / name) as b:
             assert a.sizes == b.sizes, name
             np.testing.assert_array_equal(a["time"].values, b["time"].values)
             for var in variables:  # round-off relative to the field's scale

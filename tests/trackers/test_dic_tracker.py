@@ -8,6 +8,7 @@ from pde.trackers.base import TrackerBase
 import xarray as xr
 
 from pde_granular.geometry import HeleShawCell
+from pde_granular.io.derived import open_stored
 from pde_granular.virtual import render_speckles, speckle_pattern
 from trackers.dic_tracker import DICTracker, StrainTracker, run_dic
 
@@ -43,7 +44,12 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
     eq.solve(state, t_range=4 * DT_FRAME, dt=1e-4, solver="euler", tracker=[dic, strain],
              backend="numpy")
     ps = cell.pixel_size
-    with xr.open_dataset(dic_path) as ds:
+    with xr.open_dataset(dic_path) as plain:
+        # the velocities are derived on reading, from the stored increments
+        assert "vx" not in plain and "vy" not in plain
+        np.testing.assert_allclose(plain.interval.values, DT_FRAME, rtol=1e-12)
+        assert plain.interval.attrs["units"] == "s"
+    with open_stored(dic_path) as ds:
         assert ds.sizes["time"] == 4
         np.testing.assert_allclose(ds.time.values, DT_FRAME * np.arange(1, 5), rtol=1e-9)
         for name, unit in (("u", "m"), ("u_total", "m"), ("vx", "m s-1"), ("correlation", "1"),
@@ -62,8 +68,19 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
         np.testing.assert_allclose(ds.v_total.values[-1][ok], 4 * SHIFT_V * ps, atol=0.02 * ps)
         ok = ds.converged.values[-1] == 1
         np.testing.assert_allclose(ds.vy.values[-1][ok], SHIFT_V * ps / DT_FRAME, atol=0.01 * ps / DT_FRAME)
-    with xr.open_dataset(strain_path) as st:
+    with xr.open_dataset(strain_path) as plain:
+        assert "volumetric_rate" not in plain and "volumetric_increment" in plain
+    with open_stored(strain_path) as st:
         assert st.sizes["time"] == 4
+        # the rate derived on reading against the one the tracker computed from the
+        # unrounded displacements: apart by the rounding of the stored increment only
+        for name in ("volumetric_rate", "shear_rate"):
+            computed = strain.last_result[name].values
+            ok = np.isfinite(computed)
+            assert ok.mean() > 0.5
+            np.testing.assert_allclose(
+                st[name].values[-1][ok], computed[ok], rtol=1e-6,
+                atol=1.0001 * storage_tolerance("volumetric_increment") / DT_FRAME)
         assert st.volumetric_rate.attrs["units"] == "s-1"
         exx = st.exx_total.values[-1]
         e_true = 4 * STRAIN + 0.5 * (4 * STRAIN) ** 2  # Green-Lagrange of the total stretch
@@ -79,7 +96,7 @@ def test_trackers_in_a_pde_run(tmp_path, film, cell):
             st.volumetric_increment.values, st.volumetric_rate.values * DT_FRAME, rtol=0,
             atol=1.0001 * (storage_tolerance("volumetric_increment")
                            + storage_tolerance("volumetric_rate") * DT_FRAME))
-        for name in st.data_vars:
+        for name in set(st.data_vars) - {"interval"}:
             assert st[name].attrs["units"] in ("1", "s-1"), name
             assert ("increment" in name) != ("total" in name) or name.endswith("_rate"), name
     assert dic.last_result is not None and dic.last_result.u.attrs["units"] == "m"

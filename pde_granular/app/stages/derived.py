@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from ...io.derived import open_stored
 from ...io.netcdf import write_dataset
 
 __all__ = ["at_stored_frames", "write_patterns", "write_profiles", "write_rheology"]
@@ -53,7 +54,7 @@ def write_rheology(results: Path, dic_path: Path, compaction_path: Path | None, 
     if compaction_path is not None:
         with xr.open_dataset(compaction_path) as compaction:
             t_c = float(compaction.attrs.get("compaction_time", math.nan))
-    with xr.open_dataset(results) as pressure, xr.open_dataset(dic_path) as dic:
+    with xr.open_dataset(results) as pressure, open_stored(dic_path) as dic:
         averaged = windowed_velocity(dic, window)
         rheo = rheology_dataset(pressure, at_stored_frames(averaged, pressure, frame_interval),
                                 threshold=pixel_size / 10,

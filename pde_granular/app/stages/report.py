@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 import xarray as xr
 
+from ...io.derived import open_stored
 from ...io.schema import STRAIN_FIGURE_VARIABLES
 from .derived import at_stored_frames
 
@@ -15,7 +16,7 @@ STRAIN_FOR_FIGURES = STRAIN_FIGURE_VARIABLES
 
 
 def _open(path: Path | None):
-    return None if path is None or not Path(path).exists() else xr.open_dataset(path)
+    return None if path is None or not Path(path).exists() else open_stored(path)
 
 
 def draw_figures(results: Path | None, files: dict[str, Path], output: Path,
