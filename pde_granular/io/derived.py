@@ -86,7 +86,13 @@ def add_derived(ds: xr.Dataset) -> xr.Dataset:
             values = indexing.LazilyIndexedArray(
                 _PerRecordQuotient(src.variable, interval.variable))
         added[name] = xr.Variable(src.dims, values, attrs)
-    return ds.assign(added) if added else ds
+    if not added:
+        return ds
+    out = ds.assign(added)
+    # closing the new dataset closes the file (assign does not carry that over): a
+    # writer that reopens the file afterwards (the run's final stamps) finds it free
+    out.set_close(ds.close)
+    return out
 
 
 def open_stored(path: str | os.PathLike, **kwargs: Any) -> xr.Dataset:

@@ -13,6 +13,7 @@ from conftest import storage_tolerance
 from pde_granular.app.client import get_client
 from pde_granular.app.distributed import DIC_FILE, correlate_sequence
 from pde_granular.app.results import open_results
+from pde_granular.io.derived import open_stored
 from pde_granular.app.sweep import SWEEP_FILE, sweep
 from pde_granular.io.checkpoint import ResumeError, read_manifest
 from pde_granular.io.schema import PRESSURE_ROUNDING
@@ -45,7 +46,8 @@ def client():
 
 
 def load(path) -> xr.Dataset:
-    with xr.open_dataset(path) as ds:
+    """A stored file as its readers see it (velocities derived from the increments)."""
+    with open_stored(path) as ds:
         return ds.load()
 
 

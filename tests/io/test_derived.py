@@ -59,6 +59,9 @@ def test_velocities_are_the_stored_increments_over_their_interval(tmp_path):
     with open_stored(path, chunks={"time": 2}) as lazy:
         assert lazy["vx"].chunks is not None
         np.testing.assert_allclose(lazy["vx"].values, expected, rtol=1e-6, equal_nan=True)
+    # closed with the dataset: the file can be appended to again at once
+    with FrameWriter(path, mode="a") as w:
+        w.append(1.0, u=np.zeros((4, 6)), v=np.zeros((4, 6)), interval=1e-3)
 
 
 def test_a_file_that_stores_the_velocities_keeps_its_own(tmp_path):
