@@ -324,51 +324,66 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
     degree[:, :-1] += open_y
     degree[:, 1:] += open_y
     for _ in range(max_iterations):
-        if not jammed.any():
+        rows = np.flatnonzero(jammed.any(axis=1))
+        if rows.size == 0:
             break
-        labels, n_comp = ndimage.label(jammed)
+        cols = np.flatnonzero(jammed.any(axis=0))
+        # Everything an iteration touches (the edge cells, the faces the fluxes cross,
+        # the cells they fill) lies within one cell of the jammed set, and cells
+        # outside it keep their ρ ≤ ρ_max + tol: so the iteration runs on the jammed
+        # set's bounding box grown by one cell, a small part of the grid
+        box = (slice(max(rows[0] - 1, 0), rows[-1] + 2), slice(max(cols[0] - 1, 0), cols[-1] + 2))
+        jam = jammed[box]
+        fr = free[box]
+        r = rho[box]
+        ox, oy = open_x[box[0].start:box[0].stop - 1, box[1]], open_y[box[0], box[1].start:box[1].stop - 1]
+        labels, n_comp = ndimage.label(jam)
         # a jammed component needs an unjammed packing neighbour to shed its excess
-        edge = _dilate(jammed) & free & ~jammed
-        sheds = np.unique(labels[_dilate(edge) & jammed])
-        trapped = jammed & ~np.isin(labels, sheds[sheds > 0])
-        active = jammed & ~trapped
+        edge = _dilate(jam) & fr & ~jam
+        sheds = np.unique(labels[_dilate(edge) & jam])
+        trapped = jam & ~np.isin(labels, sheds[sheds > 0])
+        active = jam & ~trapped
         if not active.any():
             break
-        index = -np.ones(rho.shape, dtype=np.int64)
-        index[active] = np.arange(int(active.sum()))
+        index = -np.ones(r.shape, dtype=np.int64)
         n = int(active.sum())
+        index[active] = np.arange(n)
         ii = index[active]
-        rows = [ii]
-        cols = [ii]
-        vals = [degree[active]]
-        for sl_a, sl_b, opened in (((slice(0, -1), slice(None)), (slice(1, None), slice(None)), open_x),
-                                   ((slice(None), slice(0, -1)), (slice(None), slice(1, None)), open_y)):
+        rows_m = [ii]
+        cols_m = [ii]
+        vals = [degree[box][active]]
+        for sl_a, sl_b, opened in (((slice(0, -1), slice(None)), (slice(1, None), slice(None)), ox),
+                                   ((slice(None), slice(0, -1)), (slice(None), slice(1, None)), oy)):
             ia, ib = index[sl_a], index[sl_b]
             both = opened & (ia >= 0) & (ib >= 0)
-            rows += [ia[both], ib[both]]
-            cols += [ib[both], ia[both]]
+            rows_m += [ia[both], ib[both]]
+            cols_m += [ib[both], ia[both]]
             vals += [-np.ones(both.sum()), -np.ones(both.sum())]
-        matrix = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        matrix = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows_m), np.concatenate(cols_m))),
                                shape=(n, n))
-        rhs = (rho[active] - packing_limit) * area
-        psi_active = spla.spsolve(matrix.tocsc(), rhs)
+        rhs = (r[active] - packing_limit) * area
+        # the matrix is symmetric and diagonally dominant: a symmetric fill-reducing
+        # order and no pivoting (half the time of spsolve's default column order)
+        psi_active = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                               options=dict(SymmetricMode=True)).solve(rhs)
         solves += 1
-        psi = np.zeros(rho.shape)
+        psi = np.zeros(r.shape)
         psi[active] = psi_active
         # flux from cell a to cell b = ψ_a − ψ_b on open faces touching the active set
-        touch_x = open_x & (active[:-1] | active[1:])
-        touch_y = open_y & (active[:, :-1] | active[:, 1:])
+        touch_x = ox & (active[:-1] | active[1:])
+        touch_y = oy & (active[:, :-1] | active[:, 1:])
         cx = np.where(touch_x, psi[:-1] - psi[1:], 0.0)
         cy = np.where(touch_y, psi[:, :-1] - psi[:, 1:], 0.0)
-        gx += cx
-        gy += cy
-        rho = _apply(rho, cx, cy, area)
+        gx[box[0].start:box[0].stop - 1, box[1]] += cx
+        gy[box[0], box[1].start:box[1].stop - 1] += cy
+        r = _apply(r, cx, cy, area)
         # round-off: the active cells are at the limit by construction
-        rho[active] = np.minimum(rho[active], packing_limit)
-        grown = free & ~jammed & (rho > packing_limit + tol)
+        r[active] = np.minimum(r[active], packing_limit)
+        rho[box] = r
+        grown = fr & ~jam & (r > packing_limit + tol)
         if not grown.any():
             break
-        jammed = jammed | grown
+        jammed[box] |= grown
     # excess left where a jammed zone is enclosed by walls and channel
     overflow = float(np.clip(rho[free] - packing_limit, 0, None).sum() * area)
     return gx, gy, jammed, solves, overflow

@@ -170,3 +170,43 @@ def test_face_dilation_is_binary_dilation_with_the_cross():
     for level in (0.02, 0.3, 0.9):
         m = rng.random((17, 11)) < level
         assert np.array_equal(_dilate(m), ndimage.binary_dilation(m))
+
+
+@pytest.mark.parametrize("corner", [False, True])
+def test_jamming_projection_matches_a_dense_solve_of_its_poisson_problem(corner):
+    # Over-full patches so slightly over the limit that their loose edge takes the
+    # excess without filling up: one active set, whose potential is the dense solve
+    # of Σ_nb (ψ_i − ψ_nb) = (ρ_i − ρ_max) A on the patch (ψ = 0 on loose packing,
+    # no flux to walls and channel). One patch sits against the grid's corner (the
+    # projection's window is cut by the walls there), one beside a channel cell.
+    rng = np.random.default_rng(3)
+    rho = np.full(CELL.shape, 0.5)
+    mask = np.zeros(CELL.shape, bool)
+    patch = np.zeros(CELL.shape, bool)
+    if corner:
+        patch[:4, :3] = True
+    else:
+        patch[15:20, 8:12] = True
+        mask[17, 12] = True
+    rho[patch] = RANDOM_CLOSE_PACKING + rng.uniform(1e-4, 1e-3, patch.sum())
+    rho[mask] = 0.0
+    gx, gy, jammed, solves, overflow = jamming_projection(rho, mask, DX)
+    assert solves == 1 and overflow == 0.0
+    np.testing.assert_array_equal(jammed, patch)
+    cells = np.argwhere(patch)
+    number = {tuple(c): k for k, c in enumerate(cells)}
+    lap = np.zeros((len(cells), len(cells)))
+    for k, (i, j) in enumerate(cells):
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            a, b = i + di, j + dj
+            if 0 <= a < CELL.shape[0] and 0 <= b < CELL.shape[1] and not mask[a, b]:
+                lap[k, k] += 1.0
+                if (a, b) in number:
+                    lap[k, number[a, b]] -= 1.0
+    psi = np.zeros(CELL.shape)
+    psi[patch] = np.linalg.solve(lap, (rho[patch] - RANDOM_CLOSE_PACKING) * DX * DX)
+    open_x = ~mask[:-1] & ~mask[1:] & (patch[:-1] | patch[1:])
+    open_y = ~mask[:, :-1] & ~mask[:, 1:] & (patch[:, :-1] | patch[:, 1:])
+    scale = np.abs(psi).max()
+    np.testing.assert_allclose(gx, np.where(open_x, psi[:-1] - psi[1:], 0.0), rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(gy, np.where(open_y, psi[:, :-1] - psi[:, 1:], 0.0), rtol=0, atol=1e-12 * scale)
