@@ -27,8 +27,9 @@ the discrete Poisson problem
 
 with no flux through walls and channel, and the face fluxes ``ψ_i − ψ_nb`` carry the
 excess through the jammed zone to its unjammed edge. Cells that this fills beyond
-``ρ_max`` join the jammed set and the solve is repeated (an active set: a few sparse
-solves per frame, typically one or two). The jammed zone thus moves as a plug that
+``ρ_max`` join the jammed set and the solve is repeated (an active set: one sparse
+solve per growth of the set, about 12 per frame once a plug has formed at paper
+scale). The jammed zone thus moves as a plug that
 compacts the loose packing ahead of it: compaction fronts propagate through the
 packing and stop at the outlet mesh, and the bead mass ``Σ ρ_s A`` is conserved to
 round-off.
