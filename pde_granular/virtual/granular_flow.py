@@ -364,7 +364,7 @@ def jamming_projection(solid_fraction, channel_mask, spacing, *,
                                shape=(n, n))
         rhs = (r[active] - packing_limit) * area
         # the matrix is symmetric and diagonally dominant: a symmetric fill-reducing
-        # order and no pivoting (half the time of spsolve's default column order)
+        # order and no pivoting (two thirds of the time of spsolve's column order here)
         psi_active = spla.splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                options=dict(SymmetricMode=True)).solve(rhs)
         solves += 1
