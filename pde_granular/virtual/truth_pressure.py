@@ -302,7 +302,10 @@ class TruthPressure:
         k = interval / self.substeps
         n = a.shape[0]
         eye = sp.identity(n, format="csc")
-        lu = spla.splu((eye - 0.5 * k * a).tocsc(), permc_spec="NATURAL")
+        # relax=1, panel_size=8: SuperLU's supernode relaxation and panel width tuned on
+        # the paper-scale matrix (1.19-1.24 x faster factorisation than its defaults,
+        # measured interleaved); the factors are the same up to round-off
+        lu = spla.splu((eye - 0.5 * k * a).tocsc(), permc_spec="NATURAL", relax=1, panel_size=8)
         self.factorisations += 1
         # Rannacher start-up: the first two steps as four backward-Euler half steps
         # with the same matrix (L-stable: they damp the stiff modes a new channel
