@@ -228,7 +228,10 @@ def channel_edge_fractions(cell: HeleShawCell, mask, image_mask) -> np.ndarray:
     the neighbour's centre are read along the pixel row (or column) through the
     centre; the edge is the near side of the first channel pixel, the position where
     the image's channel begins. That gives θ of eq:channeledge for the channel as the
-    image draws it, pixel by pixel.
+    image draws it, pixel by pixel. Where the centre lies on the border between two
+    pixel rows (columns), as it does in every other row when a cell holds an even
+    number of pixels, the segment runs along that border and both rows touch it: the
+    channel, a union of closed pixels, meets it at the nearer of their two edges.
 
     Parameters
     ----------
@@ -266,28 +269,59 @@ def channel_edge_fractions(cell: HeleShawCell, mask, image_mask) -> np.ndarray:
             continue
         xc, yc = (ii + 0.5) * dx, (jj + 0.5) * dy
         if di:
-            line = img[np.minimum((yc / py).astype(int), rows - 1)]  # (n, cols)
-            start, pitch, h, n_pix, step = xc, px, dx, cols, di
+            lines = img                                    # pixel rows, along x
+            across, across_pitch = yc, py
+            start, pitch, h, step = xc, px, dx, di
         else:
-            line = img[:, np.minimum((xc / px).astype(int), cols - 1)].T  # (n, rows)
-            start, pitch, h, n_pix, step = yc, py, dy, rows, dj
-        first = np.floor(start / pitch).astype(int)
-        n_steps = int(np.ceil(h / pitch)) + 1
-        offsets = np.arange(n_steps) * step
-        pix = first[:, None] + offsets[None, :]
-        inside = (pix >= 0) & (pix < n_pix)
-        hit = np.zeros(pix.shape, dtype=bool)
-        rows_idx = np.broadcast_to(np.arange(ii.size)[:, None], pix.shape)
-        hit[inside] = line[rows_idx[inside], pix[inside]]
-        # the near side of a pixel seen from the centre, in the direction of travel
-        near = (pix if step > 0 else pix + 1) * pitch
-        distance = (near - start[:, None]) * step
-        hit &= distance <= h * (1 + 1e-9)
-        found = hit.any(axis=1)
-        d_edge = np.where(found, distance[np.arange(ii.size), hit.argmax(axis=1)], h)
+            lines = img.T                                  # pixel columns, along y
+            across, across_pitch = xc, px
+            start, pitch, h, step = yc, py, dy, dj
+        line, other = _lines_through(across, across_pitch, len(lines))
+        d_edge = _edge_distance(lines[line], start, pitch, h, step)
+        # a centre on the border of two pixel lines (an even number of pixels per
+        # cell): the segment runs along that border, and the channel's closed pixels
+        # meet it at the nearer of the two lines' edges
+        beside = other >= 0
+        if beside.any():
+            d_other = _edge_distance(lines[other[beside]], start[beside], pitch, h, step)
+            d_edge[beside] = np.minimum(d_edge[beside], d_other)
         theta[k, ii, jj] = np.clip(d_edge / h, THETA_MIN, 1.0)
     theta[0, 0] = _inlet_fractions(cell, mask, img)
     return theta
+
+
+def _lines_through(across: np.ndarray, pitch: float, n_lines: int):
+    """Pixel lines holding points at ``across`` [m] (pixel ``pitch``, ``n_lines`` lines).
+
+    Returns the line of each point and, where the point lies on the border of two
+    lines (to 1e-6 of a pixel), the other one; −1 elsewhere.
+    """
+    u = across / pitch
+    nearest = np.rint(u).astype(int)
+    on_border = (np.abs(u - nearest) < 1e-6) & (nearest >= 1) & (nearest < n_lines)
+    line = np.where(on_border, nearest, np.minimum(np.floor(u).astype(int), n_lines - 1))
+    return line, np.where(on_border, nearest - 1, -1)
+
+
+def _edge_distance(line: np.ndarray, start: np.ndarray, pitch: float, h: float,
+                   step: int) -> np.ndarray:
+    """Distance [m] from each ``start`` to the near side of the first channel pixel of
+    its ``line`` (rows of a boolean array) in the direction ``step`` (±1), looked for
+    over one spacing ``h``; ``h`` where there is none."""
+    n, n_pix = line.shape
+    first = np.floor(start / pitch).astype(int)
+    n_steps = int(np.ceil(h / pitch)) + 1
+    pix = first[:, None] + (np.arange(n_steps) * step)[None, :]
+    inside = (pix >= 0) & (pix < n_pix)
+    hit = np.zeros(pix.shape, dtype=bool)
+    rows_idx = np.broadcast_to(np.arange(n)[:, None], pix.shape)
+    hit[inside] = line[rows_idx[inside], pix[inside]]
+    # the near side of a pixel seen from the centre, in the direction of travel
+    near = (pix if step > 0 else pix + 1) * pitch
+    distance = (near - start[:, None]) * step
+    hit &= distance <= h * (1 + 1e-9)
+    found = hit.any(axis=1)
+    return np.where(found, distance[np.arange(n), hit.argmax(axis=1)], h)
 
 
 def _inlet_fractions(cell: HeleShawCell, mask: np.ndarray, img: np.ndarray) -> np.ndarray:
@@ -298,16 +332,26 @@ def _inlet_fractions(cell: HeleShawCell, mask: np.ndarray, img: np.ndarray) -> n
     the pixel row through the centre, the run of channel pixels that starts at the
     face ends at the edge: θ is the distance from the centre to the run's end (at
     least :data:`THETA_MIN`, where the run reaches the centre). 1/2, the face, where
-    the row is not channel at x = 0 or where the cell is in the mask.
+    the row is not channel at x = 0 or where the cell is in the mask. A centre on the
+    border of two rows takes the longer of their runs (the nearer edge).
     """
     rows, cols = img.shape
     dx, dy = cell.spacings
     px, py = cell.length / cols, cell.width / rows
     yc = (np.arange(cell.shape[1]) + 0.5) * dy
-    line = img[np.minimum((yc / py).astype(int), rows - 1)]  # (ny, cols)
+    line, other = _lines_through(yc, py, rows)
     n_pix = max(0, min(cols, int(np.ceil(0.5 * dx / px - 1e-9))))
-    # channel pixels contiguous from the face, up to the cell centre
-    run = np.cumprod(line[:, :n_pix], axis=1).sum(axis=1) if n_pix else np.zeros(len(yc), int)
+
+    def run_from_face(rows_of_pixels):
+        # channel pixels contiguous from the face, up to the cell centre
+        if not n_pix:
+            return np.zeros(len(rows_of_pixels), int)
+        return np.cumprod(rows_of_pixels[:, :n_pix], axis=1).sum(axis=1)
+
+    run = run_from_face(img[line])
+    # a centre on the border of two rows: the nearer edge, the longer run
+    beside = other >= 0
+    run[beside] = np.maximum(run[beside], run_from_face(img[other[beside]]))
     theta = np.clip((0.5 * dx - run * px) / dx, THETA_MIN, 0.5)
     return np.where(mask[0], 0.5, theta)
 

@@ -21,6 +21,7 @@ from pde import ScalarField
 
 from pde_granular import HeleShawCell, PorePressurePDE, steady_pressure
 from pde_granular.operators import (
+    THETA_MIN,
     apply_laplacian,
     channel_edge_fractions,
     check_edge_fractions,
@@ -203,6 +204,40 @@ def test_edge_fractions_from_an_image_equal_the_geometry():
     assert theta[2, 2, j_hi] == pytest.approx((yc[j_hi] - hi) / 2e-3)
     # no channel neighbour: the face default
     assert theta[0, -1, 0] == 0.5
+
+
+def test_a_centre_on_a_pixel_border_sees_the_nearer_of_the_two_rows():
+    """2 mm cells on 1 mm pixels: every centre lies on the border of two pixel rows and
+    two pixel columns, so the segment to a neighbour runs between two lines of pixels.
+
+    The channel (closed pixels) meets it where the nearer line's channel begins, in
+    both directions and for the inlet's lining; a single line would read either edge
+    depending on rounding.
+    """
+    cell = HeleShawCell(length=0.02, width=0.012, spacing=2e-3, pixel_size=1e-3)
+    rows, cols = cell.image_shape()
+    image = np.zeros((rows, cols), bool)
+    image[:, :2] = True              # the first grid column: channel
+    image[6, 2] = True               # one pixel more on the row below cell 3's centre
+    image[:2, 8:] = True             # the channel along the wall y = 0, from x = 8 mm
+    image[2, 12] = True              # one pixel more on the column beside cell 6's centre
+    mask = cell.mask_from_image(image)
+    assert mask[0].all() and mask[4:, 0].all() and not mask[1].any()
+    theta = channel_edge_fractions(cell, mask, image)
+    # cell (1, 3), centre (3, 7) mm: the row y ∈ [6, 7] mm reaches x = 3 mm, i.e. the
+    # centre itself; the row above only x = 2 mm (θ = 1/2)
+    assert theta[0, 1, 3] == pytest.approx(THETA_MIN)
+    assert theta[0, 1, 2] == pytest.approx(0.5)
+    # cell (6, 1), centre (13, 3) mm, towards y−: the column x ∈ [12, 13] mm has channel
+    # up to y = 3 mm (θ = THETA_MIN); the column beside it up to 2 mm (θ = 1/2)
+    assert theta[2, 6, 1] == pytest.approx(THETA_MIN)
+    assert theta[2, 5, 1] == pytest.approx(0.5)
+    # the inlet's lining: one row 1 mm deep, the other none; the longer run counts
+    lining = np.zeros((rows, cols), bool)
+    lining[4, 0] = True               # the row below cell 2's centre (y = 5 mm)
+    theta_lining = channel_edge_fractions(cell, np.zeros(cell.shape, bool), lining)
+    assert theta_lining[0, 0, 2] == pytest.approx(0.05)  # THETA_MIN: run of 1 mm
+    assert theta_lining[0, 0, 1] == pytest.approx(0.5)
 
 
 # convergence on a static finger ---------------------------------------------------
