@@ -98,9 +98,9 @@ def run_cn(cell, masks, keep=False):
 def methods(cell, masks, cn_frames: int) -> dict:
     """name -> runner(keep) returning (frames, wall/frame, cpu/frame, info)."""
 
-    def exp(tol, threads):
+    def exp(tol, threads, precision="auto"):
         return lambda keep: run_pypde(cell, masks, keep, threads=threads, solver="exponential",
-                                      tolerance=tol, parallel=threads > 1)
+                                      tolerance=tol, parallel=threads > 1, precision=precision)
 
     def euler(steps):
         return lambda keep: run_pypde(cell, masks, keep, threads=1, solver="euler",
@@ -109,6 +109,9 @@ def methods(cell, masks, cn_frames: int) -> dict:
     return {
         "exponential tol 1e-3, 1 thread": exp(1e-3, 1),
         "exponential tol 1e-3, 2 threads": exp(1e-3, 2),
+        # the default at 1e-3 runs the sweeps in float32; these are the float64 sweeps
+        "exponential tol 1e-3 float64, 1 thread": exp(1e-3, 1, "double"),
+        "exponential tol 1e-3 float64, 2 threads": exp(1e-3, 2, "double"),
         "exponential tol 1e-4, 1 thread": exp(1e-4, 1),
         "exponential tol 1e-4, 2 threads": exp(1e-4, 2),
         # 3.03 µs is next to the stability limit 2/ρ = 3.125 µs; the error falls
@@ -158,8 +161,9 @@ def plain_stencil(w, out, s, idx2, idy2):
 def sweep_kernels(cell, mask, calls: int = 100) -> dict:
     """name -> timer() returning the CPU µs of one sweep (mean over ``calls``), one thread.
 
-    The solver's Chebyshev sweep (``clenshaw_sparse``), the earlier one with the mask
-    select in its loop (``clenshaw_serial``) and the plain stencil.
+    The solver's Chebyshev sweep (``clenshaw_sparse``) in float64 and in float32, the
+    earlier one with the mask select in its loop (``clenshaw_serial``) and the plain
+    stencil (float64).
     """
     dx, dy = cell.spacings
     idx2, idy2 = 1 / dx**2, 1 / dy**2
@@ -169,10 +173,16 @@ def sweep_kernels(cell, mask, calls: int = 100) -> dict:
     sd = 2.0 * D / (8 * D * idx2)
     masked, edges, edge_extra = _sweeps._sparse_cells(mask, extra)
     saved = np.empty(masked.size)
+    f4 = np.float32
+    u4, v4, out4 = (x.astype(f4) for x in (u, v, out))
+    edge_extra4, saved4 = edge_extra.astype(f4), saved.astype(f4)
     kernels = {
         "solver sweep (clenshaw_sparse)": lambda: _sweeps.clenshaw_sparse(
             v, u, out, masked, edges, edge_extra, saved, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2,
             False),
+        "solver sweep in float32 (clenshaw_sparse)": lambda: _sweeps.clenshaw_sparse(
+            v4, u4, out4, masked, edges, edge_extra4, saved4, f4(0.1), f4(2.0), f4(sd), f4(P_IN),
+            f4(0.0), f4(idx2), f4(idy2), False),
         "earlier sweep with the mask select (clenshaw_serial)": lambda: _sweeps.clenshaw_serial(
             v, u, out, mask, extra, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2),
         "plain numba 5-point stencil": lambda: plain_stencil(u, out, sd, idx2, idy2),
@@ -200,7 +210,7 @@ def floor_table(cell, masks, reference, rounds: int) -> None:
     timers = sweep_kernels(cell, masks[-1])
     costs = {name: [] for name in timers}
     runs = {tol: [] for tol in FLOOR_TOLERANCES}
-    errors, sweeps = {}, {}
+    errors, sweeps, precision = {}, {}, {}
     for r in range(rounds):
         for name, timer in timers.items():
             costs[name].append(timer())
@@ -212,6 +222,7 @@ def floor_table(cell, masks, reference, rounds: int) -> None:
             if r == 0:
                 errors[tol] = float(np.abs(frames - reference).max() / P_IN)
                 sweeps[tol] = info["rate_evaluations"] / len(masks)
+                precision[tol] = info["precision"]
     costs = {name: np.array(c) for name, c in costs.items()}
     plain = costs["plain numba 5-point stencil"]
     print(f"\ncost of one sweep, CPU time, one thread, {cell.shape[0]} × {cell.shape[1]} cells, "
@@ -222,13 +233,15 @@ def floor_table(cell, masks, reference, rounds: int) -> None:
         print(f"| {name} | {np.median(c):.1f} ({c.min():.1f}–{c.max():.1f}) | "
               f"{np.median(c / plain):.2f} |")
     p_us = float(np.median(plain))
-    print("\n| tolerance | max error / p_in | sweeps per frame | floor = sweeps × plain stencil [ms] "
-          "| measured CPU per frame, 1 thread [ms] | measured / floor |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("\n| tolerance | sweeps in | max error / p_in | sweeps per frame "
+          "| floor = sweeps × plain stencil [ms] | measured CPU per frame, 1 thread [ms] "
+          "| measured / floor |")
+    print("|---|---|---:|---:|---:|---:|---:|")
     for tol in FLOOR_TOLERANCES:
         cpu = np.array(runs[tol]) * 1e3
         floor = sweeps[tol] * p_us * 1e-3
-        print(f"| {tol:.0e} | {errors[tol]:.1e} | {sweeps[tol]:.0f} | {floor:.2f} | "
+        bits = "float32" if precision[tol] == "single" else "float64"
+        print(f"| {tol:.0e} | {bits} | {errors[tol]:.1e} | {sweeps[tol]:.0f} | {floor:.2f} | "
               f"{np.median(cpu):.2f} ({cpu.min():.2f}–{cpu.max():.2f}) | {np.median(cpu) / floor:.2f} |")
 
 

@@ -20,6 +20,12 @@ are corrected afterwards through flat indices; measured 1.72 times less CPU time
 sweep than the masked row loop on the paper's grid, 1.74 times a plain 5-point
 stencil (``benchmarks/speed_ratios.py``, floor table).
 
+The Chebyshev kernels are generic in the dtype: given float32 arrays and float32
+scalars (:func:`chebyshev_diffusion_single`) the whole loop runs in float32, twice
+the values per vector register and half the bytes per cell. They write ``2·c`` as
+``c + c`` because a float64 literal would promote the loop to double; in float64
+both are exact, so that path keeps its bits.
+
 The channel edge of eq:channeledge (``p_in`` at the distance θ h, coupling ``1/(θ h²)`` instead of the ``1/h²`` the state gives) adds
 ``extra · (p_in − P)`` with ``extra = Σ (1/θ − 1)/h²`` over a cell's channel faces
 (:attr:`PorePressurePDE.edge_extra`, zero away from the channel); in the
@@ -42,6 +48,7 @@ __all__ = [
     "clenshaw_parallel",
     "clenshaw_sparse",
     "chebyshev_diffusion",
+    "chebyshev_diffusion_single",
     "poisson_diffusion",
     "chebyshev_combine",
     "poisson_combine",
@@ -174,21 +181,21 @@ def _clenshaw_free_row(i, v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
     asd = alpha * sd
     if ny == 1:
         c = uc[0]
-        lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2
+        lap = (al * ul[0] + bl + ar * ur[0] + br - (c + c)) * idx2
         oc[0] = a * vc[0] + alpha * c + asd * lap - oc[0]
         return
     c = uc[0]
-    lap = (al * ul[0] + bl + ar * ur[0] + br - 2.0 * c) * idx2 + (uc[1] - c) * idy2
+    lap = (al * ul[0] + bl + ar * ur[0] + br - (c + c)) * idx2 + (uc[1] - c) * idy2
     oc[0] = a * vc[0] + alpha * c + asd * lap - oc[0]
     for j in range(1, ny - 1):
         c = uc[j]
-        lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (
-            uc[j - 1] + uc[j + 1] - 2.0 * c
+        lap = (al * ul[j] + bl + ar * ur[j] + br - (c + c)) * idx2 + (
+            uc[j - 1] + uc[j + 1] - (c + c)
         ) * idy2
         oc[j] = a * vc[j] + alpha * c + asd * lap - oc[j]
     j = ny - 1
     c = uc[j]
-    lap = (al * ul[j] + bl + ar * ur[j] + br - 2.0 * c) * idx2 + (uc[j - 1] - c) * idy2
+    lap = (al * ul[j] + bl + ar * ur[j] + br - (c + c)) * idx2 + (uc[j - 1] - c) * idy2
     oc[j] = a * vc[j] + alpha * c + asd * lap - oc[j]
 
 
@@ -320,29 +327,29 @@ def _clenshaw_free_serial(v, u, out, a, alpha, sd, p_in, p_out, idx2, idy2):
         br = 0.0 if i < nx - 1 else 2.0 * p_out
         if ny == 1:
             c = u[i, 0]
-            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - (c + c)) * idx2
             out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
             continue
         c = u[i, 0]
-        lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2 + (u[i, 1] - c) * idy2
+        lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - (c + c)) * idx2 + (u[i, 1] - c) * idy2
         out[i, 0] = a * v[i, 0] + alpha * c + asd * lap - out[i, 0]
         if 0 < i < nx - 1:
             for j in range(1, ny - 1):
                 c = u[i, j]
-                lap = (u[im, j] + u[ip, j] - 2.0 * c) * idx2 + (
-                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                lap = (u[im, j] + u[ip, j] - (c + c)) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - (c + c)
                 ) * idy2
                 out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
         else:
             for j in range(1, ny - 1):
                 c = u[i, j]
-                lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
-                    u[i, j - 1] + u[i, j + 1] - 2.0 * c
+                lap = (al * u[im, j] + bl + ar * u[ip, j] + br - (c + c)) * idx2 + (
+                    u[i, j - 1] + u[i, j + 1] - (c + c)
                 ) * idy2
                 out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
         j = ny - 1
         c = u[i, j]
-        lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (u[i, j - 1] - c) * idy2
+        lap = (al * u[im, j] + bl + ar * u[ip, j] + br - (c + c)) * idx2 + (u[i, j - 1] - c) * idy2
         out[i, j] = a * v[i, j] + alpha * c + asd * lap - out[i, j]
 
 
@@ -408,30 +415,30 @@ def _step_rows(r0, r1, g0, v, u, out, nx, a, alpha, asd, p_in, p_out, idx2, idy2
         br = 0.0 if gi < nx - 1 else 2.0 * p_out
         if ny == 1:
             c = u[li, 0]
-            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - (c + c)) * idx2
             out[li, 0] = a * v[gi, 0] + alpha * c + asd * lap - out[li, 0]
         else:
             c = u[li, 0]
-            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - 2.0 * c) * idx2 + (
+            lap = (al * u[im, 0] + bl + ar * u[ip, 0] + br - (c + c)) * idx2 + (
                 u[li, 1] - c) * idy2
             out[li, 0] = a * v[gi, 0] + alpha * c + asd * lap - out[li, 0]
             if 0 < gi < nx - 1:
                 for j in range(1, ny - 1):
                     c = u[li, j]
-                    lap = (u[im, j] + u[ip, j] - 2.0 * c) * idx2 + (
-                        u[li, j - 1] + u[li, j + 1] - 2.0 * c
+                    lap = (u[im, j] + u[ip, j] - (c + c)) * idx2 + (
+                        u[li, j - 1] + u[li, j + 1] - (c + c)
                     ) * idy2
                     out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
             else:
                 for j in range(1, ny - 1):
                     c = u[li, j]
-                    lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
-                        u[li, j - 1] + u[li, j + 1] - 2.0 * c
+                    lap = (al * u[im, j] + bl + ar * u[ip, j] + br - (c + c)) * idx2 + (
+                        u[li, j - 1] + u[li, j + 1] - (c + c)
                     ) * idy2
                     out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
             j = ny - 1
             c = u[li, j]
-            lap = (al * u[im, j] + bl + ar * u[ip, j] + br - 2.0 * c) * idx2 + (
+            lap = (al * u[im, j] + bl + ar * u[ip, j] + br - (c + c)) * idx2 + (
                 u[li, j - 1] - c) * idy2
             out[li, j] = a * v[gi, j] + alpha * c + asd * lap - out[li, j]
         for k in range(k0, k1):
@@ -554,8 +561,52 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
     if m == 0:
         acc[:, :] = coeffs[0] * P
         return _finish(P, P, acc, 1.0 - total, lo, hi)
-    # step j = 0 … m of the recurrence: b_k for k = m … 1, then the sum S with
-    # α = 1 (S = c_0 P + X b_1 − b_2); X of step j scales the faces by β_{k+1}
+    st_a, st_alpha, st_asd, st_pin, st_pout = _clenshaw_schedule(coeffs, m, sd, p_in, p_out)
+    result = _clenshaw_run(P, wa, wb, masked, edges, edge_extra, saved, sd, st_a, st_alpha,
+                           st_asd, st_pin, st_pout, idx2, idy2, threads, depth, chunk)
+    return 0.0, _sum_clip(P, result, 1.0 - total, lo, hi)
+
+
+@nb.njit(**_JIT)
+def chebyshev_diffusion_single(P, V, wa, wb, masked, edges, edge_extra, saved, sd, coeffs, m,
+                               p_in, p_out, idx2, idy2, lo, hi, threads, depth=8, chunk=16):
+    """:func:`chebyshev_diffusion` with the recurrence in single precision.
+
+    ``V``, ``wa``, ``wb``, ``edge_extra`` and ``saved`` are float32 (``V`` receives P);
+    P stays float64 and the left-out weight is added to it in double, so only the
+    polynomial's sum is rounded to float32: about 6e-8 of the value range per
+    operation. Half the bytes per cell make a sweep about 1.6 times cheaper on the
+    paper's grid (``benchmarks/speed_ratios.py``, floor table). The solver uses it
+    where the tolerance leaves room for that round-off
+    (:class:`~pde_granular.solvers.exponential.ExponentialSolver`, ``precision``).
+    """
+    total = 0.0
+    for k in range(m + 1):
+        total += coeffs[k]
+    if m == 0:
+        return 0.0, _sum_clip(P, P, 0.0, lo, hi)
+    nx, ny = P.shape
+    for i in range(nx):
+        for j in range(ny):
+            V[i, j] = P[i, j]
+    st_a, st_alpha, st_asd, st_pin, st_pout = _clenshaw_schedule(coeffs, m, sd, p_in, p_out)
+    # every scalar in float32 too: one double operand would promote the whole loop
+    result = _clenshaw_run(V, wa, wb, masked, edges, edge_extra, saved, np.float32(sd),
+                           st_a.astype(np.float32), st_alpha.astype(np.float32),
+                           st_asd.astype(np.float32), st_pin.astype(np.float32),
+                           st_pout.astype(np.float32), np.float32(idx2), np.float32(idy2),
+                           threads, depth, chunk)
+    return 0.0, _sum_clip(P, result, 1.0 - total, lo, hi)
+
+
+@nb.njit(**_JIT)
+def _clenshaw_schedule(coeffs, m, sd, p_in, p_out):
+    """Per-step scalars of the Clenshaw recurrence (``m ≥ 1``), float64.
+
+    Step j = 0 … m: ``b_k`` for k = m … 1, then the sum S with α = 1
+    (``S = c_0 P + X b_1 − b_2``); X of step j scales the faces by ``β_{k+1}``.
+    Returns ``(a, α, α·sd, β p_in, β p_out)`` per step.
+    """
     n_steps = m + 1
     st_a = np.empty(n_steps)
     st_alpha = np.empty(n_steps)
@@ -573,10 +624,19 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
     st_a[m] = coeffs[0]
     st_alpha[m] = 1.0
     st_beta[m] = beta1
-    st_asd = st_alpha * sd
-    st_pin = st_beta * p_in
-    st_pout = st_beta * p_out
-    nx, ny = P.shape
+    return st_a, st_alpha, st_alpha * sd, st_beta * p_in, st_beta * p_out
+
+
+@nb.njit(**_JIT)
+def _clenshaw_run(V, wa, wb, masked, edges, edge_extra, saved, sd, st_a, st_alpha, st_asd,
+                  st_pin, st_pout, idx2, idy2, threads, depth, chunk):
+    """The m + 1 steps of the schedule on V; returns the buffer (wa or wb) holding S.
+
+    In V's precision throughout: all arrays and scalars share its dtype.
+    """
+    n_steps = st_a.size
+    m = n_steps - 1
+    nx, ny = V.shape
     mptr = np.empty(nx + 1, dtype=np.int64)
     eptr = np.empty(nx + 1, dtype=np.int64)
     row_pointers(masked, nx, ny, mptr)
@@ -595,32 +655,32 @@ def chebyshev_diffusion(P, wa, wb, acc, masked, edges, edge_extra, saved, sd, co
         b1[:, :] = 0.0
         b2[:, :] = 0.0
         for j in range(n_steps):
-            clenshaw_sparse(P, b1, b2, masked, edges, edge_extra, saved, st_a[j], st_alpha[j],
+            clenshaw_sparse(V, b1, b2, masked, edges, edge_extra, saved, st_a[j], st_alpha[j],
                             sd, st_pin[j], st_pout[j], idx2, idy2, False)
             if j < m:
                 b1, b2 = b2, b1
-        return 0.0, _sum_clip(P, b2, 1.0 - total, lo, hi)
+        return b2
     bounds = np.empty(n_blocks + 1, dtype=np.int64)
     for b in range(n_blocks + 1):
         bounds[b] = (b * nx) // n_blocks
     rows = 0
     for b in range(n_blocks):
         rows = max(rows, bounds[b + 1] - bounds[b] + 2 * depth)
-    pa_all = np.zeros((n_blocks, rows, ny))
-    pb_all = np.zeros((n_blocks, rows, ny))
-    exch = np.empty((2, n_blocks, 2, 2, depth, ny))
-    rs_all = np.empty((n_blocks, ny))
+    pa_all = np.zeros((n_blocks, rows, ny), V.dtype)
+    pb_all = np.zeros((n_blocks, rows, ny), V.dtype)
+    exch = np.empty((2, n_blocks, 2, 2, depth, ny), V.dtype)
+    rs_all = np.empty((n_blocks, ny), V.dtype)
     none = wa[:0]
     j0 = 0
     parity = 0
     while j0 < n_steps:
         n = min(depth, n_steps - j0)
-        _blocks_parallel(P, pa_all, pb_all, exch, rs_all, wa if j0 + n == n_steps else none,
+        _blocks_parallel(V, pa_all, pb_all, exch, rs_all, wa if j0 + n == n_steps else none,
                          bounds, depth, chunk, j0, n, parity, st_a, st_alpha, st_asd, st_pin,
                          st_pout, idx2, idy2, masked, mptr, edges, eptr, edge_extra)
         j0 += n
         parity = 1 - parity
-    return 0.0, _sum_clip(P, wa, 1.0 - total, lo, hi)
+    return wa
 
 
 @nb.njit(**_JIT)

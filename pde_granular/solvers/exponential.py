@@ -62,6 +62,10 @@ from .chebyshev import accumulation_bounds, chebyshev_coefficients, truncation_t
 __all__ = ["ExponentialSolver"]
 
 _METHODS = ("auto", "chebyshev", "uniformization")
+_PRECISIONS = ("auto", "double", "single")
+#: with ``precision="auto"``, tolerances from this one up run the uniform-diffusion
+#: Chebyshev sweeps in float32 (their round-off, ~1e-5 p_in, is then ≤ 1 % of it)
+SINGLE_FROM = 1e-3
 # iterates larger than this multiple of the value range mean the spectral bound failed
 _GROWTH_LIMIT = 4.0
 # share of the tolerance given to the bound of the error accumulated over a run
@@ -106,6 +110,17 @@ class ExponentialSolver(SolverBase):
         slower than one (``benchmarks/threads_under_load.py``, ``speed_ratios.py``);
         all free cores on an idle machine. ``True`` uses numba's
         current thread count (``numba.set_num_threads``), ``False`` one thread.
+    precision : {"auto", "double", "single"}
+        Arithmetic of the Chebyshev sweeps of uniform diffusion (the paper's model;
+        the other rates and uniformisation always run in double). ``"single"`` keeps
+        the state in float64 and runs the recurrence in float32: half the bytes per
+        sweep, a sweep 1.6 times cheaper on the paper's grid, at the price of a
+        round-off of about 1e-5 p_in (measured on the case of
+        ``benchmarks/speed_ratios.py``: 1.1e-5 against the double-precision frames
+        over its 30 frames, 1.3e-5 over 400 frames, so it does not build up).
+        ``"auto"`` (default) uses it for tolerances of at least :data:`SINGLE_FROM`,
+        where that round-off is a hundredth of the tolerance or less, and double
+        otherwise (there the round-off would be a tenth of the tolerance or more).
     max_step : float, optional
         Longest interval [s] one propagator covers; longer stepper calls are split.
         Default: split only where ρτ would exceed 1e6.
@@ -124,6 +139,7 @@ class ExponentialSolver(SolverBase):
         parallel: bool | None = None,
         max_step: float | None = None,
         backend: str = "numba",
+        precision: str = "auto",
     ):
         super().__init__(pde, backend=backend)
         self.tolerance = check_positive("tolerance", tolerance)
@@ -132,6 +148,9 @@ class ExponentialSolver(SolverBase):
         if method not in _METHODS:
             raise ValueError(f"`method` must be one of {_METHODS}, got {method!r}")
         self.method = method
+        if precision not in _PRECISIONS:
+            raise ValueError(f"`precision` must be one of {_PRECISIONS}, got {precision!r}")
+        self.precision = precision
         self.parallel = None if parallel is None else bool(parallel)
         self.max_step = None if max_step is None else check_positive("max_step", max_step)
         self.max_lambda = 1e6
@@ -148,7 +167,9 @@ class ExponentialSolver(SolverBase):
         fast = (eq.terms == ("diffusion",) and eq.diffusivity_field is None
                 and getattr(eq, "porosity_field", None) is None)
         if fast:
-            propagator = _DiffusionPropagator(eq)
+            single = (self.precision == "single"
+                      or (self.precision == "auto" and self.tolerance >= SINGLE_FROM))
+            propagator = _DiffusionPropagator(eq, single=single)
         else:
             propagator = _GenericPropagator(eq)
         self.info.update(
@@ -159,6 +180,7 @@ class ExponentialSolver(SolverBase):
             tolerance=self.tolerance,
             method=self.method,
             kernel="uniform-diffusion" if fast else "pde-rate-kernel",
+            precision="single" if fast and propagator.single else "double",
             parallel=self.parallel,
             threads_frames={},  # thread count -> stepper calls that used it
             threads_max=0,  # the most threads any interval ran on (storable)
@@ -350,8 +372,9 @@ def _check_state(eq, state) -> None:
 class _DiffusionPropagator:
     """Fused sweeps for ``D∇²P`` with uniform D (the paper's model)."""
 
-    def __init__(self, eq, parallel: bool = False):
+    def __init__(self, eq, parallel: bool = False, single: bool = False):
         self.eq = eq
+        self.single = bool(single)
         self.shape = eq.cell.shape
         dx, dy = eq.cell.spacings
         self.idx2, self.idy2 = 1.0 / dx**2, 1.0 / dy**2
@@ -360,6 +383,9 @@ class _DiffusionPropagator:
         self.mask = np.zeros(self.shape, dtype=np.bool_)
         self.extra = np.zeros(self.shape)
         self.work = tuple(np.empty(self.shape) for _ in range(3))
+        # float32 copies of the state and of the two recurrence vectors (``single``)
+        self.work32 = tuple(np.empty(self.shape if single else (0, 0), dtype=np.float32)
+                            for _ in range(3))
         # the masked and the channel-edge cells as flat indices, listed once per mask
         # (heads of these buffers: n_masked and n_edges entries)
         n = self.mask.size
@@ -367,6 +393,8 @@ class _DiffusionPropagator:
         self._edges = np.empty(n, dtype=np.int64)
         self._edge_extra = np.empty(n)
         self._saved = np.empty(n)
+        self._edge_extra32 = np.empty(n if single else 0, dtype=np.float32)
+        self._saved32 = np.empty(n if single else 0, dtype=np.float32)
         self.n_masked = 0
         self.n_edges = 0
         self._version: int | None = None
@@ -398,6 +426,8 @@ class _DiffusionPropagator:
         np.copyto(self.extra, getattr(self.eq, "edge_extra", 0.0))
         self.n_masked, self.n_edges = _sweeps.sparse_cells_into(
             self.mask, self.extra, self._masked, self._edges, self._edge_extra)
+        if self.single:
+            self._edge_extra32[: self.n_edges] = self._edge_extra[: self.n_edges]
         self._version = version
 
     def rate(self, P: np.ndarray) -> np.ndarray:
@@ -416,8 +446,14 @@ class _DiffusionPropagator:
         return self.d * float((self.base_diagonal + self.extra)[free].max())
 
     def chebyshev(self, P, rho, coeffs, m, lo, hi):
-        a, b, acc = self.work
         n_m, n_e = self.n_masked, self.n_edges
+        if self.single:
+            v, a, b = self.work32
+            return _sweeps.chebyshev_diffusion_single(
+                P, v, a, b, self._masked[:n_m], self._edges[:n_e], self._edge_extra32[:n_e],
+                self._saved32[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
+                self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads)
+        a, b, acc = self.work
         return _sweeps.chebyshev_diffusion(
             P, a, b, acc, self._masked[:n_m], self._edges[:n_e], self._edge_extra[:n_e],
             self._saved[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in, self.eq.p_out,

@@ -235,6 +235,7 @@ def test_long_interval_without_trackers_reaches_steady_state():
         (dict(tolerance=2.0), "`tolerance`"),
         (dict(method="rk4"), "`method`"),
         (dict(max_step=0.0), "`max_step`"),
+        (dict(precision="half"), "`precision`"),
     ],
 )
 def test_bad_arguments_are_named(kwargs, match):
@@ -355,3 +356,55 @@ def test_chebyshev_row_blocks_match_the_forward_recurrence():
     serial = results[1, 8, 16]
     for key, got in results.items():
         assert np.array_equal(got, serial), key
+    # the float32 recurrence: the same reference to its round-off, the same
+    # configurations; its rows and blocks run the serial arithmetic too
+    singles = {}
+    for threads, depth, chunk in ((1, 8, 16), (2, 8, 16), (2, 3, 1), (3, 5, 2)):
+        got = P.copy()
+        V, wa, wb = (np.full((nx, ny), np.nan, dtype=np.float32) for _ in range(3))
+        _sweeps.chebyshev_diffusion_single(
+            got, V, wa, wb, masked, edges, edge_extra.astype(np.float32),
+            np.empty(masked.size, dtype=np.float32), sd, coeffs, m, p_in, p_out, idx2, idy2,
+            -1e12, 1e12, threads, depth, chunk)
+        singles[threads, depth, chunk] = got
+        assert got.dtype == np.float64
+        gap = np.abs(got - expected).max() / p_in
+        # float32 holds ~6e-8 relative; m = 23 steps of |b_k| ≲ Σ|c_k| · p_in
+        assert 1e-9 < gap < 2e-5, (threads, depth, chunk, gap)
+    for key, got in singles.items():
+        assert np.array_equal(got, singles[1, 8, 16]), key
+
+
+def test_single_precision_sweeps_match_expm_reference():
+    """``precision="single"`` (float32 recurrence) against ``expm_multiply``.
+
+    The round-off it adds is of the order of float32's resolution times the size of
+    the Clenshaw iterates, far below the tolerances it is chosen for (1e-3 and up):
+    the frames stay within the tolerance of the exact ones, and within 1e-5 p_in of
+    the double-precision frames of the same tolerance.
+    """
+    cell = small_cell()
+    masks = finger_masks(cell.shape, 8)
+    ref = exact_frames(cell, P_IN, 0.32, masks, FRAME)
+    single, _, info = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-3,
+                          precision="single")
+    double, _, info_d = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-3,
+                            precision="double")
+    assert info["precision"] == "single" and info_d["precision"] == "double"
+    assert info["rate_evaluations"] == info_d["rate_evaluations"]  # the same degrees
+    assert np.abs(single - ref).max() / P_IN <= 1e-3
+    gap = np.abs(single - double).max() / P_IN
+    assert 1e-9 < gap < 1e-5  # float32 ran, and its round-off is small
+    # 2 threads (row blocks) give the serial float32 values
+    par, _, _ = run(PorePressurePDE(cell, P_IN, 0.32), masks, tolerance=1e-3,
+                    precision="single", parallel=True)
+    assert np.array_equal(par, single)
+
+
+@pytest.mark.parametrize("tolerance, expected", [(1e-2, "single"), (1e-3, "single"),
+                                                 (1e-4, "double"), (1e-8, "double")])
+def test_precision_auto_follows_the_tolerance(tolerance, expected):
+    cell = small_cell()
+    _, _, info = run(PorePressurePDE(cell, P_IN, 0.32), finger_masks(cell.shape, 2),
+                     tolerance=tolerance)
+    assert info["precision"] == expected
