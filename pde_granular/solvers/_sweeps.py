@@ -585,18 +585,27 @@ def chebyshev_diffusion_single(P, V, wa, wb, masked, edges, edge_extra, saved, s
         total += coeffs[k]
     if m == 0:
         return 0.0, _sum_clip(P, P, 0.0, lo, hi)
+    # the recurrence runs on V = P − shift, the affine system of the same rate with
+    # the face values p_in − shift, p_out − shift: far from the channel P decays
+    # towards p_out through every magnitude, and float32 numbers below 1.2e-38 are
+    # subnormal, which processors handle far slower; shifted, those cells hold
+    # −(p_in − p_out)/2 and nothing the recurrence forms comes near that range.
+    shift = 0.5 * (p_in + p_out)
     nx, ny = P.shape
     for i in range(nx):
         for j in range(ny):
-            V[i, j] = P[i, j]
-    st_a, st_alpha, st_asd, st_pin, st_pout = _clenshaw_schedule(coeffs, m, sd, p_in, p_out)
+            V[i, j] = P[i, j] - shift
+    st_a, st_alpha, st_asd, st_pin, st_pout = _clenshaw_schedule(coeffs, m, sd, p_in - shift,
+                                                                 p_out - shift)
     # every scalar in float32 too: one double operand would promote the whole loop
     result = _clenshaw_run(V, wa, wb, masked, edges, edge_extra, saved, np.float32(sd),
                            st_a.astype(np.float32), st_alpha.astype(np.float32),
                            st_asd.astype(np.float32), st_pin.astype(np.float32),
                            st_pout.astype(np.float32), np.float32(idx2), np.float32(idy2),
                            threads, depth, chunk)
-    return 0.0, _sum_clip(P, result, 1.0 - total, lo, hi)
+    # P + Σ c_k T_k(X)(P − shift) … with the weights summing to one: the shift returns
+    # with the weight the polynomial carries, total
+    return 0.0, _sum_clip(P, result, 1.0 - total, lo, hi, total * shift)
 
 
 @nb.njit(**_JIT)
@@ -707,16 +716,19 @@ def poisson_diffusion(P, wa, wb, acc, mask, extra, sd, weights, k0, m, p_in, p_o
 
 
 @nb.njit(**_JIT)
-def _sum_clip(P, acc, rest, lo, hi):
-    """P ← clip(acc + rest·P, lo, hi), the values of :func:`_finish`; returns the clip.
+def _sum_clip(P, acc, rest, lo, hi, offset=0.0):
+    """P ← clip(acc + rest·P (+ offset), lo, hi), the values of :func:`_finish`.
 
-    Without the iterate spread, which the Clenshaw path does not use.
+    Returns the clip. Without the iterate spread, which the Clenshaw path does not
+    use; ``offset`` is added only where it is non-zero, so the default keeps the bits.
     """
     nx, ny = P.shape
     clipped = 0.0
     for i in range(nx):
         for j in range(ny):
             val = acc[i, j] + rest * P[i, j]
+            if offset != 0.0:
+                val += offset
             if val < lo:
                 clipped = max(clipped, lo - val)
                 val = lo

@@ -72,6 +72,10 @@ _GROWTH_LIMIT = 4.0
 # (see chebyshev.accumulation_bounds); the rest covers that the bound is a
 # mode-by-mode (2-norm) statement applied in the max norm
 _SAFETY = 0.5
+# halo depth and row chunk of the threaded Clenshaw sweeps (_sweeps.chebyshev_diffusion's
+# defaults), passed explicitly: a call that leaves a numba default out misses the
+# dispatcher's fast path and re-resolves its types, ~0.1 ms per call
+_DEPTH, _CHUNK = 8, 16
 
 
 class ExponentialSolver(SolverBase):
@@ -452,12 +456,12 @@ class _DiffusionPropagator:
             return _sweeps.chebyshev_diffusion_single(
                 P, v, a, b, self._masked[:n_m], self._edges[:n_e], self._edge_extra32[:n_e],
                 self._saved32[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in,
-                self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads)
+                self.eq.p_out, self.idx2, self.idy2, lo, hi, self.threads, _DEPTH, _CHUNK)
         a, b, acc = self.work
         return _sweeps.chebyshev_diffusion(
             P, a, b, acc, self._masked[:n_m], self._edges[:n_e], self._edge_extra[:n_e],
             self._saved[:n_m], 2.0 * self.d / rho, coeffs, m, self.eq.p_in, self.eq.p_out,
-            self.idx2, self.idy2, lo, hi, self.threads)
+            self.idx2, self.idy2, lo, hi, self.threads, _DEPTH, _CHUNK)
 
     def poisson(self, P, rho, weights, k0, m, lo, hi):
         a, b, acc = self.work
