@@ -25,7 +25,10 @@ and the smallest–largest. The load average is printed beside every round.
 per frame of ``exponential``, the cost of one of its sweeps, and the cost of a plain
 numba 5-point stencil ``out = w + s ∇²w`` on the same grid (no mask, no
 accumulation), all on one thread and in process CPU time, the sweep timings
-interleaved with the solver runs; floor = sweeps × plain stencil.
+interleaved with the solver runs; floor = sweeps × plain stencil (float64). The
+solver's default (``precision="auto"``) runs the sweeps of tolerances from 1e-3 up in
+float32 (the column "sweeps in"), which can go below that floor; the rounds also
+run tolerance 1e-3 with the float64 sweeps (``precision="double"``) beside it.
 """
 
 from __future__ import annotations
