@@ -178,7 +178,7 @@ def sweep_kernels(cell, mask, calls: int = 100) -> dict:
     saved = np.empty(masked.size)
     f4 = np.float32
     u4, v4, out4 = (x.astype(f4) for x in (u, v, out))
-    edge_extra4, saved4 = edge_extra.astype(f4), saved.astype(f4)
+    edge_extra4, saved4 = edge_extra.astype(f4), np.empty(masked.size, dtype=f4)
     kernels = {
         "solver sweep (clenshaw_sparse)": lambda: _sweeps.clenshaw_sparse(
             v, u, out, masked, edges, edge_extra, saved, 0.1, 2.0, sd, P_IN, 0.0, idx2, idy2,
