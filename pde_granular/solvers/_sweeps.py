@@ -572,12 +572,12 @@ def chebyshev_diffusion_single(P, V, wa, wb, masked, edges, edge_extra, saved, s
                                p_in, p_out, idx2, idy2, lo, hi, threads, depth=8, chunk=16):
     """:func:`chebyshev_diffusion` with the recurrence in single precision.
 
-    ``V``, ``wa``, ``wb``, ``edge_extra`` and ``saved`` are float32 (``V`` receives P);
-    P stays float64 and the left-out weight is added to it in double, so only the
-    polynomial's sum is rounded to float32: about 6e-8 of the value range per
-    operation. Half the bytes per cell make a sweep about 1.6 times cheaper on the
-    paper's grid (``benchmarks/speed_ratios.py``, floor table). The solver uses it
-    where the tolerance leaves room for that round-off
+    ``V``, ``wa``, ``wb``, ``edge_extra`` and ``saved`` are float32 (``V`` receives
+    P − (p_in + p_out)/2); P stays float64 and the left-out weight is added to it in
+    double, so only the polynomial's sum is rounded to float32: about 6e-8 of the
+    value range per operation. Half the bytes per cell make a sweep 1.4 times cheaper
+    on the paper's grid (29.1 against 41.8 µs; ``benchmarks/speed_ratios.py``, floor
+    table). The solver uses it where the tolerance leaves room for that round-off
     (:class:`~pde_granular.solvers.exponential.ExponentialSolver`, ``precision``).
     """
     total = 0.0

@@ -118,9 +118,9 @@ class ExponentialSolver(SolverBase):
         Arithmetic of the Chebyshev sweeps of uniform diffusion (the paper's model;
         the other rates and uniformisation always run in double). ``"single"`` keeps
         the state in float64 and runs the recurrence in float32: half the bytes per
-        sweep, a sweep 1.6 times cheaper on the paper's grid, at the price of a
-        round-off of about 1e-5 p_in (measured on the case of
-        ``benchmarks/speed_ratios.py``: 1.1e-5 against the double-precision frames
+        sweep, a sweep 1.4 times cheaper on the paper's grid (29.1 against 41.8 µs),
+        at the price of a round-off of about 1e-5 p_in (measured on the case of
+        ``benchmarks/speed_ratios.py``: 1.0e-5 against the double-precision frames
         over its 30 frames, 1.3e-5 over 400 frames, so it does not build up).
         ``"auto"`` (default) uses it for tolerances of at least :data:`SINGLE_FROM`,
         where that round-off is a hundredth of the tolerance or less, and double
