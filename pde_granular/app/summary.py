@@ -162,8 +162,9 @@ def _error_lines(estimate: dict[str, Any] | None) -> list[str]:
         lines += [
             (f"- maximum beyond one cell from the channel's re-entrant corners: "
              f"{estimate['max_beyond_corners']:.3g} p_in"),
-            (f"- maximum at those corners (the free cells sharing a vertex with one, "
-             f"{estimate['corner_cells']} over the frames): {estimate['max_corners']:.3g} p_in"),
+            (f"- maximum at those corners (the free cells within one cell of a corner of the "
+             f"grid's channel or of the image's, {estimate['corner_cells']} over the frames): "
+             f"{estimate['max_corners']:.3g} p_in"),
         ]
     if "max_invaded" in estimate:
         lines.append(
