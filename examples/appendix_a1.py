@@ -14,9 +14,12 @@ and reports, against ``base``, the largest change of the pressure field (relativ
 ``p_in``), the change of the mean width-averaged profile, and the change of the fitted
 Bingham slope α and threshold ∇P_c (fits with the DIC velocity of the same film).
 
-    python examples/appendix_a1.py [--frames 120] [--output a1_results]
+    python examples/appendix_a1.py [--frames 120] [--seeds 0 1 2] [--output a1_results]
 
-Writes ``appendix_a1.json`` and prints a Markdown table. About 5 minutes on 2 cores.
+Each seed is another virtual experiment (thresholds, growth, speckle: ``virtual.seed``)
+analysed the four ways. Writes ``appendix_a1.json`` (one row per pressure, variant and
+seed) and prints a Markdown table of the mean ± sample standard deviation over the
+seeds. About 5 minutes per seed on 2 cores.
 """
 
 from __future__ import annotations
@@ -35,9 +38,10 @@ from trackers.coupling import rheology_from_datasets
 PRESSURES = (50e3, 150e3, 250e3)
 
 
-def _scene(p_in: float, n_frames: int, variant: str):
+def _scene(p_in: float, n_frames: int, variant: str, seed: int = 0):
     overrides = {
         "injection__p_in": p_in,
+        "virtual__seed": seed,
         "time__n_frames": n_frames,
         # the forward model's defaults (linear A3 growth on thresholds flat in
         # 0.2-5 kPa/cm, jamming at 0.64), one threshold field for all pressures
@@ -68,43 +72,60 @@ def _fit(results: Path, dic: Path) -> tuple[float, float]:
     return float(np.nanmedian(rheo["alpha"])), float(np.nanmedian(rheo["threshold_gradient"]))
 
 
+def _spread(values) -> str:
+    """``mean ± sd`` of a list (sample standard deviation; no ± for one value)."""
+    v = np.asarray(values, dtype=float)
+    if v.size < 2:
+        return f"{v.mean():.2g}"
+    return f"{v.mean():.2g} ± {v.std(ddof=1):.1g}"
+
+
 def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--output", default="a1_results")
     args = parser.parse_args(argv)
     out = Path(args.output)
     rows = []
     for p_in in PRESSURES:
-        runs = {}
-        for variant in ("dic", "base", "truth", "nonlinear"):
-            runs[variant] = run_scene(_scene(p_in, args.frames, variant),
-                                      out / f"{int(p_in / 1e3)}kPa_{variant}", progress=False)
-        dic_file = runs["dic"].files["dic"]
-        with xr.open_dataset(runs["base"].results) as base:
-            p_base = base["pressure"].values
-            prof_base = p_base.mean(axis=2)
-        alpha_base, thr_base = _fit(runs["base"].results, dic_file)
-        for variant in ("dic", "truth", "nonlinear"):
-            with xr.open_dataset(runs[variant].results) as ds:
-                p = ds["pressure"].values
-            alpha, thr = _fit(runs[variant].results, dic_file)
-            rows.append({
-                "p_in_kPa": p_in / 1e3,
-                "variant": variant,
-                "max_pressure_change": float(np.max(np.abs(p - p_base)) / p_in),
-                "max_profile_change": float(np.max(np.abs(p.mean(axis=2) - prof_base)) / p_in),
-                "alpha_change": alpha / alpha_base - 1,
-                "threshold_change": thr / thr_base - 1 if thr_base else float("nan"),
-                "alpha_base": alpha_base,
-                "threshold_base": thr_base,
-            })
-    (out / "appendix_a1.json").write_text(json.dumps(rows, indent=2))
+        for seed in args.seeds:
+            runs = {}
+            for variant in ("dic", "base", "truth", "nonlinear"):
+                runs[variant] = run_scene(
+                    _scene(p_in, args.frames, variant, seed),
+                    out / f"{int(p_in / 1e3)}kPa_seed{seed}_{variant}", progress=False)
+            dic_file = runs["dic"].files["dic"]
+            with xr.open_dataset(runs["base"].results) as base:
+                p_base = base["pressure"].values
+                prof_base = p_base.mean(axis=2)
+            alpha_base, thr_base = _fit(runs["base"].results, dic_file)
+            for variant in ("dic", "truth", "nonlinear"):
+                with xr.open_dataset(runs[variant].results) as ds:
+                    p = ds["pressure"].values
+                alpha, thr = _fit(runs[variant].results, dic_file)
+                rows.append({
+                    "p_in_kPa": p_in / 1e3,
+                    "seed": seed,
+                    "variant": variant,
+                    "max_pressure_change": float(np.max(np.abs(p - p_base)) / p_in),
+                    "max_profile_change": float(np.max(np.abs(p.mean(axis=2) - prof_base))
+                                                / p_in),
+                    "alpha_change": alpha / alpha_base - 1,
+                    "threshold_change": thr / thr_base - 1 if thr_base else float("nan"),
+                    "alpha_base": alpha_base,
+                    "threshold_base": thr_base,
+                })
+            (out / "appendix_a1.json").write_text(json.dumps(rows, indent=2))
+    keys = ("max_pressure_change", "max_profile_change", "alpha_change", "threshold_change")
+    print(f"mean ± sd over seeds {args.seeds}")
     print("| p_in (kPa) | variant | max ΔP / p_in | max ΔP_x / p_in | Δα / α | Δ∇P_c / ∇P_c |")
     print("|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['p_in_kPa']:.0f} | {r['variant']} | {r['max_pressure_change']:.2e} | "
-              f"{r['max_profile_change']:.2e} | {r['alpha_change']:+.2%} | {r['threshold_change']:+.2%} |")
+    for p_in in PRESSURES:
+        for variant in ("dic", "truth", "nonlinear"):
+            group = [r for r in rows if r["p_in_kPa"] == p_in / 1e3 and r["variant"] == variant]
+            cells = [_spread([r[k] for r in group]) for k in keys]
+            print(f"| {p_in / 1e3:.0f} | {variant} | " + " | ".join(cells) + " |")
     return rows
 
 

@@ -172,7 +172,8 @@ def _simulate(scene: Scene, cell: HeleShawCell, plan: dict[str, bool], film: Fil
         checkpoint = {"writers": {**dic.writers, "results.nc": storage},
                       "extra": dic.dic.state if plan["dic"] else None}
     solver, dt = solve_pressure(eq, scene, cell, trackers, storage=storage, checkpoint=checkpoint,
-                                point=point, output=output, progress=progress)
+                                point=point, output=output, progress=progress,
+                                edge_fractions=masks.edges)
     result.measurements.update(solver=solver, dt=dt)
 
 

@@ -26,13 +26,17 @@ def usable_solvers() -> list[str]:
 
 
 def choose_solver(eq, frame_interval: float, name: str = "auto",
-                  tolerance: float = 1e-4, dt: float | None = None) -> tuple[str, float | None, dict]:
+                  tolerance: float = 1e-4, dt: float | None = None,
+                  edge_fractions=None) -> tuple[str, float | None, dict]:
     """Pick a py-pde solver, its step and options for one frame interval.
 
     ``auto`` takes the first registered solver of this package built for stiff
     problems (the exponential integrator, for rates affine in P); otherwise explicit
     Euler at 90 % of its stability limit, with a step that divides the frame
-    interval exactly.
+    interval exactly. ``edge_fractions`` (the θ of every frame the run will set,
+    shape ``(n, 4, nx, ny)``) make that limit hold for the closest channel edge of
+    the run, not only for the state at the start: an edge at θ = 0.05 raises the
+    stiffness several times, and a fixed step chosen before it forms would diverge.
     """
     registered = usable_solvers()
     if name == "auto":
@@ -51,6 +55,6 @@ def choose_solver(eq, frame_interval: float, name: str = "auto",
         options["tolerance"] = float(tolerance)
         step = None if dt is None else float(dt)
     else:
-        limit = 1.8 / eq.stiffness()
+        limit = 1.8 / eq.stiffness(edge_fractions)
         step = float(dt) if dt is not None else frame_interval / int(np.ceil(frame_interval / limit))
     return name, step, options

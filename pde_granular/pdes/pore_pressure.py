@@ -426,8 +426,17 @@ class PorePressurePDE(PDEBase):
         np.copyto(self._divergence, div)
 
     # numerics -------------------------------------------------------------------------
-    def stiffness(self) -> float:
-        """Gershgorin bound of the spectral radius of the rate's Jacobian [1/s]."""
+    def stiffness(self, edge_fractions=None) -> float:
+        """Gershgorin bound of the spectral radius of the rate's Jacobian [1/s].
+
+        Parameters
+        ----------
+        edge_fractions : array_like, shape ``(..., 4, nx, ny)``, optional
+            Edge fractions θ (eq:channeledge) that the run will set later, e.g. those of
+            every frame of a film: the bound then holds for the largest channel-edge
+            term among them as well as for the current one. A fixed-step explicit
+            solver needs that, since its step is chosen once, before the channel forms.
+        """
         dx, dy = self.cell.spacings
         d = self.diffusivity_value
         if self._porosity_is_field:
@@ -436,7 +445,14 @@ class PorePressurePDE(PDEBase):
         if self.nonlinear:
             d *= 1.0 + max(self.p_in, self.p_out) / self.p0
         # a channel edge closer than half a cell (θ < 1/2) raises the row sums
-        rho = d * (4.0 * (1.0 / dx**2 + 1.0 / dy**2) + self._edge_excess)
+        excess = self._edge_excess
+        if edge_fractions is not None:
+            theta = np.maximum(np.asarray(edge_fractions, dtype=float), THETA_MIN)
+            theta = theta.reshape((-1, 4) + tuple(self.cell.shape))
+            h2 = np.array([dx**2, dx**2, dy**2, dy**2])[None, :, None, None]
+            # Σ_k (1/θ_k − 2)/h_k² per cell (zero where θ = 1/2, no channel neighbour)
+            excess = max(excess, float(((1.0 / theta - 2.0) / h2).sum(axis=1).max()))
+        rho = d * (4.0 * (1.0 / dx**2 + 1.0 / dy**2) + excess)
         if self._advection:
             rho += 2.0 * (np.abs(self._velocity[0]).max() / dx + np.abs(self._velocity[1]).max() / dy)
         if self._compaction:

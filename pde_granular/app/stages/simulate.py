@@ -8,6 +8,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ...geometry import HeleShawCell
 from ..scenes import Scene
 
@@ -55,8 +57,12 @@ def drive_trackers(trackers: list, n_frames: int, frame_interval: float, progres
 
 def solve_pressure(eq, scene: Scene, cell: HeleShawCell, trackers: list, *, storage: Any,
                    checkpoint: dict[str, Any] | None, point: Any, output: Path,
-                   progress: bool) -> tuple[str, float | None]:
+                   progress: bool, edge_fractions: np.ndarray | None = None
+                   ) -> tuple[str, float | None]:
     """Solve the PDE over the film with ``trackers``; returns the solver and its step.
+
+    ``edge_fractions`` (``[frame, 4, x, y]``, the channel edges the mask tracker will
+    set) bound the step of a fixed-step solver over the whole run.
 
     ``checkpoint`` (``writers`` and the DIC ``extra`` state) adds the per-frame
     checkpoint tracker, last in the list so that every file has flushed the frame
@@ -66,7 +72,8 @@ def solve_pressure(eq, scene: Scene, cell: HeleShawCell, trackers: list, *, stor
 
     tm, solver_table = scene.time, scene.solver
     solver, dt, options = choose_solver(eq, tm.frame_interval, solver_table.name,
-                                        solver_table.tolerance, solver_table.dt)
+                                        solver_table.tolerance, solver_table.dt,
+                                        edge_fractions=edge_fractions)
     storage.attrs["solver_name"] = solver
     state, t_start = eq.initial_state(), 0.0
     trackers = list(trackers)
