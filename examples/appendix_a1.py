@@ -32,6 +32,7 @@ import numpy as np
 import xarray as xr
 
 from pde_granular.app.pipeline import run_scene
+from pde_granular.io.derived import open_stored
 from pde_granular.app.scenes import load_scene
 from trackers.coupling import rheology_from_datasets
 
@@ -67,7 +68,8 @@ def _scene(p_in: float, n_frames: int, variant: str, seed: int = 0):
 
 
 def _fit(results: Path, dic: Path) -> tuple[float, float]:
-    with xr.open_dataset(results) as p, xr.open_dataset(dic) as d:
+    # dic.nc stores the increments; open_stored derives the velocities the fit reads
+    with xr.open_dataset(results) as p, open_stored(dic) as d:
         rheo = rheology_from_datasets(p, d)
     return float(np.nanmedian(rheo["alpha"])), float(np.nanmedian(rheo["threshold_gradient"]))
 
