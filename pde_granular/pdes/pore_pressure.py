@@ -450,8 +450,12 @@ class PorePressurePDE(PDEBase):
             theta = np.maximum(np.asarray(edge_fractions, dtype=float), THETA_MIN)
             theta = theta.reshape((-1, 4) + tuple(self.cell.shape))
             h2 = np.array([dx**2, dx**2, dy**2, dy**2])[None, :, None, None]
-            # Σ_k (1/θ_k − 2)/h_k² per cell (zero where θ = 1/2, no channel neighbour)
-            excess = max(excess, float(((1.0 / theta - 2.0) / h2).sum(axis=1).max()))
+            # Σ_k (1/θ_k − 2)/h_k² per cell, as _edges sums it over the channel faces
+            # and the inlet; θ is 1/2 on the other faces, where the term vanishes. Each
+            # face is counted only where it raises the sum, so that a θ > 1/2 given on
+            # a face without a channel neighbour cannot lower the bound.
+            face_terms = np.maximum(1.0 / theta - 2.0, 0.0) / h2
+            excess = max(excess, float(face_terms.sum(axis=1).max()))
         rho = d * (4.0 * (1.0 / dx**2 + 1.0 / dy**2) + excess)
         if self._advection:
             rho += 2.0 * (np.abs(self._velocity[0]).max() / dx + np.abs(self._velocity[1]).max() / dy)
