@@ -262,6 +262,16 @@ def test_nonlinear_and_foreign_pdes_are_refused():
         ExponentialSolver(pde.DiffusionPDE())
 
 
+def _numpy_laplacian(w, left, right, idx2, idy2):
+    """∇²w of the sweeps' stencil in numpy: x ghosts 2·face − w (``left`` at x = 0,
+    ``right`` at x = L), sealed y walls."""
+    padded = np.pad(w, 1, mode="edge")
+    padded[0, 1:-1] = 2 * left - w[0]
+    padded[-1, 1:-1] = 2 * right - w[-1]
+    return ((padded[:-2, 1:-1] + padded[2:, 1:-1] - 2 * w) * idx2
+            + (padded[1:-1, :-2] + padded[1:-1, 2:] - 2 * w) * idy2)
+
+
 def test_sparse_clenshaw_step_matches_the_masked_stencil():
     """The sweep with the mask and edges applied afterwards equals the masked loop.
 
@@ -282,11 +292,7 @@ def test_sparse_clenshaw_step_matches_the_masked_stencil():
     extra[:8, 6] = 1e5
     extra[mask] = 7.0  # never read inside the mask
     a, alpha, sd, p_in, p_out, idx2, idy2 = 0.3, 2.0, 1e-6, 3e4, 5e3, 2.5e5, 1.6e5
-    padded = np.pad(u, 1, mode="edge")
-    padded[0, 1:-1] = 2 * p_in - u[0]
-    padded[-1, 1:-1] = 2 * p_out - u[-1]
-    lap = ((padded[:-2, 1:-1] + padded[2:, 1:-1] - 2 * u) * idx2
-           + (padded[1:-1, :-2] + padded[1:-1, 2:] - 2 * u) * idy2)
+    lap = _numpy_laplacian(u, p_in, p_out, idx2, idy2)
     expected = np.where(mask, a * v + alpha * u - out,
                         a * v + alpha * (u + sd * (lap + extra * (p_in - u))) - out)
     masked, edges, edge_extra = _sweeps._sparse_cells(mask, extra)
@@ -328,11 +334,7 @@ def test_chebyshev_row_blocks_match_the_forward_recurrence():
     coeffs = rng.uniform(-1.0, 1.0, m + 1) / (1.0 + np.arange(m + 1)) ** 2
 
     def X(w, beta):
-        padded = np.pad(w, 1, mode="edge")
-        padded[0, 1:-1] = 2 * beta * p_in - w[0]
-        padded[-1, 1:-1] = 2 * beta * p_out - w[-1]
-        lap = ((padded[:-2, 1:-1] + padded[2:, 1:-1] - 2 * w) * idx2
-               + (padded[1:-1, :-2] + padded[1:-1, 2:] - 2 * w) * idy2)
+        lap = _numpy_laplacian(w, beta * p_in, beta * p_out, idx2, idy2)
         return np.where(mask, w, w + sd * (lap + extra * (beta * p_in - w)))
 
     t_prev, t_cur = P.copy(), X(P, 1.0)  # β stays 1: X maps the constant to itself
