@@ -18,8 +18,9 @@ Bingham slope α and threshold ∇P_c (fits with the DIC velocity of the same fi
 
 Each seed is another virtual experiment (thresholds, growth, speckle: ``virtual.seed``)
 analysed the four ways. Writes ``appendix_a1.json`` (one row per pressure, variant and
-seed) and prints a Markdown table of the mean ± sample standard deviation over the
-seeds. About 5 minutes per seed on 2 cores.
+seed) and prints the README's Markdown table of the mean ± sample standard deviation
+over the seeds (``--table JSON`` prints it again from a stored file). About 5 minutes
+per seed on 2 cores.
 """
 
 from __future__ import annotations
@@ -74,12 +75,46 @@ def _fit(results: Path, dic: Path) -> tuple[float, float]:
     return float(np.nanmedian(rheo["alpha"])), float(np.nanmedian(rheo["threshold_gradient"]))
 
 
-def _spread(values) -> str:
-    """``mean ± sd`` of a list (sample standard deviation; no ± for one value)."""
+VARIANTS = {"dic": "advection + compaction, DIC velocity",
+            "truth": "advection + compaction, true velocity",
+            "nonlinear": "ideal-gas form"}
+
+
+def _spread(values, fmt: str) -> str:
+    """``mean ± sd`` of a list in ``fmt`` (sample standard deviation; no ± for one value)."""
     v = np.asarray(values, dtype=float)
     if v.size < 2:
-        return f"{v.mean():.2g}"
-    return f"{v.mean():.2g} ± {v.std(ddof=1):.1g}"
+        return fmt.format(v.mean())
+    return fmt.format(v.mean()) + " ± " + fmt.replace("+", "").format(v.std(ddof=1))
+
+
+def table(rows: list[dict]) -> str:
+    """The README's table of ``rows`` (mean ± sd over their seeds) and the baselines.
+
+    The threshold's change is given in kPa/cm, not relative: the baseline's fitted ∇P_c
+    lies near zero, where a ratio to it means nothing.
+    """
+    lines = ["| p_in (kPa) | variant | max ΔP / p_in | max ΔP_x / p_in | Δα / α (%) | Δ∇P_c (kPa/cm) |",
+             "|---|---|---|---|---|---|"]
+    pressures = sorted({r["p_in_kPa"] for r in rows})
+    for p_in in pressures:
+        for variant, name in VARIANTS.items():
+            group = [r for r in rows if r["p_in_kPa"] == p_in and r["variant"] == variant]
+            if not group:
+                continue
+            cells = [_spread([r["max_pressure_change"] for r in group], "{:.3f}"),
+                     _spread([r["max_profile_change"] for r in group], "{:.3f}"),
+                     _spread([100 * r["alpha_change"] for r in group], "{:+.1f}"),
+                     # ∇P_c [Pa/m] → kPa/cm: / 1e5
+                     _spread([r["threshold_change"] * r["threshold_base"] / 1e5 for r in group],
+                             "{:+.3f}")]
+            lines.append(f"| {p_in:.0f} | {name} | " + " | ".join(cells) + " |")
+    for p_in in pressures:
+        group = [r for r in rows if r["p_in_kPa"] == p_in and r["variant"] == "dic"]
+        lines.append(f"baseline at {p_in:.0f} kPa, seeds {[r['seed'] for r in group]}: α "
+                     f"{_spread([r['alpha_base'] for r in group], '{:.3g}')} m²/(Pa s), ∇P_c "
+                     f"{_spread([r['threshold_base'] / 1e5 for r in group], '{:.3f}')} kPa/cm")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> list[dict]:
@@ -87,7 +122,13 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--output", default="a1_results")
+    parser.add_argument("--table", type=Path, metavar="JSON",
+                        help="print the table of a stored appendix_a1.json and stop")
     args = parser.parse_args(argv)
+    if args.table is not None:
+        rows = json.loads(args.table.read_text())
+        print(table(rows))
+        return rows
     out = Path(args.output)
     rows = []
     for p_in in PRESSURES:
@@ -119,15 +160,7 @@ def main(argv=None) -> list[dict]:
                     "threshold_base": thr_base,
                 })
             (out / "appendix_a1.json").write_text(json.dumps(rows, indent=2))
-    keys = ("max_pressure_change", "max_profile_change", "alpha_change", "threshold_change")
-    print(f"mean ± sd over seeds {args.seeds}")
-    print("| p_in (kPa) | variant | max ΔP / p_in | max ΔP_x / p_in | Δα / α | Δ∇P_c / ∇P_c |")
-    print("|---|---|---|---|---|---|")
-    for p_in in PRESSURES:
-        for variant in ("dic", "truth", "nonlinear"):
-            group = [r for r in rows if r["p_in_kPa"] == p_in / 1e3 and r["variant"] == variant]
-            cells = [_spread([r[k] for r in group]) for k in keys]
-            print(f"| {p_in / 1e3:.0f} | {variant} | " + " | ".join(cells) + " |")
+    print(table(rows))
     return rows
 
 
