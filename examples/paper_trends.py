@@ -16,7 +16,8 @@ What is measured (all on the truth, the forward grid, SI inside):
 - t_c: first time the front is within one cell of the outlet [ms];
 - peak |v| and peak ∇·v: the largest 99.9th percentile over frames before t_c, of
   the bead velocity and of the divergence of the velocity averaged over 14 mm (the
-  paper's DIC subset, 20 px at 0.7 mm/px) [m/s, 1/s];
+  paper's DIC subset, 20 px at 0.7 mm/px), read where that average holds no channel
+  cell, as a DIC subset must lie in the packing to be correlated [m/s, 1/s];
 - ∇P_c near the tip: ``−c/α`` of the paper's fit ``|v| = α|∇P| + c`` (eq:alphafit)
   over the moving cells ahead of the most advanced tip in the central half width,
   early (first quarter of t_c) and at t_c [kPa/cm];
@@ -37,7 +38,11 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from pde_granular.virtual.diagnostics import fit_growth_law, measured_growth_law
+from pde_granular.virtual.diagnostics import (
+    divergence_at_dic_scale,
+    fit_growth_law,
+    measured_growth_law,
+)
 from pde_granular.virtual.experiment import run_virtual_experiment
 from pde_granular.virtual.growth import grid_gradient, interface_cells
 from trackers.compaction import compacted_zone, front_depth
@@ -97,17 +102,21 @@ def measure(exp) -> dict:
     out["front_speed_late_m_s"] = _slope(t_ok[~early], f_ok[~early])
     # velocities before t_c
     win = max(1, int(round(0.014 / dx)))
-    peaks_v, peaks_div = [], []
+    peaks_v, peaks_div, peaks_zero = [], [], []
     for k in range(1, last + 1):
         v = np.nan_to_num(exp.velocity[k])
         packing = ~exp.channel_masks[k]
         speed = np.hypot(v[0], v[1])[packing]
         peaks_v.append(np.percentile(speed, 99.9))
+        peaks_div.append(np.percentile(np.abs(divergence_at_dic_scale(v, ~packing, dx)), 99.9))
+        # the earlier reading: the channel's zeros averaged in (a band of spurious
+        # |∇·v| ≈ |v| / 14 mm along every wall of the channel)
         vs = [ndimage.uniform_filter(c, win, mode="nearest") for c in v]
         div = np.gradient(vs[0], dx, axis=0) + np.gradient(vs[1], dx, axis=1)
-        peaks_div.append(np.percentile(np.abs(div[packing]), 99.9))
+        peaks_zero.append(np.percentile(np.abs(div[packing]), 99.9))
     out["peak_speed_m_s"] = float(np.max(peaks_v)) if peaks_v else float("nan")
     out["peak_divergence_1_s"] = float(np.max(peaks_div)) if peaks_div else float("nan")
+    out["peak_divergence_zero_filled_1_s"] = float(np.max(peaks_zero)) if peaks_zero else float("nan")
     # the typical peak: median over the frames of each frame's peak
     out["typical_divergence_1_s"] = float(np.median(peaks_div)) if peaks_div else float("nan")
     out["typical_speed_m_s"] = float(np.median(peaks_v)) if peaks_v else float("nan")

@@ -13,7 +13,8 @@ import numpy as np
 from .growth import grid_gradient, interface_cells
 from .truth_pressure import TruthPressure
 
-__all__ = ["measured_growth_law", "fit_growth_law", "pressure_physics_budget"]
+__all__ = ["measured_growth_law", "fit_growth_law", "pressure_physics_budget",
+           "divergence_at_dic_scale"]
 
 
 def measured_growth_law(masks, pressure, spacing, p_in: float, frame_interval: float, *,
@@ -232,3 +233,40 @@ def pressure_physics_budget(experiment, *, factor: int | None = None,
         out[f"{name}_max"] = float(e.max()) if e.size else 0.0
         out[f"{name}_rms_per_frame"] = np.sqrt(np.mean(e**2, axis=(1, 2))) if e.size else e
     return out
+
+
+def divergence_at_dic_scale(velocity, channel_mask, spacing: float, scale: float = 0.014):
+    """``∇·v`` [1/s] of the bead velocity averaged over a DIC subset, where one could
+    be correlated.
+
+    The velocity is averaged over ``scale`` × ``scale`` (the paper's 20 px subsets at
+    0.7 mm/px: 14 mm) and differenced centrally. A DIC subset that covers part of the
+    channel is not correlated (the channel looks different in every frame), so the
+    values are those of the cells whose window, and their four neighbours' windows,
+    hold no channel cell; averaging the channel's zeros in would put a jump of
+    ``|v|`` over one window into every wall of the channel.
+
+    Parameters
+    ----------
+    velocity : array_like, shape (2, nx, ny)
+        Bead velocity [m/s]; NaN (the channel) counts as 0 before the mask applies.
+    channel_mask : array_like of bool, shape (nx, ny)
+    spacing : float
+        Grid spacing [m] (square cells).
+    scale : float
+        Subset size [m].
+
+    Returns
+    -------
+    numpy.ndarray
+        The divergence at those cells (1-D) [1/s].
+    """
+    from scipy import ndimage
+
+    v = np.nan_to_num(np.asarray(velocity, dtype=float))
+    packing = ~np.asarray(channel_mask, dtype=bool)
+    window = max(1, int(round(scale / spacing)))
+    vs = [ndimage.uniform_filter(c * packing, window, mode="nearest") for c in v]
+    div = np.gradient(vs[0], spacing, axis=0) + np.gradient(vs[1], spacing, axis=1)
+    clear = ndimage.minimum_filter(packing.astype(np.uint8), window + 2, mode="nearest") > 0
+    return div[clear]

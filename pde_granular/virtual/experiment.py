@@ -82,6 +82,9 @@ from .render import (
     write_tiff,
 )
 
+#: ``D_c`` [m²/s] of the packing's compressibility below random close packing
+DEFAULT_COMPACTION_DIFFUSIVITY = 0.1
+
 __all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment",
            "restrict", "blocked_by_jamming", "open_emptied"]
 
@@ -277,6 +280,7 @@ def run_virtual_experiment(
     coupling: bool = True,
     coupling_length: float = 5e-3,
     open_fraction: float = 0.35,
+    compaction_diffusivity: float = DEFAULT_COMPACTION_DIFFUSIVITY,
     write_frames: bool = True,
     keep_frames: bool = False,
     progress: bool = True,
@@ -367,6 +371,12 @@ def run_virtual_experiment(
         0.2 the flow thinned the inlet side to ρ_s ≈ 0.2, whose Carman–Kozeny
         diffusivity (φ = 0.8) carried the pressure past the interface, so its
         gradient fell below every threshold and the channel stayed a strip.
+    compaction_diffusivity : float
+        ``D_c`` [m²/s] of the packing's compressibility below random close packing
+        (:mod:`~pde_granular.virtual.compressibility`): an excess of solid fraction
+        above ``solid_fraction0`` spreads into the packing at this diffusivity, so the
+        compaction is distributed over a zone instead of a one-cell shock at the
+        jamming front (prescribed, a property of the packing). 0 switches it off.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
@@ -493,7 +503,7 @@ def run_virtual_experiment(
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
         pressure_substeps=pressure_substeps, coupling=int(bool(coupling)),
         coupling_length=coupling_length,
-        open_fraction=open_fraction,
+        open_fraction=open_fraction, compaction_diffusivity=compaction_diffusivity,
     )
     coords = {
         "x": (cell.x, "m", "cell-centre position along the flow (x = 0 at the inlet) of "
@@ -618,6 +628,7 @@ def run_virtual_experiment(
     vel = np.zeros((2,) + shape)
     div = np.zeros(shape)
     cond_c = np.zeros(shape)
+    div_re = np.zeros(shape)
     try:
         record(0, vel, div, zero_img, zero_img)
         bar = tqdm(total=n_frames - 1, desc="virtual experiment", unit="frame",
@@ -631,8 +642,13 @@ def run_virtual_experiment(
                 vel_c = np.stack([ndimage.gaussian_filter(c, sig, mode="nearest") for c in vel])
             else:
                 vel_c = vel
+            # the compaction source: the Bingham flow's part implicit (as a
+            # conductance), the spreading's part lagged (smooth, and it does not follow
+            # the pressure); the projection's part, a shock at the jamming front, is
+            # left out: fed back lagged it is unstable
             p = stepper.advance(frame_interval, phi,
                                 velocity=vel_c if coupling else None,
+                                divergence=div_re if coupling else None,
                                 compaction_conductance=cond_c if coupling else None)
             blocked = blocked_by_jamming(old, rho, dx * dy, packing_limit)
             counters["blocked_frames"] += int(blocked.any())
@@ -651,8 +667,11 @@ def run_virtual_experiment(
             stepper.set_channel_mask(mask)
             step = flow_step(rho, old, mask, stepper.pressure, flow_threshold, (dx, dy),
                              frame_interval, mobility=mobility_k[k], p_in=p_in,
-                             packing_limit=packing_limit)
+                             packing_limit=packing_limit,
+                             compaction_diffusivity=compaction_diffusivity,
+                             loose_fraction=solid_fraction0, x_first=k % 2 == 1)
             rho, vel, div = step.solid_fraction, step.velocity, step.divergence
+            div_re = step.spreading_divergence
             # the compaction source of the next frame, implicit: the Bingham flow is
             # v = −α_eff ∇p with the secant mobility α_eff = α_B (1 − ∇P_c/|∇P|)₊,
             # zero where the packing is jammed (there the projection keeps ∇·v = 0)
@@ -757,6 +776,8 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         "flow_threshold_length", "flow_threshold_factor", "solid_fraction0", "gap",
         "tracer_fraction", "noise", "blur", "bit_depth", "seed", "pressure_substeps",
         "coupling", "coupling_length", "open_fraction")}
+    # truth files written before the compaction spreading existed had none
+    parameters["compaction_diffusivity"] = float(attrs.get("compaction_diffusivity", 0.0))
     refinement = int(attrs["refinement"])
     cell = HeleShawCell(length=float(attrs["length"]), width=float(attrs["width"]),
                         spacing=float(attrs["spacing"]) / refinement, gap=float(attrs["gap"]),

@@ -54,6 +54,7 @@ from scipy import ndimage
 
 from ..geometry import HeleShawCell
 from ..validation import check_bool_array, check_positive
+from .compressibility import compaction_fluxes
 from .growth import grid_gradient
 
 __all__ = [
@@ -95,6 +96,8 @@ class FlowStep:
     overflow : float
         Bead area [m²] the projection could not place (a jammed zone enclosed by
         walls and channel); 0 in a healthy run.
+    spreading_divergence : numpy.ndarray, shape (nx, ny)
+        The part of ``divergence`` [s⁻¹] that the compaction spreading carries.
     """
 
     velocity: np.ndarray
@@ -103,6 +106,7 @@ class FlowStep:
     jammed: np.ndarray
     solves: int
     overflow: float
+    spreading_divergence: np.ndarray | None = None
 
 
 def _spacings(spacing) -> tuple[float, float]:
@@ -476,8 +480,12 @@ def flow_step(
     p_in: float,
     p_out: float = 0.0,
     packing_limit: float = RANDOM_CLOSE_PACKING,
+    compaction_diffusivity: float = 0.0,
+    loose_fraction: float | None = None,
+    x_first: bool = True,
 ) -> FlowStep:
-    """Move the beads for one frame: deposit, Bingham transport, jamming projection.
+    """Move the beads for one frame: deposit, Bingham transport, compaction spreading,
+    jamming projection.
 
     Parameters
     ----------
@@ -499,6 +507,14 @@ def flow_step(
         Inlet and outlet overpressure [Pa].
     packing_limit : float
         Random close packing ``ρ_max``.
+    compaction_diffusivity : float
+        ``D_c`` [m²/s] of the packing's compressibility below ``ρ_max``
+        (:mod:`~pde_granular.virtual.compressibility`); 0 (default) compacts in a
+        shock at the jamming front.
+    loose_fraction : float, optional
+        ``ρ_loose`` of that closure; required when ``compaction_diffusivity > 0``.
+    x_first : bool
+        Sweep order of the compaction spreading (alternate it between frames).
 
     Returns
     -------
@@ -518,32 +534,43 @@ def flow_step(
     vel_star = mobility * w
     fx, fy = _face_fluxes(rho, vel_star, free, dt, dx, dy)
     rho = _apply(rho, fx, fy, area)
+    sx, sy = np.zeros_like(fx), np.zeros_like(fy)
+    if compaction_diffusivity > 0:
+        if loose_fraction is None:
+            raise ValueError("`loose_fraction` is required with a `compaction_diffusivity`")
+        sx, sy = compaction_fluxes(rho, new, (dx, dy), dt, diffusivity=compaction_diffusivity,
+                                   loose_fraction=loose_fraction, x_first=x_first)
+        rho = _apply(rho, sx, sy, area)
     cx, cy, jammed, solves, overflow = jamming_projection(
         rho, new, (dx, dy), packing_limit=packing_limit)
     rho = _apply(rho, cx, cy, area)
     rho[new] = 0.0
-    # face velocities of the total flux (transport + projection), per unit of the
-    # solid fraction next to the face
-    tx, ty = fx + cx, fy + cy
-    # a floor keeps the velocity of the last beads leaving a cell finite
+    # face velocities of the total flux (transport + spreading + projection), per unit
+    # of the solid fraction next to the face; a floor keeps the velocity of the last
+    # beads leaving a cell finite
     floor = 0.25 * packing_limit
-    rx = np.maximum(0.5 * (rho[:-1] + rho[1:]), floor)
-    ry = np.maximum(0.5 * (rho[:, :-1] + rho[:, 1:]), floor)
-    ux = tx / (rx * dy * dt)
-    uy = ty / (ry * dx * dt)
+    rx = np.maximum(0.5 * (rho[:-1] + rho[1:]), floor) * dy * dt
+    ry = np.maximum(0.5 * (rho[:, :-1] + rho[:, 1:]), floor) * dx * dt
+    ux, uy = (fx + sx + cx) / rx, (fy + sy + cy) / ry
     vel = np.zeros((2,) + rho.shape)
     vel[0, :-1] += 0.5 * ux
     vel[0, 1:] += 0.5 * ux
     vel[1, :, :-1] += 0.5 * uy
     vel[1, :, 1:] += 0.5 * uy
     vel[:, new] = 0.0
-    div = np.zeros(rho.shape)
+    div = _face_divergence(ux, uy, dx, dy, new)
+    spreading = _face_divergence(sx / rx, sy / ry, dx, dy, new)
+    return FlowStep(vel, div, rho, jammed, solves, overflow, spreading)
+
+
+def _face_divergence(ux, uy, dx, dy, channel_mask):
+    div = np.zeros(channel_mask.shape)
     div[:-1] += ux / dx
     div[1:] -= ux / dx
     div[:, :-1] += uy / dy
     div[:, 1:] -= uy / dy
-    div[new] = 0.0
-    return FlowStep(vel, div, rho, jammed, solves, overflow)
+    div[channel_mask] = 0.0
+    return div
 
 
 def extend_into_channel(field, channel_mask, depth: float = 2.0) -> np.ndarray:

@@ -6,7 +6,7 @@ import pytest
 from pde_granular.geometry import HeleShawCell
 from pde_granular.references.crank_nicolson import crank_nicolson_reference
 from pde_granular.material import diffusivity
-from pde_granular.virtual.diagnostics import pressure_physics_budget
+from pde_granular.virtual.diagnostics import divergence_at_dic_scale, pressure_physics_budget
 from pde_granular.virtual.experiment import run_virtual_experiment
 
 KW = dict(p_in=150e3, n_frames=16, length=0.2, width=0.1, spacing=10e-3, refinement=2,
@@ -57,30 +57,30 @@ def test_rigid_replay_is_the_papers_scheme(coupled):
     assert err.max() < 1.5e-2
 
 
-def _peak_divergence_dic_scale(exp, scale=0.014):
-    """Largest 99.9th percentile over frames of ∇·v averaged over ``scale`` [1/s]."""
-    from scipy import ndimage
-
+def _typical_peaks(exp, scale=0.014):
+    """Median over frames of each frame's 99.9th percentile of ∇·v at the DIC scale
+    [1/s] and of the bead speed [m/s] (the paper's "typical peak")."""
     dx = exp.cell.spacings[0]
-    win = max(1, int(round(scale / dx)))
-    peaks = []
-    for k in range(1, exp.n_frames):
-        v = np.nan_to_num(exp.velocity[k])
-        vs = [ndimage.uniform_filter(c, win, mode="nearest") for c in v]
-        div = np.gradient(vs[0], dx, axis=0) + np.gradient(vs[1], dx, axis=1)
-        peaks.append(np.percentile(np.abs(div[~exp.channel_masks[k]]), 99.9))
-    return max(peaks)
+    div = [np.percentile(np.abs(divergence_at_dic_scale(exp.velocity[k], exp.channel_masks[k],
+                                                        dx, scale)), 99.9)
+           for k in range(1, exp.n_frames)]
+    speed = [np.percentile(np.hypot(*np.nan_to_num(exp.velocity[k]))[~exp.channel_masks[k]], 99.9)
+             for k in range(1, exp.n_frames)]
+    return float(np.median(div)), float(np.median(speed))
 
 
 def test_mobility_ramp_of_the_paper_slows_the_early_bead_flow(tmp_path):
     """The default mobility ramp of eq:alphafit (α_B t / 0.24 s) against the earlier
-    10 ms ramp to 1e-6 m²/(Pa s): over the first 40 ms the peak ∇·v at the 14 mm DIC
-    scale falls more than four-fold (measured 39 against 248 1/s; the paper's typical
-    peak is 2.5 1/s, appendix A1), and the packing limit holds in both."""
+    10 ms ramp to 1e-6 m²/(Pa s): over the first 40 ms the typical peak ∇·v at the
+    14 mm DIC scale falls more than three-fold and the typical peak speed more than
+    five-fold (measured 3.3 against 28 1/s and 0.12 against 1.0 m/s; the paper's
+    typical peak is 2.5 1/s, appendix A1), and the packing limit holds in both."""
     kw = dict(p_in=200e3, n_frames=41, length=0.7, width=0.32, spacing=10e-3,
               pixel_size=10e-3, seed=1, progress=False, write_frames=False)
     ramped = run_virtual_experiment(tmp_path / "ramp", **kw)
     fast = run_virtual_experiment(tmp_path / "fast", fluidisation_time=0.01, mobility=1e-6, **kw)
     for exp in (ramped, fast):
         assert exp.solid_fraction.max() <= 0.64 + 1e-12
-    assert _peak_divergence_dic_scale(ramped) < 0.25 * _peak_divergence_dic_scale(fast)
+    (div_r, speed_r), (div_f, speed_f) = _typical_peaks(ramped), _typical_peaks(fast)
+    assert div_r < div_f / 3
+    assert speed_r < speed_f / 5

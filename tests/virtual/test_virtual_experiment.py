@@ -261,7 +261,10 @@ def test_dic_of_virtual_frames_recovers_the_true_increments(tmp_path):
 
 
 def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
-    """With a uniform threshold the Bingham fit of eq:alphafit is exact on the truth."""
+    """With a uniform threshold the Bingham fit of eq:alphafit is exact on the truth.
+
+    Without the compaction spreading: its granular-stress flux is a second bead
+    velocity beside the Bingham law's (the next test)."""
     coupling = pytest.importorskip("trackers.coupling")
     from pde_granular.analysis.profiles import gradient_magnitude
 
@@ -270,7 +273,7 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
         image_shape=(64, 128), pixel_size=None, threshold_min=5e5, threshold_max=5e5,
         flow_threshold_length=0.0, flow_threshold_factor=1.0, fluidisation_time=0.0,
         mobility=5e-7, noise=0.0, seed=4, progress=False, open_fraction=0.2,
-        write_frames=False,
+        write_frames=False, compaction_diffusivity=0.0,
     )
     k = 14
     mask = ex.channel_masks[k]
@@ -279,7 +282,8 @@ def test_rheology_fit_on_the_truth_recovers_mobility_and_threshold(tmp_path):
     speed = np.hypot(*ex.velocity[k])
     # away from the channel (no deposit) and from jammed cells (projection)
     far = ~ndimage.binary_dilation(mask, iterations=3)
-    loose = ex.solid_fraction[k] < 0.63
+    # the projection's fluxes reach one cell beyond the jammed set
+    loose = ~ndimage.binary_dilation(ex.solid_fraction[k] >= 0.63, iterations=2)
     moving = (speed > 0) & far & loose
     assert moving.sum() > 20 and ex.mobility[k] > 0
     fit = coupling.bingham_fit(grad[moving], speed[moving], gap=1e-3)

@@ -210,9 +210,11 @@ class VirtualTable(_Table):
     fluidisation_time: float | None = _field(None, "positive", optional=True)
     refinement: int | None = _field(None, "count", optional=True)
     pressure_substeps: int | None = _field(None, "count", optional=True)
+    compaction_diffusivity: float | None = _field(None, "nonnegative", optional=True,
+                                                  what="a number >= 0 [m2/s]")
 
     _MODEL = ("mobility", "threshold_min", "threshold_max", "packing_limit",
-              "fluidisation_time", "refinement", "pressure_substeps")
+              "fluidisation_time", "refinement", "pressure_substeps", "compaction_diffusivity")
 
     def problems(self) -> list[str]:
         if self.bit_depth not in (8, 10, 12, 14, 16):
