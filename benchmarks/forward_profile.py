@@ -39,6 +39,7 @@ TIMED = [
     ("pde_granular.virtual.growth", "advance_interface", "growth (interface sub-steps)"),
     ("pde_granular.virtual.experiment", "flow_step", "bead flow (flow_step)"),
     ("pde_granular.virtual.granular_flow", "jamming_projection", "jamming projection"),
+    ("pde_granular.virtual.granular_flow", "compaction_fluxes", "compaction spreading"),
     ("pde_granular.virtual.granular_flow", "deposit_invaded", "bead flow: deposit"),
     ("pde_granular.virtual.experiment", "extend_into_channel", "tracers and image fields"),
     ("pde_granular.virtual.experiment", "interpolate_field", "tracers and image fields"),

@@ -14,7 +14,10 @@ solid fraction ``e = (ρ_s − ρ_loose)₊``,
 
 with a constant compaction diffusivity ``D_c`` [m²/s] (``α_g ρ_s ∂Π/∂ρ_s`` of a
 granular pressure ``Π`` linear in the excess) and no flux through the walls, the outlet
-mesh and the channel. It is prescribed, not emergent: ``D_c`` is a property of the
+mesh and the channel. The stress travels through the contact network: a cell thinned
+below ``ρ_loose`` (behind the front, near the inlet) has lost its contacts and its
+faces are closed to the spreading, so the spreading does not refill the dilated
+packing that the Bingham flow leaves behind. It is prescribed, not emergent: ``D_c`` is a property of the
 packing given to the forward model, and the analysis never reads it. With a constant
 ``D_c`` the compaction front advances as ``√(D_c t)``: fast near the inlet and slower
 towards the outlet, like the paper's fronts (8–10 m/s over the first 25 cm, 1.5–3 m/s
@@ -113,11 +116,15 @@ def compaction_fluxes(solid_fraction, channel_mask, spacing, dt: float, *,
     excess = np.where(chan, 0.0, np.clip(rho - loose_fraction, 0.0, None))
     if diffusivity == 0.0 or not excess.any():
         return fx, fy
-    free = ~chan
+    # the stress travels through the contact network: a cell thinned below the loose
+    # packing has lost its contacts and neither passes nor takes it (the beads reach
+    # it by the Bingham transport only), so the spreading does not refill the
+    # dilated packing behind the front
+    network = ~chan & (rho >= loose_fraction)
     open_x = np.zeros((nx, ny))
-    open_x[:-1] = free[:-1] & free[1:]
+    open_x[:-1] = network[:-1] & network[1:]
     open_y = np.zeros((ny, nx))
-    open_y[:-1] = (free[:, :-1] & free[:, 1:]).T
+    open_y[:-1] = (network[:, :-1] & network[:, 1:]).T
     tau_x = diffusivity * dt / dx**2
     tau_y = diffusivity * dt / dy**2
     area = dx * dy

@@ -243,8 +243,8 @@ def divergence_at_dic_scale(velocity, channel_mask, spacing: float, scale: float
     0.7 mm/px: 14 mm) and differenced centrally. A DIC subset that covers part of the
     channel is not correlated (the channel looks different in every frame), so the
     values are those of the cells whose window, and their four neighbours' windows,
-    hold no channel cell; averaging the channel's zeros in would put a jump of
-    ``|v|`` over one window into every wall of the channel.
+    hold no channel cell and lie inside the cell; averaging the channel's zeros in
+    would put a jump of ``|v|`` over one window into every wall of the channel.
 
     Parameters
     ----------
@@ -268,5 +268,7 @@ def divergence_at_dic_scale(velocity, channel_mask, spacing: float, scale: float
     window = max(1, int(round(scale / spacing)))
     vs = [ndimage.uniform_filter(c * packing, window, mode="nearest") for c in v]
     div = np.gradient(vs[0], spacing, axis=0) + np.gradient(vs[1], spacing, axis=1)
-    clear = ndimage.minimum_filter(packing.astype(np.uint8), window + 2, mode="nearest") > 0
+    # beyond the walls there is no image either: a subset must lie inside the cell
+    clear = ndimage.minimum_filter(packing.astype(np.uint8), window + 2, mode="constant",
+                                   cval=0) > 0
     return div[clear]

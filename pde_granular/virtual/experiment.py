@@ -22,9 +22,12 @@ grid), and shares no code with the analysis it checks. Every frame
    fraction below ``open_fraction``) open too;
 3. the new channel is injected into the pressure (``p_in`` in its cells), the stored
    pressure of the frame;
-4. the beads move with the Bingham law of that pressure and the same ``α_B``; where
-   the solid fraction would exceed random close packing ``packing_limit`` the flow is
-   projected to be incompressible (:mod:`~pde_granular.virtual.granular_flow`);
+4. the beads move with the Bingham law of that pressure and the same ``α_B``; the
+   excess of solid fraction over the poured packing spreads into the packing at
+   ``compaction_diffusivity`` (:mod:`~pde_granular.virtual.compressibility`: the
+   packing is compressible below random close packing); where the solid fraction
+   would still exceed random close packing ``packing_limit`` the flow is projected to
+   be incompressible (:mod:`~pde_granular.virtual.granular_flow`);
 5. the frame is rendered from the displaced tracer beads and the new channel
    (:mod:`~pde_granular.virtual.render`).
 
@@ -43,9 +46,12 @@ file keeps the prescribed ``mobility`` and ``threshold_gradient`` for the compar
 of the analysis with the truth; the analysis never reads them. The coupling is
 explicit: the pressure of a frame uses the bead velocity of the previous frame.
 
-Known limits: the channel is resolved by whole cells of the forward grid; the
-jammed zone is rigid (no friction or stick-slip); beads cannot leave through the
-outlet mesh.
+Known limits: the channel is resolved by whole cells of the forward grid, so a flat
+interface crosses a whole row of cells at once and hands that row's beads to the
+next in one frame (at 100–250 kPa the inlet rows do so within a frame, which sets the
+largest ∇·v of a run); the jammed zone is rigid (no friction or stick-slip); the
+compaction diffusivity is a constant, not a law of the granular stress; beads cannot
+leave through the outlet mesh.
 """
 
 from __future__ import annotations
@@ -521,10 +527,12 @@ def run_virtual_experiment(
     attrs.update(
         title="virtual pneumatic fracturing experiment: ground truth",
         model="linear Bingham interface growth on disordered thresholds (appendix A3), "
-              "Bingham bead flow (eq:Bingham) jamming at random close packing, "
+              "Bingham bead flow (eq:Bingham), compressible below random close packing "
+              "(excess solid fraction spreading at compaction_diffusivity) and jamming at it, "
               "pressure of eq:airevolution with the absolute-pressure compaction source "
               "and a porosity field (eq:diffconst), sparse-LU Crank-Nicolson",
         p_in_units="Pa", threshold_units="Pa m-1", mobility_units="m2 Pa-1 s-1",
+        compaction_diffusivity_units="m2 s-1",
         grid_spacing=dx, grid_spacing_units="m", analysis_spacing=spacing,
         rheology="prescribed: constant mobility and frozen threshold field",
     )

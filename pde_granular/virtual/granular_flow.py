@@ -34,6 +34,11 @@ compacts the loose packing ahead of it: compaction fronts propagate through the
 packing and stop at the outlet mesh, and the bead mass ``Σ ρ_s A`` is conserved to
 round-off.
 
+Below ``ρ_max`` the packing is compressible: with a ``compaction_diffusivity`` the
+excess over the loose packing spreads ahead between the transport and the projection
+(:mod:`~pde_granular.virtual.compressibility`), so that the compaction is spread over a
+zone and the projection acts only where that cannot keep up.
+
 Beads (speckles, material points) move with the cell-centred velocity, interpolated
 bilinearly, one explicit step per frame; their positions define the exact
 frame-to-frame and total Lagrangian displacements that the images show.

@@ -69,14 +69,16 @@ def test_mass_is_conserved_and_the_channel_is_a_wall():
     assert np.ptp(out[:30]) < 1e-3
 
 
-def test_a_packing_below_the_loose_fraction_does_not_give_beads():
-    rho = np.full((20, 5), 0.3)
-    rho[10] = 0.5
-    out = _spread(rho, np.zeros(rho.shape, bool), (1e-3, 1e-3), 1e-3, 1, 0.1)
-    # only the excess 0.06 of the middle line moves, into the thinner cells
+def test_a_packing_below_the_loose_fraction_neither_gives_nor_takes():
+    # a dilated cell has lost its contact network: the excess of its neighbour cannot
+    # spread into it, while two cells of the network share theirs
+    rho = np.full((20, 1), LOOSE)
+    rho[:5] = 0.3
+    rho[5] = 0.6
+    out = _spread(rho, np.zeros(rho.shape, bool), (1e-3, 1e-3), 1e-3, 5, 0.1)
     assert out.sum() == pytest.approx(rho.sum(), rel=1e-13)
-    assert out[10].mean() < 0.5 and out[10].mean() >= 0.44 - 0.06
-    assert np.all(out >= 0.3 - 1e-15)
+    np.testing.assert_array_equal(out[:5], rho[:5])
+    assert out[5, 0] < 0.6 and out[6, 0] > LOOSE
 
 
 def test_flow_step_with_spreading_stays_below_the_packing_limit():

@@ -84,3 +84,29 @@ def test_mobility_ramp_of_the_paper_slows_the_early_bead_flow(tmp_path):
     (div_r, speed_r), (div_f, speed_f) = _typical_peaks(ramped), _typical_peaks(fast)
     assert div_r < div_f / 3
     assert speed_r < speed_f / 5
+
+
+def test_divergence_at_dic_scale_reads_a_uniform_compaction_and_skips_the_channel():
+    # v_x = −c (x − x0): ∇·v = −c everywhere (a box average of a linear field is the
+    # field); a channel strip moves nothing, and no reading may straddle it
+    dx, c = 2.5e-3, 3.0
+    nx, ny = 120, 60
+    x = (np.arange(nx) + 0.5) * dx
+    v = np.zeros((2, nx, ny))
+    v[0] = -c * (x - 0.3)[:, None]
+    mask = np.zeros((nx, ny), bool)
+    mask[:10] = True
+    v[:, mask] = np.nan
+    div = divergence_at_dic_scale(v, mask, dx)
+    np.testing.assert_allclose(div, -c, rtol=1e-9, atol=1e-9)
+    # the cells whose subset (or a neighbour's) reaches the channel or a wall are
+    # left out: a footprint of window + 2 cells, `lo` of them before the centre
+    window = int(round(0.014 / dx))
+    lo = (window + 2) // 2
+    hi = window + 2 - lo - 1
+    assert div.size == (nx - 10 - lo - hi) * (ny - lo - hi)
+    # counting the channel as beads at rest puts |v| / window into its wall
+    from scipy import ndimage
+    vs = ndimage.uniform_filter(np.nan_to_num(v[0]), window, mode="nearest")
+    zero_filled = np.gradient(vs, dx, axis=0)[~mask]
+    assert np.abs(zero_filled).max() > 10 * c
