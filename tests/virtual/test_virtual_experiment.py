@@ -168,12 +168,16 @@ def test_project_segmentation_recovers_the_channel_image(experiment):
         # the defaults fill holes and drop specks of a bead's size (about 20 px)
         robust = segmentation.segment_channel(ex.frames[k], ex.frames[0])
         assert iou(robust, ex.channel_masks_image[k]) >= 0.95
-    # on the analysis grid (5 mm) the voted masks match the truth averaged onto it
+    # on the analysis grid (5 mm) the voted masks match the truth averaged onto it,
+    # where that average is not a tie (a coarse cell half channel, as along a strip
+    # one fine row deep, has no majority to recover)
     coarse = HeleShawCell(length=0.2, width=0.1, spacing=5e-3,
                           pixel_size=ex.geometry.pixel_size_x)
     grid = masks_on_grid(ex.frames, coarse, source="frames")
-    truth = ex.on_grid(ex.channel_masks.astype(float), coarse) >= 0.5
-    assert iou(grid[-1], truth[-1]) > 0.8
+    fraction = ex.on_grid(ex.channel_masks.astype(float), coarse)[-1]
+    decided = fraction != 0.5
+    assert decided.sum() > 0.9 * decided.size
+    assert iou(grid[-1][decided], fraction[decided] > 0.5) > 0.9
 
 
 def test_frames_draw_the_tracers_at_their_true_positions(experiment):
