@@ -129,8 +129,10 @@ def test_segment_channels_options_are_checked():
 
 @cache
 def thin_film(seed):
-    """The forward model's current defaults (a rough band of thin fingers, one 2.5 mm
-    forward cell = 2.5 px wide) on a 0.15 x 0.10 m packing, 150 frames, default camera."""
+    """The forward model's defaults without the compressibility (D_c = 0: a rough band
+    of thin fingers, one 2.5 mm forward cell = 2.5 px wide; with it the channel is more
+    compact, edge share 421 px of 2063) on a 0.15 x 0.10 m packing, 150 frames,
+    default camera."""
     import tempfile
     from pathlib import Path
 
@@ -138,7 +140,7 @@ def thin_film(seed):
         ex = run_virtual_experiment(
             Path(tmp) / "v", p_in=200e3, n_frames=150, length=0.15, width=0.1,
             spacing=5e-3, pixel_size=1e-3, camera=Camera(), seed=seed,
-            keep_frames=True, write_frames=False, progress=False)
+            keep_frames=True, write_frames=False, progress=False, compaction_diffusivity=0.0)
     return ex.frames, ex.channel_masks_image
 
 
