@@ -348,10 +348,7 @@ def test_sigint_mid_run_marks_the_run_failed_and_it_resumes(tmp_path):
     ref = tmp_path / "ref"
     driver.drive(ref)
     out = tmp_path / "run"
-    # 0.2 s per frame: the 21 frames after the 9th take 4 s, so the interrupt arrives
-    # mid-run even when this process reads the child's lines late on a busy machine
-    # (at 0.02 s the child once finished first in CI)
-    proc = driver.run_driver(out, "--delay", "0.2")
+    proc = driver.run_driver(out, "--delay", "0.02")
     seen = -1
     while seen < 8:
         line = proc.stdout.readline()

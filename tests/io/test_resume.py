@@ -174,6 +174,13 @@ if __name__ == "__main__":
     package.__path__ = [str(Path(__file__).resolve().parents[2] / "pde_granular")]
     sys.modules.setdefault("pde_granular", package)
 
+    # a job started in the background of a non-interactive shell (as a CI script may
+    # start the test suite) inherits SIGINT ignored, and Python then installs no
+    # KeyboardInterrupt handler: the interrupt tests need the default one
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
     parser = argparse.ArgumentParser()
     parser.add_argument("output", type=Path)
     parser.add_argument("--resume", action="store_true")
