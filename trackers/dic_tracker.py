@@ -257,10 +257,6 @@ class DICSequence:
         return FrameWriter(path, coords, variables, base)
 
 
-def _record(ds: xr.Dataset, names) -> dict[str, np.ndarray]:
-    return {name: ds[name].values for name in names}
-
-
 def file_record(data, interval: float, names) -> dict[str, Any]:
     """The record a file with variables ``names`` takes from one result ``data``.
 

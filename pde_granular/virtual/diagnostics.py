@@ -9,6 +9,7 @@ the growth code's own bookkeeping.
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 from .growth import grid_gradient, interface_cells
 from .truth_pressure import TruthPressure
@@ -261,8 +262,6 @@ def divergence_at_dic_scale(velocity, channel_mask, spacing: float, scale: float
     numpy.ndarray
         The divergence at those cells (1-D) [1/s].
     """
-    from scipy import ndimage
-
     v = np.nan_to_num(np.asarray(velocity, dtype=float))
     packing = ~np.asarray(channel_mask, dtype=bool)
     window = max(1, int(round(scale / spacing)))

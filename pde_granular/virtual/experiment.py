@@ -636,7 +636,7 @@ def run_virtual_experiment(
     vel = np.zeros((2,) + shape)
     div = np.zeros(shape)
     cond_c = np.zeros(shape)
-    div_re = np.zeros(shape)
+    spreading_div = np.zeros(shape)
     try:
         record(0, vel, div, zero_img, zero_img)
         bar = tqdm(total=n_frames - 1, desc="virtual experiment", unit="frame",
@@ -656,7 +656,7 @@ def run_virtual_experiment(
             # left out: fed back lagged it is unstable
             p = stepper.advance(frame_interval, phi,
                                 velocity=vel_c if coupling else None,
-                                divergence=div_re if coupling else None,
+                                divergence=spreading_div if coupling else None,
                                 compaction_conductance=cond_c if coupling else None)
             blocked = blocked_by_jamming(old, rho, dx * dy, packing_limit)
             counters["blocked_frames"] += int(blocked.any())
@@ -679,7 +679,7 @@ def run_virtual_experiment(
                              compaction_diffusivity=compaction_diffusivity,
                              loose_fraction=solid_fraction0, x_first=k % 2 == 1)
             rho, vel, div = step.solid_fraction, step.velocity, step.divergence
-            div_re = step.spreading_divergence
+            spreading_div = step.spreading_divergence
             # the compaction source of the next frame, implicit: the Bingham flow is
             # v = −α_eff ∇p with the secant mobility α_eff = α_B (1 − ∇P_c/|∇P|)₊,
             # zero where the packing is jammed (there the projection keeps ∇·v = 0)

@@ -111,7 +111,7 @@ class FlowStep:
     jammed: np.ndarray
     solves: int
     overflow: float
-    spreading_divergence: np.ndarray | None = None
+    spreading_divergence: np.ndarray
 
 
 def _spacings(spacing) -> tuple[float, float]:
