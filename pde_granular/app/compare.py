@@ -112,8 +112,11 @@ def _front_error(compaction_path: Path, truth: xr.Dataset, cell, threshold: floa
     dx = cell.spacings[0]
     errors = []
     for k, front in zip(index, fronts):
-        magnitude = np.hypot(truth["total_displacement_x"].values[k],
-                             truth["total_displacement_y"].values[k])
+        # one frame read at a time: the totals of a paper-scale truth are 1.8 GB
+        ux = truth["total_displacement_x"].isel(time=k).values
+        if np.isnan(ux).all():
+            continue  # a frame the truth does not keep (truth_displacement_every)
+        magnitude = np.hypot(ux, truth["total_displacement_y"].isel(time=k).values)
         # truth on the grid [x, y]; the zone functions take images [y, x]
         magnitude = np.nan_to_num(magnitude.T)
         zone = compacted_zone(magnitude, threshold, 0.01 / dx)

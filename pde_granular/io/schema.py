@@ -31,6 +31,7 @@ __all__ = [
     "STRAIN_TOTAL_VARIABLES",
     "STRAIN_VARIABLES",
     "TRUTH_IMAGE_DISPLACEMENTS",
+    "TRUTH_GRID_DISPLACEMENTS",
     "TRUTH_SPARSE_FIELDS",
     "TRUTH_VARIABLES",
     "PRESSURE_ROUNDING",
@@ -316,11 +317,15 @@ TRUTH_VARIABLES = {
 TRUTH_SPARSE_FIELDS = ("velocity_x", "velocity_y", "velocity_divergence",
                        "total_displacement_x_image", "total_displacement_y_image",
                        "tracer_displacement_x", "tracer_displacement_y")
+#: the grid's total displacements, which the compaction-front check reads (at the
+#: frames where they are stored)
+TRUTH_GRID_DISPLACEMENTS = ("total_displacement_x", "total_displacement_y")
 #: the image-resolution increments of the truth, which the DIC check reads
 TRUTH_IMAGE_DISPLACEMENTS = ("displacement_x_image", "displacement_y_image")
 
 
-def truth_file_schema(p_in: float, *, sampled: bool = False, every: int = 1) -> dict[str, VariableSpec]:
+def truth_file_schema(p_in: float, *, sampled: bool = False, every: int = 1,
+                      displacement_every: int = 1) -> dict[str, VariableSpec]:
     """The variables of ``virtual/truth.nc`` for a run at ``p_in`` [Pa].
 
     The pressure is rounded within :data:`PRESSURE_ROUNDING` ``· p_in``. With
@@ -330,7 +335,8 @@ def truth_file_schema(p_in: float, *, sampled: bool = False, every: int = 1) -> 
     col_sample=cols)``, as it would ``.sel(row=rows, col=cols)`` on a complete
     image). With ``every > 1`` the :data:`TRUTH_SPARSE_FIELDS` hold every n-th
     frame and the last one, fill values (NaN) in the other records (``comment``
-    attributes say so).
+    attributes say so); ``displacement_every`` does the same for the grid's
+    :data:`TRUTH_GRID_DISPLACEMENTS`.
     """
     specs = dict(TRUTH_VARIABLES)
     specs["pressure"] = with_digits(specs["pressure"], digits_for(PRESSURE_ROUNDING * p_in))
@@ -347,8 +353,9 @@ def truth_file_schema(p_in: float, *, sampled: bool = False, every: int = 1) -> 
                                        {**s.attrs, "comment": "at the pixels the run's DIC "
                                         "samples (its subset centres) only"},
                                        s.least_significant_digit)
-    if every > 1:
-        for name in TRUTH_SPARSE_FIELDS:
-            commented(name, f"stored at the frames k with k % {every} == 0 and at the "
-                            "last frame; NaN in the other records")
+    for names, n in ((TRUTH_SPARSE_FIELDS, every), (TRUTH_GRID_DISPLACEMENTS, displacement_every)):
+        if n > 1:
+            for name in names:
+                commented(name, f"stored at the frames k with k % {n} == 0 and at the "
+                                "last frame; NaN in the other records")
     return specs

@@ -180,13 +180,13 @@ class VirtualExperiment:
         Channel on the grid.
     channel_masks_image : numpy.ndarray of bool (n_frames, rows, cols)
         Channel in pixels.
-    pressure : numpy.ndarray (n_frames, nx, ny)
+    pressure : numpy.ndarray of float32 (n_frames, nx, ny)
         Pore overpressure at each frame time, channel at ``p_in`` [Pa].
-    velocity : numpy.ndarray (n_frames, 2, nx, ny)
+    velocity : numpy.ndarray of float32 (n_frames, 2, nx, ny)
         Bead velocity during the frame ending at each time [m/s] (NaN in the channel).
-    displacement : numpy.ndarray (n_frames, 2, nx, ny)
+    displacement : numpy.ndarray of float32 (n_frames, 2, nx, ny)
         Total Lagrangian displacement of the beads that started at each cell centre [m].
-    solid_fraction : numpy.ndarray (n_frames, nx, ny)
+    solid_fraction : numpy.ndarray of float64 (n_frames, nx, ny)
         Solid area fraction (0 in the channel).
     mobility : numpy.ndarray (n_frames,)
         ``α_B = h²/μ_B`` of each frame [m²/(Pa s)] (prescribed).
@@ -196,14 +196,14 @@ class VirtualExperiment:
         Displacement threshold ``∇P_c`` [Pa/m].
     pattern : SpecklePattern
         The tracer beads at their reference (frame 0) positions [px].
-    tracer_displacement : numpy.ndarray (n_frames, n_tracers, 2)
+    tracer_displacement : numpy.ndarray of float32 (n_frames, n_tracers, 2)
         Total Lagrangian displacement ``(u, v)`` of every tracer bead [px]; frame k
         draws tracer s at ``pattern.x[s] + u``, ``pattern.y[s] + v``.
     frames : numpy.ndarray or None
         The rendered frames (n_frames, rows, cols) when kept in memory.
     parameters : dict
         All run parameters.
-    divergence : numpy.ndarray (n_frames, nx, ny) or None
+    divergence : numpy.ndarray of float32 (n_frames, nx, ny) or None
         ``∇·v_g`` of each frame [s⁻¹] (NaN in the channel).
     refinement : int
         Forward cells per analysis cell along each axis.
@@ -292,6 +292,7 @@ def run_virtual_experiment(
     progress: bool = True,
     truth_points: tuple[Any, Any] | None = None,
     truth_fields_every: int = 1,
+    truth_displacement_every: int = 1,
 ) -> VirtualExperiment:
     """Run a virtual injection experiment and write its frames and ground truth.
 
@@ -403,6 +404,12 @@ def run_virtual_experiment(
         n-th frame and the last one; the other records hold the fill value (NaN).
         The returned :class:`VirtualExperiment` has all frames. 1 (default) keeps
         every frame.
+    truth_displacement_every : int
+        ``truth.nc`` keeps the grid's total Lagrangian displacements
+        (``total_displacement_x``, ``_y``), which the compaction-front check reads,
+        at every n-th frame and the last one, NaN in the other records: a total holds
+        the whole history, so the frames left out lose nothing the stored ones do not
+        have. 1 (default) keeps every frame; the returned experiment has all frames.
 
     Returns
     -------
@@ -540,6 +547,10 @@ def run_virtual_experiment(
         raise ValueError(f"`truth_fields_every` must be a whole number >= 1, got "
                          f"{truth_fields_every!r}")
     truth_fields_every = int(truth_fields_every)
+    if int(truth_displacement_every) != truth_displacement_every or truth_displacement_every < 1:
+        raise ValueError(f"`truth_displacement_every` must be a whole number >= 1, got "
+                         f"{truth_displacement_every!r}")
+    truth_displacement_every = int(truth_displacement_every)
     sampled = _truth_pixels(truth_points, geometry.shape)
     if sampled is not None:
         coords["row_sample"] = (sampled[0], "px", "image row of a pixel the DIC samples "
@@ -547,21 +558,28 @@ def run_virtual_experiment(
         coords["col_sample"] = (sampled[1], "px", "image column of a pixel the DIC "
                                 "samples (a subset centre)")
     attrs["truth_fields_every"] = truth_fields_every
+    attrs["truth_displacement_every"] = truth_displacement_every
     # zlib level 6: 7 % smaller than level 1; the forward model's own second per frame
     # dwarfs the extra 0.05 s of compression
     writer = FrameWriter(truth_path, coords,
                          truth_file_schema(p_in, sampled=sampled is not None,
-                                           every=truth_fields_every), attrs, complevel=6)
+                                           every=truth_fields_every,
+                                           displacement_every=truth_displacement_every),
+                         attrs, complevel=6)
     writer.write_static(threshold_gradient=threshold, flow_threshold_gradient=flow_threshold,
                         tracer_col=pattern.x, tracer_row=pattern.y)
 
     times = np.arange(n_frames) * frame_interval
     masks = np.zeros((n_frames,) + shape, dtype=bool)
     masks_img = np.zeros((n_frames,) + geometry.shape, dtype=bool)
-    pressure = np.zeros((n_frames,) + shape)
-    velocity = np.zeros((n_frames, 2) + shape)
-    divergence = np.zeros((n_frames,) + shape)
-    displacement = np.zeros((n_frames, 2) + shape)
+    # The history of every frame is float32, like truth.nc (whose rounding is coarser
+    # still): at paper scale it is 1000 frames of 224 000 cells, 12.5 GB at float64 on
+    # a 24 GB machine. The live state the model steps stays float64; the solid
+    # fraction's history too, for bead mass conserved to round-off frame by frame.
+    pressure = np.zeros((n_frames,) + shape, dtype=np.float32)
+    velocity = np.zeros((n_frames, 2) + shape, dtype=np.float32)
+    divergence = np.zeros((n_frames,) + shape, dtype=np.float32)
+    displacement = np.zeros((n_frames, 2) + shape, dtype=np.float32)
     solid = np.zeros((n_frames,) + shape)
     mobility_k = np.zeros(n_frames)
     porosity = np.zeros(n_frames)
@@ -569,7 +587,7 @@ def run_virtual_experiment(
     area = np.zeros(n_frames)
     frames = np.zeros((n_frames,) + geometry.shape, dtype=camera.dtype) if keep_frames else None
     frame_paths: list[Path] = []
-    tracer_disp = np.zeros((n_frames, len(pattern), 2))
+    tracer_disp = np.zeros((n_frames, len(pattern), 2), dtype=np.float32)
 
     rho = np.full(shape, float(solid_fraction0))
     mask = np.zeros(shape, dtype=bool)
@@ -615,11 +633,13 @@ def run_virtual_experiment(
                           velocity_divergence=divergence[k],
                           total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
                           tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1])
+        if k % truth_displacement_every == 0 or k == n_frames - 1:
+            fields.update(total_displacement_x=displacement[k, 0],
+                          total_displacement_y=displacement[k, 1])
         writer.append(
             times[k],
             # the solid fraction every frame: the jamming limit is checked per frame
             channel_mask=masks[k].astype(np.int8), pressure=pressure[k], solid_fraction=rho,
-            total_displacement_x=displacement[k, 0], total_displacement_y=displacement[k, 1],
             mobility=lam,
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
             channel_area=area[k], porosity=porosity[k], diffusivity=diffusivity[k],
@@ -749,7 +769,8 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
     A resumed run uses it instead of running the forward model again. The rendered
     frames are not loaded (``frames`` is None) and the speckle ``pattern`` is not
     restored (the truth file keeps the tracer positions only). Fields the file keeps
-    every n-th frame only (``truth_fields_every``) are NaN in the other frames.
+    every n-th frame only (``truth_fields_every``, ``truth_displacement_every``) are
+    NaN in the other frames.
 
     Raises
     ------

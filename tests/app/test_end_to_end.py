@@ -16,9 +16,13 @@ Bingham flow acts like an extra diffusivity as large as D in the mobilised zone
 the segmentation's.
 """
 
+import numpy as np
 import pytest
+import xarray as xr
 
+from pde_granular.app.compare import _front_error
 from pde_granular.app.pipeline import run_scene
+from pde_granular.virtual.experiment import load_virtual_experiment
 from pde_granular.app.scenes import load_scene
 
 
@@ -41,7 +45,22 @@ SMALL = dict(cell__length=0.3, cell__width=0.16, time__n_frames=40,
 def test_small_virtual_experiment_meets_every_target(tmp_path):
     # the default scene's subsets on a shorter cell and film, ideal camera
     result = run_scene(load_scene(None, **SMALL, **IDEAL), tmp_path, progress=False)
-    _check_targets(result.measurements["truth"])
+    truth = result.measurements["truth"]
+    _check_targets(truth)
+    # a truth that keeps its grid totals every third frame only (a scene storing every
+    # third frame): the front is checked at those frames, each as in the full check
+    exp = load_virtual_experiment(tmp_path / "virtual")
+    with exp.open_truth() as full:
+        sparse = full.load()
+    kept = np.arange(sparse.sizes["time"]) % 3 == 0
+    for name in ("total_displacement_x", "total_displacement_y"):
+        sparse[name][~kept] = np.nan
+    with xr.open_dataset(tmp_path / "compaction.nc") as comp:
+        threshold = float(comp.attrs["displacement_threshold"])
+        checked = np.rint(comp["time"].values / 1e-3).astype(int)
+    out = _front_error(tmp_path / "compaction.nc", sparse, exp.cell, threshold)
+    assert 0 < out["front_frames"] <= int(kept[checked].sum()) < truth["front_frames"]
+    assert out["front_error_max_m"] <= truth["front_error_max_m"]
 
 
 def test_realistic_camera_errors_include_the_segmentation(tmp_path):

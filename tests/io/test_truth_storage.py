@@ -26,7 +26,7 @@ def truths(tmp_path_factory):
     full = run_virtual_experiment(base / "full", **SMALL)
     rows, cols = np.arange(3, 20, 4), np.arange(2, 40, 3)
     sparse = run_virtual_experiment(base / "sparse", truth_points=(rows, cols),
-                                    truth_fields_every=3, **SMALL)
+                                    truth_fields_every=3, truth_displacement_every=4, **SMALL)
     return full, sparse, rows, cols
 
 
@@ -54,9 +54,15 @@ def test_sparse_fields_hold_every_nth_and_the_last_frame(truths):
             others = [k for k in range(values.shape[0]) if k not in kept]
             assert np.isnan(values[others]).all(), name
             assert "k % 3 == 0" in s[name].attrs["comment"]
+        # the grid's totals at their own cadence: frames 0, 4 and the last
+        for name in ("total_displacement_x", "total_displacement_y"):
+            values = s[name].values
+            np.testing.assert_array_equal(values[[0, 4, 6]], f[name].values[[0, 4, 6]])
+            assert np.isnan(values[[1, 2, 3, 5]]).all(), name
+            assert "k % 4 == 0" in s[name].attrs["comment"]
+        assert s.attrs["truth_displacement_every"] == 4
         # the per-frame fields a check reads stay complete
-        for name in ("pressure", "total_displacement_x", "channel_mask", "mobility",
-                     "solid_fraction"):
+        for name in ("pressure", "channel_mask", "mobility", "solid_fraction"):
             np.testing.assert_array_equal(s[name].values, f[name].values)
         # the jamming limit holds in every stored frame, within the stored rounding
         rho = s["solid_fraction"].values
@@ -71,6 +77,8 @@ def test_truth_points_are_checked(tmp_path):
         run_virtual_experiment(tmp_path, truth_points=(np.array([0, 99]), np.array([1])), **SMALL)
     with pytest.raises(ValueError, match="truth_fields_every"):
         run_virtual_experiment(tmp_path, truth_fields_every=0, **SMALL)
+    with pytest.raises(ValueError, match="truth_displacement_every"):
+        run_virtual_experiment(tmp_path, truth_displacement_every=1.5, **SMALL)
 
 
 @pytest.mark.parametrize("max_error", [4.0, 0.3, 5e-5, 2.5e-7])

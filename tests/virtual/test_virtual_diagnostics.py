@@ -23,11 +23,12 @@ def test_without_coupling_the_transport_part_vanishes(tmp_path):
     exp = run_virtual_experiment(tmp_path, coupling=False, **KW)
     assert exp.channel_masks[-1].any() and np.ptp(exp.solid_fraction[-1][~exp.channel_masks[-1]]) > 0
     out = pressure_physics_budget(exp, factor=1)
-    # the replay without transport is the truth's own computation when it had none
-    assert out["transport_max"] < 1e-12
+    # the replay without transport is the truth's own computation when it had none,
+    # up to the float32 of the stored history (2**-24 of values <= p_in: 6e-8 p_in)
+    assert out["transport_max"] < 1e-7
     # the beads moved, so the porosity field differs from its mean
     assert out["porosity_field_rms"] > 1e-4
-    np.testing.assert_allclose(out["rigid_rms"], out["porosity_field_rms"], rtol=1e-9)
+    np.testing.assert_allclose(out["rigid_rms"], out["porosity_field_rms"], rtol=0, atol=1e-7)
 
 
 def test_transport_part_of_a_coupled_run(coupled):

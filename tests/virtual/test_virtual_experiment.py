@@ -205,11 +205,12 @@ def test_fine_truth_averages_onto_the_analysis_grid(experiment):
     coarse = HeleShawCell(length=0.2, width=0.1, spacing=5e-3)
     p = ex.on_grid(ex.pressure, coarse)
     assert p.shape == (25,) + coarse.shape
-    np.testing.assert_allclose(p[:, 3, 7], ex.pressure[:, 6:8, 14:16].mean(axis=(1, 2)))
+    # the history is float32: means taken in float32 and float64 differ by ~1e-7
+    np.testing.assert_allclose(p[:, 3, 7], ex.pressure[:, 6:8, 14:16].mean(axis=(1, 2)), rtol=1e-6)
     # the app's restriction agrees
     from pde_granular.app.compare import restrict_to
 
-    np.testing.assert_allclose(restrict_to(ex.pressure, coarse.shape), p)
+    np.testing.assert_allclose(restrict_to(ex.pressure, coarse.shape), p, rtol=1e-6)
 
 
 def test_experiment_is_reproducible(tmp_path, experiment):

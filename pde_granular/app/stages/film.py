@@ -53,11 +53,14 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
 
 def _truth_sampling(scene: Scene, cell: HeleShawCell) -> dict[str, Any]:
     """Where the truth keeps its image displacements and its per-frame grid fields:
-    at the run's DIC subset centres (the DIC check reads nothing else), and every
-    frame of the velocity only when the pressure stage takes it from the truth."""
+    at the run's DIC subset centres (the DIC check reads nothing else), every frame
+    of the velocity only when the pressure stage takes it from the truth, and the
+    grid's total displacements at the frames the run stores its pressure."""
     a = scene.analyses
     out: dict[str, Any] = {"truth_fields_every":
-                           1 if scene.material.velocity == "truth" else TRUTH_FIELDS_EVERY}
+                           1 if scene.material.velocity == "truth" else TRUTH_FIELDS_EVERY,
+                           # the compaction-front check at the frames the run stores
+                           "truth_displacement_every": a.store_every}
     if a.wants_dic():
         from trackers.dic.engine import subset_grid
 
