@@ -90,9 +90,12 @@ from .render import (
 
 #: ``D_c`` [m²/s] of the packing's compressibility below random close packing
 DEFAULT_COMPACTION_DIFFUSIVITY = 0.1
+#: sd of the poured solid fraction between 2.5 mm patches, and that patch size [m]
+DEFAULT_SOLID_FRACTION_SPREAD = 0.02
+PACKING_PATCH = 2.5e-3
 
 __all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment",
-           "restrict", "blocked_by_jamming", "open_emptied"]
+           "restrict", "blocked_by_jamming", "open_emptied", "poured_packing"]
 
 
 def restrict(field, factor: int) -> np.ndarray:
@@ -134,6 +137,17 @@ def open_emptied(channel_mask, solid_fraction, open_fraction: float, blocked=Non
     touching = np.unique(labels[(seeds & (low | mask)) | (_growth.interface_cells(mask) & low)])
     reach = np.isin(labels, touching[touching > 0]) & low
     return mask | reach
+
+
+def poured_packing(shape, spacing, mean: float, spread: float, rng) -> np.ndarray:
+    """The poured packing's solid fraction [1] on a grid of ``spacing`` [m]: ``mean``
+    plus Gaussian patches of sd ``spread`` per 2.5 mm × 2.5 mm, cut at ±3 sd (see
+    ``solid_fraction_spread`` of :func:`run_virtual_experiment`)."""
+    dx, dy = spacing
+    sd = spread * PACKING_PATCH / np.sqrt(dx * dy)
+    if sd == 0:
+        return np.full(shape, float(mean))
+    return mean + sd * np.clip(rng.standard_normal(shape), -3.0, 3.0)
 
 
 def blocked_by_jamming(channel_mask, solid_fraction, cell_area: float,
@@ -275,6 +289,7 @@ def run_virtual_experiment(
     flow_threshold_length: float = 2.5e-3,
     flow_threshold_factor: float = 0.2,
     solid_fraction0: float = INITIAL_SOLID_FRACTION,
+    solid_fraction_spread: float = DEFAULT_SOLID_FRACTION_SPREAD,
     gap: float = 1e-3,
     tracer_fraction: float = 0.1,
     noise: float = 0.01,
@@ -345,7 +360,18 @@ def run_virtual_experiment(
         ahead of it takes less: the paper's bulk fit gives 1–2 kPa/cm at t_c
         (Fig. frontD) where tips grow at 40–60 kPa/cm.
     solid_fraction0 : float
-        Initial solid fraction ρ_s0.
+        Initial solid fraction ρ_s0 (the mean of the poured packing).
+    solid_fraction_spread : float
+        Standard deviation of the poured packing's solid fraction from one
+        2.5 mm × 2.5 mm patch to the next (Gaussian, independent patches, cut at
+        ±3 sd); on the forward grid it scales as ``2.5 mm / sqrt(Δx Δy)``, as the
+        mean of independent patches does. Default 0.02, 4.5 % of ρ_s0 = 0.44 (the
+        paper's ± 0.04 is the spread between experiments; within one it is not
+        measured). On a uniform packing the cells of the planar interface's first
+        rows thin alike and open in the same frame: at 250 kPa a whole row of 128
+        cells, whose beads compact the packing ahead at 48 s⁻¹ (14 mm scale) in that
+        one frame against 6 s⁻¹ in a typical one; with the spread those openings
+        spread over a few frames. 0 pours a uniform packing.
     gap : float
         Cell gap h [m], for ``μ_B = h²/α_B``.
     tracer_fraction : float
@@ -434,6 +460,8 @@ def run_virtual_experiment(
             f"`open_fraction` ({open_fraction}) must be below `solid_fraction0` "
             f"({solid_fraction0}), or every cell would open at once"
         )
+    solid_fraction_spread = check_positive("solid_fraction_spread", solid_fraction_spread,
+                                           allow_zero=True)
     if not solid_fraction0 < packing_limit <= 1.0:
         raise ValueError(
             f"`packing_limit` ({packing_limit}) must lie above `solid_fraction0` "
@@ -473,7 +501,7 @@ def run_virtual_experiment(
     noise, blur, bit_depth = camera.read_noise, camera.blur, camera.bit_depth
     rng = np.random.default_rng(seed)
     # independent streams, so that e.g. switching noise off keeps the same channel
-    rng_threshold, rng_growth, rng_tracers, rng_noise = rng.spawn(4)
+    rng_threshold, rng_packing, rng_tracers, rng_noise = rng.spawn(4)
 
     output_dir = Path(output_dir)
     frames_dir = output_dir / "frames"
@@ -512,7 +540,7 @@ def run_virtual_experiment(
         packing_limit=packing_limit, fluidisation_time=fluidisation_time,
         flow_threshold_length=flow_threshold_length,
         flow_threshold_factor=flow_threshold_factor,
-        solid_fraction0=solid_fraction0, gap=gap, tracer_fraction=tracer_fraction,
+        solid_fraction0=solid_fraction0, solid_fraction_spread=solid_fraction_spread, gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
         pressure_substeps=pressure_substeps, coupling=int(bool(coupling)),
         coupling_length=coupling_length,
@@ -589,7 +617,12 @@ def run_virtual_experiment(
     frame_paths: list[Path] = []
     tracer_disp = np.zeros((n_frames, len(pattern), 2), dtype=np.float32)
 
-    rho = np.full(shape, float(solid_fraction0))
+    rho = poured_packing(shape, (dx, dy), solid_fraction0, solid_fraction_spread, rng_packing)
+    if rho.min() <= open_fraction or rho.max() >= packing_limit:
+        raise ValueError(
+            f"`solid_fraction_spread` ({solid_fraction_spread}) pours cells outside "
+            f"(open_fraction, packing_limit) = ({open_fraction}, {packing_limit}); make "
+            "it smaller")
     mask = np.zeros(shape, dtype=bool)
     fill = np.zeros(shape)
     exposure = camera.start(geometry.shape, n_frames, rng_noise)
@@ -807,6 +840,8 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         "coupling", "coupling_length", "open_fraction")}
     # truth files written before the compaction spreading existed had none
     parameters["compaction_diffusivity"] = float(attrs.get("compaction_diffusivity", 0.0))
+    # and before the poured packing had its spread, it was uniform
+    parameters["solid_fraction_spread"] = float(attrs.get("solid_fraction_spread", 0.0))
     refinement = int(attrs["refinement"])
     cell = HeleShawCell(length=float(attrs["length"]), width=float(attrs["width"]),
                         spacing=float(attrs["spacing"]) / refinement, gap=float(attrs["gap"]),

@@ -212,9 +212,11 @@ class VirtualTable(_Table):
     pressure_substeps: int | None = _field(None, "count", optional=True)
     compaction_diffusivity: float | None = _field(None, "nonnegative", optional=True,
                                                   what="a number >= 0 [m2/s]")
+    solid_fraction_spread: float | None = _field(None, "nonnegative", optional=True)
 
     _MODEL = ("mobility", "threshold_min", "threshold_max", "packing_limit",
-              "fluidisation_time", "refinement", "pressure_substeps", "compaction_diffusivity")
+              "fluidisation_time", "refinement", "pressure_substeps", "compaction_diffusivity",
+              "solid_fraction_spread")
 
     def problems(self) -> list[str]:
         if self.bit_depth not in (8, 10, 12, 14, 16):
