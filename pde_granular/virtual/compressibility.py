@@ -75,7 +75,7 @@ def _sweep(excess, open_faces, tau):
 
 
 def compaction_fluxes(solid_fraction, channel_mask, spacing, dt: float, *,
-                      diffusivity: float, loose_fraction: float, x_first: bool = True):
+                      diffusivity: float, loose_fraction, x_first: bool = True):
     """Bead area [m²] that one frame of compaction spreading moves across each face.
 
     One split backward-Euler step of ``∂ρ_s/∂t = ∇·(D_c ∇(ρ_s − ρ_loose)₊)`` (see the
@@ -93,9 +93,9 @@ def compaction_fluxes(solid_fraction, channel_mask, spacing, dt: float, *,
         Step [s].
     diffusivity : float
         Compaction diffusivity ``D_c`` [m²/s]; 0 gives no fluxes.
-    loose_fraction : float
+    loose_fraction : float or array_like, shape (nx, ny)
         ``ρ_loose``: the solid fraction below which the packing carries no granular
-        stress (the poured packing's ``ρ_s0``).
+        stress (the poured packing's, cell by cell).
     x_first : bool
         Sweep order; alternate it between steps to keep the splitting symmetric.
 

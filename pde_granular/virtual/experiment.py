@@ -91,7 +91,7 @@ from .render import (
 #: ``D_c`` [m²/s] of the packing's compressibility below random close packing
 DEFAULT_COMPACTION_DIFFUSIVITY = 0.1
 #: sd of the poured solid fraction between 2.5 mm patches, and that patch size [m]
-DEFAULT_SOLID_FRACTION_SPREAD = 0.02
+DEFAULT_SOLID_FRACTION_SPREAD = 0.0
 PACKING_PATCH = 2.5e-3
 
 __all__ = ["VirtualExperiment", "run_virtual_experiment", "load_virtual_experiment",
@@ -365,13 +365,17 @@ def run_virtual_experiment(
         Standard deviation of the poured packing's solid fraction from one
         2.5 mm × 2.5 mm patch to the next (Gaussian, independent patches, cut at
         ±3 sd); on the forward grid it scales as ``2.5 mm / sqrt(Δx Δy)``, as the
-        mean of independent patches does. Default 0.02, 4.5 % of ρ_s0 = 0.44 (the
-        paper's ± 0.04 is the spread between experiments; within one it is not
-        measured). On a uniform packing the cells of the planar interface's first
-        rows thin alike and open in the same frame: at 250 kPa a whole row of 128
-        cells, whose beads compact the packing ahead at 48 s⁻¹ (14 mm scale) in that
-        one frame against 6 s⁻¹ in a typical one; with the spread those openings
-        spread over a few frames. 0 pours a uniform packing.
+        mean of independent patches does. Each cell rests at its own poured fraction:
+        the compaction spreading moves only what is added to it. 0 (default) pours a
+        uniform packing. On a uniform packing the cells of the planar interface's
+        first row thin alike and open in the same frame: at 250 kPa (seed 0) a row of
+        128 cells, whose beads compact the packing ahead at 48 s⁻¹ (14 mm scale) in
+        that one frame against 6 s⁻¹ in a typical one. With 0.02 (4.5 % of
+        ρ_s0 = 0.44; the paper's ± 0.04 is the spread between experiments) the
+        openings spread over about ten frames and that peak falls to 19 s⁻¹, but the
+        channel's edge is more ragged: on the realistic-camera films of
+        ``tests/trackers/test_segmentation_films.py`` the segmentation's IoU falls
+        from 0.97 to 0.93 (mean over frames, seeds 0 and 1).
     gap : float
         Cell gap h [m], for ``μ_B = h²/α_B``.
     tracer_fraction : float
@@ -407,7 +411,7 @@ def run_virtual_experiment(
     compaction_diffusivity : float
         ``D_c`` [m²/s] of the packing's compressibility below random close packing
         (:mod:`~pde_granular.virtual.compressibility`): an excess of solid fraction
-        above ``solid_fraction0`` spreads into the packing at this diffusivity, so the
+        above the cell's poured solid fraction spreads into the packing at this diffusivity, so the
         compaction is distributed over a zone instead of a one-cell shock at the
         jamming front (prescribed, a property of the packing). 0 switches it off.
     write_frames : bool
@@ -618,6 +622,8 @@ def run_virtual_experiment(
     tracer_disp = np.zeros((n_frames, len(pattern), 2), dtype=np.float32)
 
     rho = poured_packing(shape, (dx, dy), solid_fraction0, solid_fraction_spread, rng_packing)
+    # each cell rests at its own poured fraction: only beads added to it compact it
+    poured = rho.copy()
     if rho.min() <= open_fraction or rho.max() >= packing_limit:
         raise ValueError(
             f"`solid_fraction_spread` ({solid_fraction_spread}) pours cells outside "
@@ -730,7 +736,7 @@ def run_virtual_experiment(
                              frame_interval, mobility=mobility_k[k], p_in=p_in,
                              packing_limit=packing_limit,
                              compaction_diffusivity=compaction_diffusivity,
-                             loose_fraction=solid_fraction0, x_first=k % 2 == 1)
+                             loose_fraction=poured, x_first=k % 2 == 1)
             rho, vel, div = step.solid_fraction, step.velocity, step.divergence
             spreading_div = step.spreading_divergence
             # the compaction source of the next frame, implicit: the Bingham flow is

@@ -486,7 +486,7 @@ def flow_step(
     p_out: float = 0.0,
     packing_limit: float = RANDOM_CLOSE_PACKING,
     compaction_diffusivity: float = 0.0,
-    loose_fraction: float | None = None,
+    loose_fraction=None,
     x_first: bool = True,
 ) -> FlowStep:
     """Move the beads for one frame: deposit, Bingham transport, compaction spreading,
@@ -516,8 +516,9 @@ def flow_step(
         ``D_c`` [m²/s] of the packing's compressibility below ``ρ_max``
         (:mod:`~pde_granular.virtual.compressibility`); 0 (default) compacts in a
         shock at the jamming front.
-    loose_fraction : float, optional
-        ``ρ_loose`` of that closure; required when ``compaction_diffusivity > 0``.
+    loose_fraction : float or array_like, optional
+        ``ρ_loose`` of that closure (a number, or the poured packing cell by cell);
+        required when ``compaction_diffusivity > 0``.
     x_first : bool
         Sweep order of the compaction spreading (alternate it between frames).
 
