@@ -368,8 +368,8 @@ def run_virtual_experiment(
         mean of independent patches does. Each cell rests at its own poured fraction:
         the compaction spreading moves only what is added to it. 0 (default) pours a
         uniform packing. On a uniform packing the cells of the planar interface's
-        first row thin alike and open in the same frame: at 250 kPa (seed 0) a row of
-        128 cells, whose beads compact the packing ahead at 48 s⁻¹ (14 mm scale) in
+        first row thin alike and open in the same frame: at 250 kPa (seed 0) 125 of
+        its 128 cells, whose beads compact the packing ahead at 48 s⁻¹ (14 mm scale) in
         that one frame against 6 s⁻¹ in a typical one. With 0.02 (4.5 % of
         ρ_s0 = 0.44; the paper's ± 0.04 is the spread between experiments) the
         openings spread over about ten frames and that peak falls to 19 s⁻¹, but the
