@@ -304,6 +304,7 @@ def run_virtual_experiment(
     compaction_diffusivity: float = DEFAULT_COMPACTION_DIFFUSIVITY,
     write_frames: bool = True,
     keep_frames: bool = False,
+    keep_fields: bool = True,
     progress: bool = True,
     truth_points: tuple[Any, Any] | None = None,
     truth_fields_every: int = 1,
@@ -418,6 +419,11 @@ def run_virtual_experiment(
         Write the TIFF frames (the truth file is always written).
     keep_frames : bool
         Also keep the rendered frames in memory (``VirtualExperiment.frames``).
+    keep_fields : bool
+        Keep every frame's grid fields (pressure, velocity, divergence, displacement,
+        solid fraction) in the returned experiment (default). False keeps one frame
+        of them while the run goes and returns None for them, for a caller that reads
+        the truth from ``truth.nc``: at paper scale they are 7.2 GB.
     progress : bool
         Show a tqdm progress bar.
     truth_points : (rows, cols) of increasing 1-D int arrays, optional
@@ -608,11 +614,12 @@ def run_virtual_experiment(
     # still): at paper scale it is 1000 frames of 224 000 cells, 12.5 GB at float64 on
     # a 24 GB machine. The live state the model steps stays float64; the solid
     # fraction's history too, for bead mass conserved to round-off frame by frame.
-    pressure = np.zeros((n_frames,) + shape, dtype=np.float32)
-    velocity = np.zeros((n_frames, 2) + shape, dtype=np.float32)
-    divergence = np.zeros((n_frames,) + shape, dtype=np.float32)
-    displacement = np.zeros((n_frames, 2) + shape, dtype=np.float32)
-    solid = np.zeros((n_frames,) + shape)
+    depth = n_frames if keep_fields else 1
+    pressure = np.zeros((depth,) + shape, dtype=np.float32)
+    velocity = np.zeros((depth, 2) + shape, dtype=np.float32)
+    divergence = np.zeros((depth,) + shape, dtype=np.float32)
+    displacement = np.zeros((depth, 2) + shape, dtype=np.float32)
+    solid = np.zeros((depth,) + shape)
     mobility_k = np.zeros(n_frames)
     porosity = np.zeros(n_frames)
     diffusivity = np.zeros(n_frames)
@@ -632,20 +639,25 @@ def run_virtual_experiment(
     mask = np.zeros(shape, dtype=bool)
     fill = np.zeros(shape)
     exposure = camera.start(geometry.shape, n_frames, rng_noise)
+    bead_area = np.zeros(n_frames)
+    largest = [0.0]
     counters = dict(projection_solves=0, overflow=0.0, growth_substeps=0, blocked_frames=0)
 
     def record(k, vel, div, vel_img, inc_img):
+        i = k if keep_fields else 0
         masks[k] = mask
         masks_img[k] = channel_mask_image(mask, geometry)
-        pressure[k] = stepper.pressure
-        velocity[k] = vel
-        velocity[k][:, mask] = np.nan
-        divergence[k] = div
-        divergence[k][mask] = np.nan
-        displacement[k, 0] = (gx - gx0).reshape(shape)
-        displacement[k, 1] = (gy - gy0).reshape(shape)
-        displacement[k][:, mask] = np.nan
-        solid[k] = rho
+        pressure[i] = stepper.pressure
+        velocity[i] = vel
+        velocity[i][:, mask] = np.nan
+        divergence[i] = div
+        divergence[i][mask] = np.nan
+        displacement[i, 0] = (gx - gx0).reshape(shape)
+        displacement[i, 1] = (gy - gy0).reshape(shape)
+        displacement[i][:, mask] = np.nan
+        solid[i] = rho
+        bead_area[k] = float(rho.sum()) * dx * dy
+        largest[0] = max(largest[0], float(rho.max()))
         area[k] = np.count_nonzero(mask) * dx * dy
         packing = ~mask
         # mean porosity of the packing and the D it gives (eq:diffconst); the
@@ -668,17 +680,17 @@ def run_virtual_experiment(
             increments = {name: values[np.ix_(*sampled)] for name, values in increments.items()}
         fields = {}
         if k % truth_fields_every == 0 or k == n_frames - 1:
-            fields = dict(velocity_x=velocity[k, 0], velocity_y=velocity[k, 1],
-                          velocity_divergence=divergence[k],
+            fields = dict(velocity_x=velocity[i, 0], velocity_y=velocity[i, 1],
+                          velocity_divergence=divergence[i],
                           total_displacement_x_image=tot_u, total_displacement_y_image=tot_v,
                           tracer_displacement_x=disp_px[:, 0], tracer_displacement_y=disp_px[:, 1])
         if k % truth_displacement_every == 0 or k == n_frames - 1:
-            fields.update(total_displacement_x=displacement[k, 0],
-                          total_displacement_y=displacement[k, 1])
+            fields.update(total_displacement_x=displacement[i, 0],
+                          total_displacement_y=displacement[i, 1])
         writer.append(
             times[k],
             # the solid fraction every frame: the jamming limit is checked per frame
-            channel_mask=masks[k].astype(np.int8), pressure=pressure[k], solid_fraction=rho,
+            channel_mask=masks[k].astype(np.int8), pressure=pressure[i], solid_fraction=rho,
             mobility=lam,
             bingham_viscosity=gap**2 / lam if lam > 0 else np.inf,
             channel_area=area[k], porosity=porosity[k], diffusivity=diffusivity[k],
@@ -769,9 +781,9 @@ def run_virtual_experiment(
             pressure_steps=stepper.solves,
             pressure_factorisations=stepper.factorisations,
             final_channel_area=float(area[-1]),
-            max_solid_fraction=float(solid.max()),
-            bead_area_initial=float(solid[0].sum() * dx * dy),
-            bead_area_final=float(solid[-1].sum() * dx * dy),
+            max_solid_fraction=largest[0],
+            bead_area_initial=float(bead_area[0]),
+            bead_area_final=float(bead_area[-1]),
             **counters,
         )
     finally:
@@ -780,12 +792,15 @@ def run_virtual_experiment(
     return VirtualExperiment(
         output_dir=output_dir, frames_dir=frames_dir, truth_path=truth_path,
         frame_paths=frame_paths, cell=cell, geometry=geometry, times=times,
-        channel_masks=masks, channel_masks_image=masks_img, pressure=pressure,
-        velocity=velocity, displacement=displacement, solid_fraction=solid,
+        channel_masks=masks, channel_masks_image=masks_img,
+        pressure=pressure if keep_fields else None,
+        velocity=velocity if keep_fields else None,
+        displacement=displacement if keep_fields else None,
+        solid_fraction=solid if keep_fields else None,
         mobility=mobility_k, porosity=porosity, diffusivity=diffusivity,
         channel_area=area, threshold=threshold, pattern=pattern,
         tracer_displacement=tracer_disp, frames=frames, parameters=parameters,
-        divergence=divergence, refinement=refinement,
+        divergence=divergence if keep_fields else None, refinement=refinement,
     )
 
 
@@ -802,14 +817,17 @@ def _truth_pixels(points, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarra
     return rows.astype(np.int32), cols.astype(np.int32)
 
 
-def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
+def load_virtual_experiment(output_dir: str | os.PathLike, *,
+                            keep_fields: bool = True) -> VirtualExperiment:
     """Reopen a finished virtual experiment from its ``truth.nc`` and frames.
 
     A resumed run uses it instead of running the forward model again. The rendered
     frames are not loaded (``frames`` is None) and the speckle ``pattern`` is not
     restored (the truth file keeps the tracer positions only). Fields the file keeps
     every n-th frame only (``truth_fields_every``, ``truth_displacement_every``) are
-    NaN in the other frames.
+    NaN in the other frames. With ``keep_fields=False`` the grid fields of every frame
+    (pressure, velocity, divergence, displacement, solid fraction) are not read and
+    are None, as in a run with ``keep_fields=False``.
 
     Raises
     ------
@@ -832,7 +850,8 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
                 f"{truth_path} holds {ds.sizes['time']} of {n_frames} frames: the virtual "
                 "experiment did not finish"
             )
-        data = {name: ds[name].values for name in ds.data_vars}
+        skip = () if keep_fields else _GRID_FIELDS
+        data = {name: ds[name].values for name in ds.data_vars if name not in skip}
         times = ds["time"].values
     frame_paths = sorted(frames_dir.glob("frame_*.tif"))
     if len(frame_paths) != n_frames:
@@ -858,13 +877,25 @@ def load_virtual_experiment(output_dir: str | os.PathLike) -> VirtualExperiment:
         frame_paths=frame_paths, cell=cell, geometry=geometry, times=times,
         channel_masks=data["channel_mask"].astype(bool),
         channel_masks_image=data["channel_mask_image"].astype(bool),
-        pressure=data["pressure"],
-        velocity=np.stack([data["velocity_x"], data["velocity_y"]], axis=1),
-        displacement=np.stack([data["total_displacement_x"], data["total_displacement_y"]], axis=1),
-        solid_fraction=data["solid_fraction"], mobility=data["mobility"],
+        pressure=data.get("pressure"),
+        velocity=_stacked(data, "velocity_x", "velocity_y", axis=1),
+        displacement=_stacked(data, "total_displacement_x", "total_displacement_y", axis=1),
+        solid_fraction=data.get("solid_fraction"), mobility=data["mobility"],
         porosity=data["porosity"], diffusivity=data["diffusivity"],
         channel_area=data["channel_area"], threshold=data["threshold_gradient"],
         tracer_displacement=np.stack([data["tracer_displacement_x"],
                                       data["tracer_displacement_y"]], axis=-1),
-        parameters=parameters, divergence=data["velocity_divergence"], refinement=refinement,
+        parameters=parameters, divergence=data.get("velocity_divergence"),
+        refinement=refinement,
     )
+
+
+#: the per-frame grid fields of truth.nc that ``keep_fields=False`` leaves out
+_GRID_FIELDS = ("pressure", "velocity_x", "velocity_y", "velocity_divergence",
+                "total_displacement_x", "total_displacement_y", "solid_fraction")
+
+
+def _stacked(data: dict, *names: str, axis: int) -> np.ndarray | None:
+    if any(name not in data for name in names):
+        return None
+    return np.stack([data[name] for name in names], axis=axis)

@@ -72,6 +72,29 @@ def test_sparse_fields_hold_every_nth_and_the_last_frame(truths):
     np.testing.assert_array_equal(sparse.velocity, full.velocity)
 
 
+def test_a_run_that_keeps_no_fields_writes_the_same_truth(truths, tmp_path):
+    """keep_fields=False holds one frame of the grid fields while it runs: the truth
+    file and the masks are those of the run that keeps them all."""
+    full, _, _, _ = truths
+    lean = run_virtual_experiment(tmp_path / "lean", keep_fields=False,
+                                  **{**SMALL, "write_frames": True})
+    assert lean.pressure is None and lean.velocity is None and lean.solid_fraction is None
+    np.testing.assert_array_equal(lean.channel_masks, full.channel_masks)
+    with xr.open_dataset(full.truth_path) as f, xr.open_dataset(lean.truth_path) as s:
+        assert set(f.data_vars) == set(s.data_vars)
+        for name in f.data_vars:
+            np.testing.assert_array_equal(s[name].values, f[name].values, err_msg=name)
+        for name in ("bead_area_initial", "bead_area_final", "max_solid_fraction"):
+            assert s.attrs[name] == f.attrs[name]
+    # reopened without its fields, as a resumed run of the pipeline does
+    from pde_granular.virtual.experiment import load_virtual_experiment
+
+    again = load_virtual_experiment(lean.output_dir, keep_fields=False)
+    assert again.pressure is None and again.divergence is None and again.velocity is None
+    np.testing.assert_array_equal(again.channel_masks, full.channel_masks)
+    assert load_virtual_experiment(lean.output_dir).pressure.shape == full.pressure.shape
+
+
 def test_truth_points_are_checked(tmp_path):
     with pytest.raises(ValueError, match="truth_points"):
         run_virtual_experiment(tmp_path, truth_points=(np.array([0, 99]), np.array([1])), **SMALL)

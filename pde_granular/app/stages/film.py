@@ -39,7 +39,8 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
     if reuse:
         # the scene equals the stored one, so a finished forward run is this one
         try:
-            return load_virtual_experiment(output / "virtual")
+            return load_virtual_experiment(output / "virtual",
+                                           keep_fields=scene.material.velocity == "truth")
         except (OSError, ValueError, KeyError):
             pass
     v, tm = scene.virtual, scene.time
@@ -48,7 +49,10 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         length=cell.length, width=cell.width, spacing=cell.spacings[0],
         pixel_size=cell.pixel_size, frame_interval=tm.frame_interval, gap=cell.gap,
         tracer_fraction=v.tracer_fraction, camera=v.make_camera(), seed=v.seed,
-        progress=progress, **_truth_sampling(scene, cell), **v.model())
+        progress=progress, **_truth_sampling(scene, cell), **v.model(),
+        # the stages read the truth from truth.nc; only a pressure driven by the true
+        # velocity takes a field from memory (7.2 GB of fields at paper scale)
+        keep_fields=scene.material.velocity == "truth")
 
 
 def _truth_sampling(scene: Scene, cell: HeleShawCell) -> dict[str, Any]:
