@@ -221,6 +221,10 @@ class VirtualExperiment:
         ``∇·v_g`` of each frame [s⁻¹] (NaN in the channel).
     refinement : int
         Forward cells per analysis cell along each axis.
+
+    ``pressure``, ``velocity``, ``displacement``, ``solid_fraction`` and
+    ``divergence`` are None for a run (or a reopening) with ``keep_fields=False``;
+    ``truth.nc`` holds them.
     """
 
     output_dir: Path
@@ -232,10 +236,10 @@ class VirtualExperiment:
     times: np.ndarray
     channel_masks: np.ndarray
     channel_masks_image: np.ndarray
-    pressure: np.ndarray
-    velocity: np.ndarray
-    displacement: np.ndarray
-    solid_fraction: np.ndarray
+    pressure: np.ndarray | None
+    velocity: np.ndarray | None
+    displacement: np.ndarray | None
+    solid_fraction: np.ndarray | None
     mobility: np.ndarray
     porosity: np.ndarray
     diffusivity: np.ndarray
@@ -412,8 +416,8 @@ def run_virtual_experiment(
     compaction_diffusivity : float
         ``D_c`` [m²/s] of the packing's compressibility below random close packing
         (:mod:`~pde_granular.virtual.compressibility`): an excess of solid fraction
-        above the cell's poured solid fraction spreads into the packing at this diffusivity, so the
-        compaction is distributed over a zone instead of a one-cell shock at the
+        above the cell's poured solid fraction spreads into the packing at this
+        diffusivity, so the compaction is distributed over a zone instead of a one-cell shock at the
         jamming front (prescribed, a property of the packing). 0 switches it off.
     write_frames : bool
         Write the TIFF frames (the truth file is always written).
@@ -550,7 +554,8 @@ def run_virtual_experiment(
         packing_limit=packing_limit, fluidisation_time=fluidisation_time,
         flow_threshold_length=flow_threshold_length,
         flow_threshold_factor=flow_threshold_factor,
-        solid_fraction0=solid_fraction0, solid_fraction_spread=solid_fraction_spread, gap=gap, tracer_fraction=tracer_fraction,
+        solid_fraction0=solid_fraction0, solid_fraction_spread=solid_fraction_spread,
+        gap=gap, tracer_fraction=tracer_fraction,
         noise=noise, blur=blur, bit_depth=bit_depth, seed=seed,
         pressure_substeps=pressure_substeps, coupling=int(bool(coupling)),
         coupling_length=coupling_length,
