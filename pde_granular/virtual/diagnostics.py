@@ -201,6 +201,11 @@ def pressure_physics_budget(experiment, *, factor: int | None = None,
     factor = int(experiment.refinement if factor is None else factor)
     cell = experiment.cell
     masks = np.asarray(experiment.channel_masks, dtype=bool)
+    if experiment.pressure is None or experiment.solid_fraction is None:
+        raise ValueError(
+            f"the virtual experiment in {experiment.output_dir} holds no grid fields "
+            "(run or reopened with keep_fields=False); reopen it with "
+            "load_virtual_experiment(output_dir) to replay its pressure")
     rho = np.asarray(experiment.solid_fraction, dtype=float)
     truth = np.asarray(experiment.pressure, dtype=float)
     field = TruthPressure(cell.shape, cell.spacings, p_in, substeps=substeps)

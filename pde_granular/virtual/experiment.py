@@ -644,8 +644,9 @@ def run_virtual_experiment(
     mask = np.zeros(shape, dtype=bool)
     fill = np.zeros(shape)
     exposure = camera.start(geometry.shape, n_frames, rng_noise)
+    # per frame, for the truth's attributes whether or not the fields are kept
     bead_area = np.zeros(n_frames)
-    largest = [0.0]
+    densest = np.zeros(n_frames)
     counters = dict(projection_solves=0, overflow=0.0, growth_substeps=0, blocked_frames=0)
 
     def record(k, vel, div, vel_img, inc_img):
@@ -662,7 +663,7 @@ def run_virtual_experiment(
         displacement[i][:, mask] = np.nan
         solid[i] = rho
         bead_area[k] = float(rho.sum()) * dx * dy
-        largest[0] = max(largest[0], float(rho.max()))
+        densest[k] = rho.max()
         area[k] = np.count_nonzero(mask) * dx * dy
         packing = ~mask
         # mean porosity of the packing and the D it gives (eq:diffconst); the
@@ -786,7 +787,7 @@ def run_virtual_experiment(
             pressure_steps=stepper.solves,
             pressure_factorisations=stepper.factorisations,
             final_channel_area=float(area[-1]),
-            max_solid_fraction=largest[0],
+            max_solid_fraction=float(densest.max()),
             bead_area_initial=float(bead_area[0]),
             bead_area_final=float(bead_area[-1]),
             **counters,

@@ -57,7 +57,8 @@ def test_small_virtual_experiment_meets_every_target(tmp_path):
         sparse[name][~kept] = np.nan
     with xr.open_dataset(tmp_path / "compaction.nc") as comp:
         threshold = float(comp.attrs["displacement_threshold"])
-        checked = np.rint(comp["time"].values / 1e-3).astype(int)
+        interval = float(sparse["time"].values[1] - sparse["time"].values[0])
+        checked = np.rint(comp["time"].values / interval).astype(int)
     out = _front_error(tmp_path / "compaction.nc", sparse, exp.cell, threshold)
     assert 0 < out["front_frames"] <= int(kept[checked].sum()) < truth["front_frames"]
     assert out["front_error_max_m"] <= truth["front_error_max_m"]

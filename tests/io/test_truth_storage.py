@@ -93,6 +93,11 @@ def test_a_run_that_keeps_no_fields_writes_the_same_truth(truths, tmp_path):
     assert again.pressure is None and again.divergence is None and again.velocity is None
     np.testing.assert_array_equal(again.channel_masks, full.channel_masks)
     assert load_virtual_experiment(lean.output_dir).pressure.shape == full.pressure.shape
+    # what needs the fields says so
+    from pde_granular.virtual.diagnostics import pressure_physics_budget
+
+    with pytest.raises(ValueError, match="keep_fields=False"):
+        pressure_physics_budget(again)
 
 
 def test_truth_points_are_checked(tmp_path):

@@ -9,13 +9,10 @@ import numpy as np
 import pytest
 
 from pde_granular.material import INITIAL_SOLID_FRACTION
+from pde_granular.virtual.compressibility import compaction_fluxes
 from pde_granular.virtual.experiment import (DEFAULT_SOLID_FRACTION_SPREAD, poured_packing,
-                                             run_virtual_experiment)
-
-
-def _block_means(values, factor):
-    nx, ny = values.shape
-    return values.reshape(nx // factor, factor, ny // factor, factor).mean(axis=(1, 3))
+                                             restrict, run_virtual_experiment)
+from pde_granular.virtual.granular_flow import _apply
 
 
 def test_spread_is_per_patch_and_independent_of_the_grid():
@@ -29,7 +26,7 @@ def test_spread_is_per_patch_and_independent_of_the_grid():
     # averaged over a patch vary as one patch does
     fine = poured_packing((800, 800), (1.25e-3, 1.25e-3), 0.44, 0.02, rng)
     assert fine.std() == pytest.approx(2 * 0.02 * 0.9865, rel=0.02)
-    assert _block_means(fine, 2).std() == pytest.approx(0.02 * 0.9865, rel=0.03)
+    assert restrict(fine, 2).std() == pytest.approx(0.02 * 0.9865, rel=0.03)
     assert np.all(poured_packing((3, 4), (1e-3, 1e-3), 0.5, 0.0, rng) == 0.5)
 
 
@@ -67,8 +64,6 @@ def test_a_spread_packing_opens_the_first_row_over_several_frames(tmp_path):
 def test_a_poured_packing_at_rest_does_not_spread():
     """The compaction spreading moves only the beads added to a cell's own poured
     fraction: against the mean, a spread packing at rest would spread everywhere."""
-    from pde_granular.virtual.compressibility import compaction_fluxes
-
     rng = np.random.default_rng(5)
     dx = (2.5e-3, 2.5e-3)
     rest = poured_packing((40, 30), dx, 0.44, 0.02, rng)
@@ -79,8 +74,6 @@ def test_a_poured_packing_at_rest_does_not_spread():
     fx, fy = compaction_fluxes(rest, free, dx, 1e-3, loose_fraction=0.44, **kw)
     assert np.abs(fx).max() > 0
     # ... and so takes beads from cells above the mean down below their own rest
-    from pde_granular.virtual.granular_flow import _apply
-
     area = dx[0] * dx[1]
     assert (_apply(rest, fx, fy, area) < rest - 1e-6).any()
     # beads added to one cell spread from it, and no cell falls below its rest

@@ -40,7 +40,7 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         # the scene equals the stored one, so a finished forward run is this one
         try:
             return load_virtual_experiment(output / "virtual",
-                                           keep_fields=scene.material.velocity == "truth")
+                                           keep_fields=_takes_true_velocity(scene))
         except (OSError, ValueError, KeyError):
             pass
     v, tm = scene.virtual, scene.time
@@ -52,7 +52,13 @@ def _virtual_experiment(scene: Scene, cell: HeleShawCell, output: Path, *, reuse
         progress=progress, **_truth_sampling(scene, cell), **v.model(),
         # the stages read the truth from truth.nc; only a pressure driven by the true
         # velocity takes a field from memory (7.2 GB of fields at paper scale)
-        keep_fields=scene.material.velocity == "truth")
+        keep_fields=_takes_true_velocity(scene))
+
+
+def _takes_true_velocity(scene: Scene) -> bool:
+    """Whether the pressure stage takes the forward model's velocity, the one stage
+    that reads the truth from memory rather than from ``truth.nc``."""
+    return scene.material.velocity == "truth"
 
 
 def _truth_sampling(scene: Scene, cell: HeleShawCell) -> dict[str, Any]:
@@ -62,7 +68,7 @@ def _truth_sampling(scene: Scene, cell: HeleShawCell) -> dict[str, Any]:
     grid's total displacements at the frames the run stores its pressure."""
     a = scene.analyses
     out: dict[str, Any] = {"truth_fields_every":
-                           1 if scene.material.velocity == "truth" else TRUTH_FIELDS_EVERY,
+                           1 if _takes_true_velocity(scene) else TRUTH_FIELDS_EVERY,
                            # the compaction-front check at the frames the run stores
                            "truth_displacement_every": a.store_every}
     if a.wants_dic():
